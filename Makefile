@@ -33,6 +33,7 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench.core_bench
 	$(BIN)/python -m bench.montecarlo_bench
+	$(BIN)/python -m bench.compare
 
 clean:
 	rm -rf $(VENV) $(OUT)
