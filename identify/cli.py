@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--iters", type=int, default=60, metavar="N", help="iteration limit of the final fit (60)"
     )
     parser.add_argument(
-        "--segment-ms", type=float, default=100.0, metavar="MS", help="segment length (100 ms)"
+        "--segment-ms", type=float, default=50.0, metavar="MS", help="segment length (50 ms)"
     )
     parser.add_argument("--heldout", nargs="*", default=[], metavar="LOG.csv", help="validation")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random starts")

@@ -7,18 +7,25 @@ make the fit diverge. The states no sensor measures are estimated:
 
 - the spools, from the voltages before the segment through the valve lag (eq. 6, with the
   free ``tau_v``; the first segment of a log starts at rest for the first voltage, CONTRACT);
-- the velocity ``v0``, a free variable per segment, started from the encoder's least-squares
-  slope over +-5 samples and held to it by a weak prior (sigma ``SIGMA_V_PRIOR``) that keeps
-  it defined in segments where the piston rests;
+- the friction mode: a segment whose encoder reads the same count over the +-5 samples around
+  its first row starts at rest (``plant.initial_state``: held by static friction unless the
+  applied force exceeds the break-away force); any other segment starts sliding at ``v0``. A
+  resting piston whose force lies between ``Fc`` and ``Fs`` (common after a closed-loop move)
+  stays put in the rig, but a start sliding at ``v0 ~ 0`` would accelerate it;
+- the velocity ``v0`` of a sliding start, a free variable per segment, started from the
+  encoder's least-squares slope over +-5 samples and held to it by a weak prior (sigma
+  ``SIGMA_V_PRIOR``) that keeps it defined where it has no effect (a start at rest);
 - ``z0 p10 p20`` are free variables per segment too (the measured values are noisy).
 
 Residuals are the measurement errors over every sample of every segment divided by the
 sensor's noise (``SIGMA_Z`` for the encoder's quantisation, ``SIGMA_P`` for a PSE520 reading
 through the 12-bit ADC), so the cost is a chi-square and its curvature gives the intervals.
 
-Free parameters live in a bounded space: ``xi = lo + (hi - lo) sigmoid(w)``, with ``xi`` the
+Free parameters live in a bounded space: ``eta = lo + (hi - lo) sigmoid(w)``, with ``eta`` the
 logarithm of a positive parameter (``Fs Fc Bv tau_v Cd``) or the value of a valve null
-(``u0_1 u0_2``, realised as a shift of that valve's logged voltages). ``Cd`` stands for the flow
+(``u0_1 u0_2``, realised as a shift of that valve's logged voltages); ``Fs`` beside ``Fc`` is
+fitted as ``log(Fs / Fc)`` (``FS_RATIO``). ``xi = T eta`` are the parameters' own coordinates
+(log ``Fs`` and so on) in which intervals and correlations are reported. ``Cd`` stands for the flow
 gain: ``Cd``, ``Kv`` and ``Kva`` enter the model only as the product ``Cd Kv Kva`` (MODEL.md),
 so ``Kv`` and ``Kva`` stay at their given values and ``Cd`` carries the product.
 
@@ -41,7 +48,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -62,6 +68,7 @@ SIGMA_V_PRIOR = 0.05  # m/s: weak prior of a segment's v0 on the encoder's slope
 LOCAL_SCALE = np.array([1e-5, 1e-2, 1e3, 1e3])
 N_LOCAL = 4
 PRE_WINDOW = 100  # periods of voltage history run through the valve lag before a segment
+SLOPE_HALF = 5  # half-width [samples] of the encoder's slope window (and of the rest test)
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,11 @@ BOUNDS: dict[str, Bound] = {
     "u0_2": Bound(4.0, 6.0, False, "V"),
 }
 DEFAULT_FREE = ("Fs", "Fc", "Bv", "tau_v", "Cd")
+FS_RATIO = Bound(1.0, 5.0, True, "-")
+"""Range of ``Fs / Fc``, the coordinate of ``Fs`` when ``Fc`` is free too. The break-away force
+is ``max(Fs, Fc)`` (MODEL.md), so below ``Fc`` the cost does not depend on ``Fs`` at all: a fit
+that strayed there would find no gradient back. Static friction at least as large as Coulomb
+friction is what every friction model assumes; the bound 1 means no excess."""
 AT_BOUND = 1e-3  # a parameter whose sigmoid is within this of 0 or 1 sits at its bound
 
 
@@ -99,6 +111,7 @@ class Segments(NamedTuple):
     p2: jnp.ndarray  # (S, L) Pa gauge, measured
     mask: jnp.ndarray  # (S, L) 1.0 for a log row, 0.0 for padding
     v_fd: jnp.ndarray  # (S,) m/s, encoder slope (+-5 samples) at the segment's first row
+    rest: jnp.ndarray  # (S,) bool: the encoder shows no motion there (the start is at rest)
     log_index: np.ndarray  # (S,) int: which log
     start: np.ndarray  # (S,) int: the segment's first row in its log
 
@@ -120,7 +133,7 @@ def make_segments(logs: list[RigLog], L: int) -> Segments:
     for i, log in enumerate(logs):
         n = len(log)
         z = np.asarray(log.z)
-        v = _slope(z, log.Tc)
+        v = _slope(z, log.Tc, SLOPE_HALF)
         for k in range(0, n, L):
             idx = np.minimum(np.arange(k, k + L), n - 1)
             pre = np.maximum(np.arange(k - PRE_WINDOW, k), 0)
@@ -133,6 +146,8 @@ def make_segments(logs: list[RigLog], L: int) -> Segments:
             cols["p2"].append(log.p2[idx])
             cols["mask"].append((np.arange(k, k + L) < n).astype(float))
             cols["v_fd"].append(v[k])
+            win = z[max(0, k - SLOPE_HALF) : k + SLOPE_HALF + 1]
+            cols["rest"].append(bool(np.all(win == win[0])))
             cols["log_index"].append(i)
             cols["start"].append(k)
     out = {k: np.asarray(v) for k, v in cols.items()}
@@ -160,28 +175,50 @@ def _slope(z: np.ndarray, Tc: float, half: int = 5) -> np.ndarray:
 # Parameter spaces
 
 
-def xi_bounds(free: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of the fitted coordinates ``xi`` (log for positive parameters)."""
-    lo = np.array([math.log(BOUNDS[n].lo) if BOUNDS[n].log else BOUNDS[n].lo for n in free])
-    hi = np.array([math.log(BOUNDS[n].hi) if BOUNDS[n].log else BOUNDS[n].hi for n in free])
+def coordinate_bound(n: str, free: tuple[str, ...]) -> Bound:
+    """The range of ``n``'s fitted coordinate: its :data:`BOUNDS`, or :data:`FS_RATIO` for
+    ``Fs`` fitted beside ``Fc``."""
+    return FS_RATIO if n == "Fs" and "Fc" in free else BOUNDS[n]
+
+
+def _linear_map(free: tuple[str, ...]) -> np.ndarray:
+    """``T`` with ``xi = T eta``: the identity, but ``log Fs = log Fc + log(Fs / Fc)`` when
+    both are free."""
+    T = np.eye(len(free))
+    if "Fs" in free and "Fc" in free:
+        T[free.index("Fs"), free.index("Fc")] = 1.0
+    return T
+
+
+def eta_bounds(free: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the fitted coordinates ``eta`` (log for positive quantities)."""
+    bs = [coordinate_bound(n, free) for n in free]
+    lo = np.array([math.log(b.lo) if b.log else b.lo for b in bs])
+    hi = np.array([math.log(b.hi) if b.log else b.hi for b in bs])
     return lo, hi
 
 
 def w_to_xi(w: jnp.ndarray, free: tuple[str, ...]) -> jnp.ndarray:
-    lo, hi = xi_bounds(free)
-    return lo + (hi - lo) * jax.nn.sigmoid(w)
+    """The parameters' coordinates ``xi`` (log of positive ones) of the unbounded ``w``
+    (any leading batch axes)."""
+    lo, hi = eta_bounds(free)
+    return (lo + (hi - lo) * jax.nn.sigmoid(w)) @ _linear_map(free).T
 
 
 def xi_to_w(xi: np.ndarray, free: tuple[str, ...]) -> np.ndarray:
-    lo, hi = xi_bounds(free)
-    s = np.clip((np.asarray(xi) - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+    lo, hi = eta_bounds(free)
+    eta = np.linalg.solve(_linear_map(free), np.asarray(xi))
+    s = np.clip((eta - lo) / (hi - lo), 1e-9, 1 - 1e-9)
     return np.log(s) - np.log1p(-s)
 
 
-def dxi_dw(w: jnp.ndarray, free: tuple[str, ...]) -> jnp.ndarray:
-    lo, hi = xi_bounds(free)
-    s = jax.nn.sigmoid(w)
-    return (hi - lo) * s * (1.0 - s)
+def dxi_dw(w: jnp.ndarray, free: tuple[str, ...]) -> np.ndarray:
+    """The Jacobian ``d xi / d w`` (n, n) at ``w`` (n,). The sigmoid's slope is floored at
+    ``AT_BOUND**2`` so that the matrix stays invertible for a coordinate pinned at its bound
+    (whose interval is then meaningless; the fit reports it at the bound)."""
+    lo, hi = eta_bounds(free)
+    s = np.asarray(jax.nn.sigmoid(jnp.asarray(w)))
+    return _linear_map(free) * ((hi - lo) * np.maximum(s * (1.0 - s), AT_BOUND**2))[None, :]
 
 
 def xi_to_values(xi, free: tuple[str, ...]):
@@ -238,10 +275,13 @@ def simulate_segment(w, delta, seg: Segments, base: Params, cfg: Config):
     loc = jnp.asarray(LOCAL_SCALE) * delta
     z0 = jnp.clip(seg.z[0] + loc[0], 0.0, p.s)
     v0 = seg.v_fd + loc[1]
-    y = plant.initial_state(z0, seg.p1[0] + loc[2], seg.p2[0] + loc[3], xv1, xv2, p)
-    # Sliding at v0 (the integrator brings a piston that cannot keep moving to rest in the
-    # first substep, so a resting segment needs no special case).
-    y = plant.PlantState(y.x._replace(v=v0), jnp.zeros((), bool), jnp.where(v0 >= 0, 1.0, -1.0))
+    at_rest = plant.initial_state(z0, seg.p1[0] + loc[2], seg.p2[0] + loc[3], xv1, xv2, p)
+    # A moving start slides at v0 (the integrator brings a piston that cannot keep moving to
+    # rest in its first substep).
+    sliding = plant.PlantState(
+        at_rest.x._replace(v=v0), jnp.zeros((), bool), jnp.where(v0 >= 0, 1.0, -1.0)
+    )
+    y = jax.tree.map(lambda a, b: jnp.where(seg.rest, a, b), at_rest, sliding)
 
     def body(y, u):
         out = (y.x.z, plant.gauge(y.x.p1), plant.gauge(y.x.p2))
@@ -266,7 +306,7 @@ def segment_residuals(w, delta, seg: Segments, base: Params, cfg: Config) -> jnp
     )
 
 
-_SEG_AXES = Segments(0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+_SEG_AXES = Segments(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
 
 
 def _arrays(segs: Segments) -> Segments:
@@ -275,21 +315,25 @@ def _arrays(segs: Segments) -> Segments:
 
 
 def _residuals(w, deltas, segs: Segments, base: Params, cfg: Config) -> jnp.ndarray:
+    """All residuals (S, 3 L + 1) for globals ``w`` (n,) and locals ``deltas`` (S, 4)."""
     return jax.vmap(segment_residuals, (None, 0, _SEG_AXES, None, None))(w, deltas, segs, base, cfg)
 
 
-residuals = jax.jit(_residuals, static_argnames=("cfg",))
-residuals.__doc__ = (
-    "All residuals (S, 3 L + 1) for globals ``w`` (n,) and locals ``deltas`` (S, 4)."
-)
-
+LAM0 = 1.0
+"""Starting damping (relative to the scaled diagonal). Measured on the bundled logs from the
+default start: 1e-3 lets the first steps (the cost falling from 1e8 to 1e5) throw stick-slip
+segments' locals into poor basins, and the fit ends at 4.8e4; 1 reaches 7.9e3."""
+LAM_UP = 4.0  # damping factor after a failed trial step
+LAM_MAX = 1e10  # largest damping (relative to the diagonal)
+LAM_FLAT = 1e2  # a decrease below ftol at a damping above this is not convergence
+SWITCH_GAIN = 1.0
+"""Least decrease of a segment's cost (half chi-square) for which its friction mode is switched."""
 
 FD_STEP_W = 1e-6  # forward-difference step in the bounded coordinates w
 FD_STEP_LOCAL = 1e-4  # ... in the local variables' units (1 nm, 1 um/s, 0.1 Pa)
 
 
-@partial(jax.jit, static_argnames=("cfg",))
-def jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
+def _jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
     """``(r, Jg, Jl)``: residuals (S, R), their Jacobian w.r.t. ``w`` (S, R, n) and each
     segment's w.r.t. its own locals (S, R, 4), by forward differences of batched rollouts
     (``1 + n + 4`` rollouts of every segment, one vmapped call)."""
@@ -305,6 +349,31 @@ def jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
     return r, jnp.moveaxis(Jg, 0, -1), jnp.moveaxis(Jl, 0, -1)
 
 
+def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
+    """``(r, Jl)``: as :func:`_jacobian` without the globals' columns (``1 + 4`` rollouts)."""
+    el = FD_STEP_LOCAL * jnp.eye(N_LOCAL)
+    ds = jnp.concatenate([deltas[None], deltas[None] + el[:, None, :]])
+    res = jax.vmap(_residuals, (None, 0, None, None, None))(w, ds, segs, base, cfg)
+    r = res[0]
+    return r, jnp.moveaxis((res[1:] - r) / FD_STEP_LOCAL, 0, -1)
+
+
+def _batched(fn):
+    """``fn(w, deltas, segs, base, cfg)`` for a batch of starts, each with its own friction
+    modes: ``(w (B, n), deltas (B, S, 4), rest (B, S), segs, base, cfg)``."""
+
+    def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+        one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg)  # noqa: E731
+        return jax.vmap(one)(w, deltas, rest)
+
+    return jax.jit(batch, static_argnames=("cfg",))
+
+
+jacobian_b = _batched(_jacobian)
+local_jacobian_b = _batched(_local_jacobian)
+residuals_b = _batched(_residuals)
+
+
 # --------------------------------------------------------------------------------------------
 # Normal equations with the locals eliminated (Schur complement)
 
@@ -318,13 +387,19 @@ def _blocks(r, Jg, Jl):
     return Hgg, bg, Hgl, Hll, bl
 
 
+def normal_diagonals(Jg, Jl):
+    """The diagonals of ``J^T J``: globals (n,), each segment's locals (S, 4)."""
+    return jnp.einsum("sri,sri->i", Jg, Jg), jnp.einsum("sri,sri->si", Jl, Jl)
+
+
 @jax.jit
-def lm_step(r, Jg, Jl, lam):
-    """Levenberg-Marquardt step ``(dw (n,), ddelta (S, 4))`` with damping ``lam`` (Marquardt
-    scaling by the diagonal), the locals eliminated by the Schur complement."""
+def lm_step(r, Jg, Jl, lam, dg, dl):
+    """Levenberg-Marquardt step ``(dw (n,), ddelta (S, 4))`` with damping ``lam``, scaled by
+    ``dg`` (n,) and ``dl`` (S, 4) (Marquardt's scaling: the diagonals of ``J^T J``), the locals
+    eliminated by the Schur complement."""
     Hgg, bg, Hgl, Hll, bl = _blocks(r, Jg, Jl)
-    dg_diag = jnp.diag(Hgg) + 1e-12 * jnp.max(jnp.diag(Hgg))
-    dl_diag = jnp.diagonal(Hll, axis1=1, axis2=2) + 1e-9
+    dg_diag = dg + 1e-12 * jnp.max(dg)
+    dl_diag = dl + 1e-9
     Hll_d = Hll + lam * jax.vmap(jnp.diag)(dl_diag) + 1e-9 * jnp.eye(N_LOCAL)
     Hll_inv = jnp.linalg.inv(Hll_d)
     S = Hgg + lam * jnp.diag(dg_diag) - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
@@ -361,6 +436,7 @@ def cost(r: jnp.ndarray) -> jnp.ndarray:
 class FitResult(NamedTuple):
     w: np.ndarray  # (n,) bounded coordinates of the globals
     deltas: np.ndarray  # (S, 4) locals
+    rest: np.ndarray  # (S,) bool: the segments' starting friction modes (True: at rest)
     cost: float  # half chi-square at the optimum
     cost0: float  # at the start
     iterations: int
@@ -375,6 +451,11 @@ def _progress(label: str, it: int, values, stream) -> None:
         print(f"[{label}] iter {it:3d} loss {text}", file=stream, flush=True)
 
 
+def encoder_modes(segs: Segments, B: int) -> jnp.ndarray:
+    """The friction modes (B, S) the encoder suggests: at rest where it shows no motion."""
+    return jnp.tile(jnp.asarray(segs.rest, bool)[None], (B, 1))
+
+
 def search(
     w_starts: np.ndarray,
     segs: Segments,
@@ -386,7 +467,8 @@ def search(
     stream=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Several starts at once (vmapped): ``optax.adam`` on the globals (gradient ``J^T r``),
-    a Gauss-Newton step on every segment's locals per iteration.
+    a Gauss-Newton step on every segment's locals per iteration, the friction modes as the
+    encoder suggests.
 
     Returns ``(w (B, n), deltas (B, S, 4), cost (B,), cost at the starts (B,))`` after
     ``iters`` iterations; the loss of every start is printed to ``stream`` each iteration."""
@@ -395,8 +477,8 @@ def search(
     opt = optax.adam(optax.cosine_decay_schedule(lr, max(iters, 1), alpha=0.1))
     w = jnp.asarray(w_starts)
     deltas = jnp.zeros((B, S, N_LOCAL))
+    rest = encoder_modes(segs, B)
     state = jax.vmap(opt.init)(w)
-    jac_b = jax.vmap(jacobian, (0, 0, None, None, None))
     arrs = _arrays(segs)
 
     @jax.jit
@@ -407,21 +489,86 @@ def search(
 
     costs0 = None
     for it in range(iters):
-        r, Jg, Jl = jac_b(w, deltas, arrs, base, cfg)
+        r, Jg, Jl = jacobian_b(w, deltas, rest, arrs, base, cfg)
         costs = jax.vmap(cost)(r)
         costs0 = np.asarray(costs) if costs0 is None else costs0
         _progress("search", it, costs, stream)
         w, deltas, state = update(w, deltas, state, r, Jg, Jl)
-    r = jax.vmap(residuals, (0, 0, None, None, None))(w, deltas, arrs, base, cfg)
-    costs = jax.vmap(cost)(r)
+    costs = jax.vmap(cost)(residuals_b(w, deltas, rest, arrs, base, cfg))
     _progress("search", iters, costs, stream)
     costs0 = np.asarray(costs) if costs0 is None else costs0
     return np.asarray(w), np.asarray(deltas), np.asarray(costs), costs0
 
 
+@jax.jit
+def _local_lm_step(r, Jl, lam):
+    """Each segment's damped Gauss-Newton step (B, S, 4), damping ``lam`` (B, S)."""
+    H = jnp.einsum("bsri,bsrj->bsij", Jl, Jl)
+    diag = jnp.diagonal(H, axis1=-2, axis2=-1) + 1e-9
+    H = H + (lam[..., None] * diag)[..., None] * jnp.eye(N_LOCAL) + 1e-9 * jnp.eye(N_LOCAL)
+    g = jnp.einsum("bsri,bsr->bsi", Jl, r)
+    return -jnp.linalg.solve(H, g[..., None])[..., 0]
+
+
+def segment_costs(r: jnp.ndarray) -> np.ndarray:
+    """Half the sum of squares per segment, (..., S) of residuals (..., S, R)."""
+    return np.asarray(0.5 * jnp.sum(r**2, axis=-1))
+
+
+def fit_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters: int = 8):
+    """Every segment's locals for the globals held at ``w`` (B, n): Levenberg-Marquardt per
+    segment, each with its own damping and its own acceptance (with the globals held the
+    segments are independent problems). Returns ``(deltas (B, S, 4), costs (B, S))``."""
+    arrs = _arrays(segs)
+    w, d, rest = jnp.asarray(w), jnp.asarray(deltas), jnp.asarray(rest)
+    r, Jl = local_jacobian_b(w, d, rest, arrs, base, cfg)
+    c = segment_costs(r)
+    lam = np.full(c.shape, 1e-3)
+    for _ in range(iters):
+        step = _local_lm_step(r, Jl, jnp.asarray(lam))
+        c_try = segment_costs(residuals_b(w, d + step, rest, arrs, base, cfg))
+        ok = np.isfinite(c_try) & (c_try < c)
+        d = jnp.where(jnp.asarray(ok)[..., None], d + step, d)
+        c = np.where(ok, c_try, c)
+        lam = np.where(ok, np.maximum(lam / 3.0, 1e-9), lam * 4.0)
+        r, Jl = local_jacobian_b(w, d, rest, arrs, base, cfg)
+    return d, c
+
+
+def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters: int = 8):
+    """Each segment's locals and starting friction mode re-chosen at the globals ``w`` (B, n).
+
+    Whether a piston that the encoder shows still is stuck (static friction holds it) or
+    creeping (sliding slower than one count per window) is not measured: a segment starts
+    either at rest (``plant.initial_state``) or sliding at ``v0``. And a segment whose piston
+    sticks and slips has several basins in its locals: a joint step that moved the globals far
+    can leave it in a poor one. With the globals held the segments are independent, so each
+    one's locals are fitted afresh (from the measurements, ``delta = 0``) in both modes, and
+    from its current locals in the other mode; the lowest cost wins, by more than
+    ``SWITCH_GAIN`` over the current one (so that equivalent fits, as a fast piston started
+    either way, do not flip back and forth).
+
+    Returns ``(rest (B, S), deltas (B, S, 4), changed count)``."""
+    arrs = _arrays(segs)
+    rest, deltas = jnp.asarray(rest), jnp.asarray(deltas)
+    best_c = segment_costs(residuals_b(jnp.asarray(w), deltas, rest, arrs, base, cfg))
+    limit = best_c - SWITCH_GAIN
+    zero = jnp.zeros_like(deltas)
+    changed = np.zeros(best_c.shape, bool)
+    for mode, d_start in ((rest, zero), (~rest, zero), (~rest, deltas.at[..., 1].set(0.0))):
+        d, c = fit_locals(w, d_start, mode, segs, base, cfg, iters)
+        better = (c < limit) & (c < best_c)
+        rest = jnp.where(jnp.asarray(better), mode, rest)
+        deltas = jnp.where(jnp.asarray(better)[..., None], d, deltas)
+        best_c = np.where(better, c, best_c)
+        changed |= better
+    return rest, deltas, int(changed.sum())
+
+
 def levenberg_marquardt(
     w0: np.ndarray,
     deltas0: np.ndarray,
+    rest: np.ndarray,
     segs: Segments,
     base: Params,
     cfg: Config,
@@ -429,39 +576,47 @@ def levenberg_marquardt(
     max_iter: int = 50,
     rtol: float = 1e-9,
     ftol: float = 1e-7,
+    xtol: float = 1e-8,
     stream=None,
     label: str = "fit",
+    lam0: float = LAM0,
 ) -> list[FitResult]:
     """Levenberg-Marquardt on globals and locals together (block normal equations), for a
-    batch of starts at once (vmapped; ``w0`` (B, n), ``deltas0`` (B, S, 4)).
+    batch of starts at once (vmapped; ``w0`` (B, n), ``deltas0`` (B, S, 4), friction modes
+    ``rest`` (B, S) held).
 
     A start has converged when the undamped Gauss-Newton model predicts less than ``rtol``
     relative decrease of the cost (a stationary point to the model's accuracy), or when three
-    accepted steps in a row each lowered the cost by less than ``ftol`` relative (the stick-slip
+    accepted steps in a row, at a damping below ``LAM_FLAT``, each lowered the cost by less than
+    ``ftol`` relative (the stick-slip
     events make the cost only piecewise smooth, and the model's prediction then stays above
-    what any step realises). It has stalled when no damping reduces the cost from a point that
-    is not stationary."""
+    what any step realises), or when no damping up to ``LAM_MAX`` reduces the cost and the
+    last step tried was below ``xtol`` relative to the point (a kink). It has stalled when no
+    damping reduces the cost and the steps tried stayed larger."""
     arrs = _arrays(segs)
-    jac_b = jax.vmap(jacobian, (0, 0, None, None, None))
-    res_b = jax.vmap(residuals, (0, 0, None, None, None))
-    step_b = jax.vmap(lm_step, (0, 0, 0, 0))
+    rest = jnp.asarray(rest)
+    step_b = jax.vmap(lm_step)
+    diag_b = jax.vmap(normal_diagonals)
     pred_b = jax.vmap(predicted_cost)
     w, deltas = jnp.asarray(w0), jnp.asarray(deltas0)
     B = w.shape[0]
-    lam = np.full(B, 1e-3)
-    nu = np.full(B, 2.0)
+    lam = np.full(B, lam0)
     active = np.ones(B, bool)
     converged = np.zeros(B, bool)
     iterations = np.zeros(B, int)
     flat = np.zeros(B, int)  # consecutive accepted steps with a relative decrease below ftol
-    r, Jg, Jl = jac_b(w, deltas, arrs, base, cfg)
+    r, Jg, Jl = jacobian_b(w, deltas, rest, arrs, base, cfg)
+    # The scaling: the largest diagonals of J^T J met so far (More's choice in MINPACK): a
+    # column that flattens (a segment's locals where the piston sticks, a parameter whose
+    # effect vanishes) then does not make its steps unbounded.
+    dg, dl = diag_b(Jg, Jl)
     c = np.asarray(jax.vmap(cost)(r))
     c0 = c.copy()
     history = [[float(x)] for x in c]
     for it in range(1, max_iter + 1):
         _progress(label, it - 1, c, stream)
         # Stationarity: what the undamped Gauss-Newton step would still gain.
-        dw0, dd0 = step_b(r, Jg, Jl, jnp.full(B, 1e-12))
+        dw0, dd0 = step_b(r, Jg, Jl, jnp.full(B, 1e-12), dg, dl)
         gain = c - np.asarray(pred_b(r, Jg, Jl, dw0, dd0))
         newly = active & (gain < rtol * c)
         converged |= newly
@@ -470,32 +625,51 @@ def levenberg_marquardt(
             break
         pending = active.copy()
         w_new, d_new, c_new = np.asarray(w).copy(), np.asarray(deltas).copy(), c.copy()
-        for _ in range(12):
-            dw, dd = step_b(r, Jg, Jl, jnp.asarray(lam))
+        rel_step = np.full(B, np.inf)  # the last trial's step relative to the point
+        while True:
+            dw, dd = step_b(r, Jg, Jl, jnp.asarray(lam), dg, dl)
+            rel_step = np.maximum(
+                np.max(np.abs(np.asarray(dw)), axis=-1) / (1.0 + np.max(np.abs(w), axis=-1)),
+                np.max(np.abs(np.asarray(dd)), axis=(-2, -1))
+                / (1.0 + np.max(np.abs(deltas), axis=(-2, -1))),
+            )
             c_pred = np.asarray(pred_b(r, Jg, Jl, dw, dd))
-            c_try = np.asarray(jax.vmap(cost)(res_b(w + dw, deltas + dd, arrs, base, cfg)))
+            # At the stepped globals each segment keeps the better of its stepped and its old
+            # locals (the segments are independent given the globals): one segment whose
+            # linear model fails at a stick-slip event then no longer blocks the others' steps.
+            cs_step = segment_costs(residuals_b(w + dw, deltas + dd, rest, arrs, base, cfg))
+            cs_keep = segment_costs(residuals_b(w + dw, deltas, rest, arrs, base, cfg))
+            take = ~(cs_keep < cs_step)
+            d_try = np.where(take[..., None], np.asarray(deltas + dd), np.asarray(deltas))
+            c_try = np.sum(np.where(take, cs_step, cs_keep), axis=-1)
             ok = pending & np.isfinite(c_try) & (c_try < c)
             rho = (c - c_try) / np.maximum(c - c_pred, 1e-300)
-            # Nielsen's damping update from the gain ratio (actual / predicted decrease).
+            # Nielsen's damping update from the gain ratio (actual / predicted decrease) on a
+            # success, a fixed factor on a failure: a damping that grew without limit over a
+            # few failed trials at a stick-slip kink would never come down again.
             lam = np.where(
                 ok,
                 np.maximum(lam * np.maximum(1 / 3, 1 - (2 * np.clip(rho, 0, 1) - 1) ** 3), 1e-12),
                 lam,
             )
-            nu = np.where(ok, 2.0, nu)
             w_new[ok] = np.asarray(w + dw)[ok]
-            d_new[ok] = np.asarray(deltas + dd)[ok]
+            d_new[ok] = d_try[ok]
             c_new[ok] = c_try[ok]
             bad = pending & ~ok
-            lam = np.where(bad, lam * nu, lam)
-            nu = np.where(bad, nu * 2.0, nu)
+            lam = np.where(bad, np.minimum(lam * LAM_UP, LAM_MAX), lam)
             pending &= ~ok
-            if not pending.any():
+            if not pending.any() or np.all(lam[pending] >= LAM_MAX):
                 break
-        # A start no damping could improve has stalled (not converged).
+        # A start no damping could improve has ended: converged where the last trial step was
+        # below ``xtol`` of the point (a local optimum at a stick-slip kink, where the
+        # Gauss-Newton model never turns stationary), stalled otherwise.
+        at_kink = pending & (rel_step < xtol)
+        converged |= at_kink
         active &= ~pending
         iterations[active] = it
-        flat = np.where(active & (c - c_new < ftol * c), flat + 1, 0)
+        # Small decreases count towards convergence only while the damping does not make the
+        # steps small.
+        flat = np.where(active & (c - c_new < ftol * c) & (lam < LAM_FLAT), flat + 1, 0)
         for b in np.flatnonzero(active):
             history[b].append(float(c_new[b]))
         w, deltas, c = jnp.asarray(w_new), jnp.asarray(d_new), c_new
@@ -504,13 +678,16 @@ def levenberg_marquardt(
         active &= ~done
         if not active.any():
             break
-        r, Jg, Jl = jac_b(w, deltas, arrs, base, cfg)
+        r, Jg, Jl = jacobian_b(w, deltas, rest, arrs, base, cfg)
+        dg_new, dl_new = diag_b(Jg, Jl)
+        dg, dl = jnp.maximum(dg, dg_new), jnp.maximum(dl, dl_new)
     _progress(label, int(iterations.max()), c, stream)
-    w_np, d_np = np.asarray(w), np.asarray(deltas)
+    w_np, d_np, m_np = np.asarray(w), np.asarray(deltas), np.asarray(rest)
     return [
         FitResult(
             w_np[b],
             d_np[b],
+            m_np[b],
             float(c[b]),
             float(c0[b]),
             int(iterations[b]),
@@ -521,20 +698,50 @@ def levenberg_marquardt(
     ]
 
 
-def fit_locals(w, segs: Segments, base: Params, cfg: Config, iters: int = 6) -> np.ndarray:
-    """Each segment's locals (S, 4) for fixed globals ``w`` (Gauss-Newton, a few steps)."""
-    arrs = _arrays(segs)
-    w = jnp.asarray(w)
-    deltas = jnp.zeros((segs.z.shape[0], N_LOCAL))
-    best = None
-    for _ in range(iters):
-        r, _, Jl = jacobian(w, deltas, arrs, base, cfg)
-        c = float(cost(r))
-        if best is not None and c > best[0]:
-            return np.asarray(best[1])
-        best = (c, deltas)
-        deltas = deltas + local_gn_step(r, Jl)
-    return np.asarray(deltas)
+def refine(
+    w0: np.ndarray,
+    segs: Segments,
+    base: Params,
+    cfg: Config,
+    *,
+    max_iter: int = 50,
+    rounds: int = 4,
+    stream=None,
+) -> list[FitResult]:
+    """The final fit of a batch of starts ``w0`` (B, n): the locals fitted afresh from the
+    measurements and the friction modes chosen per segment (:func:`reseat_locals`; a search's
+    locals, fitted under wrong globals, can sit in a poor basin of a stick-slip segment), then
+    Levenberg-Marquardt; the locals re-seated at its optimum and the fit repeated while any
+    segment changes (at most ``rounds`` times). Iterations add up over the rounds."""
+    B = w0.shape[0]
+    S = segs.z.shape[0]
+    w = jnp.asarray(w0)
+    # The first round starts from the measurements (delta = 0) with the encoder's modes:
+    # locals or modes fitted to poor starting globals hold the fit near them (measured from
+    # the default start: modes re-seated first, the fit ended with Fs = Fc at 1.6 times the
+    # cost; locals fitted first, at 60 times).
+    rest = encoder_modes(segs, B)
+    deltas = jnp.zeros((B, S, N_LOCAL))
+    fits: list[FitResult] = []
+    total = np.zeros(B, int)
+    for k in range(rounds):
+        fits = levenberg_marquardt(
+            w, deltas, rest, segs, base, cfg, max_iter=max_iter, stream=stream
+        )
+        total += np.array([f.iterations for f in fits])
+        w = jnp.asarray(np.stack([f.w for f in fits]))
+        deltas = jnp.asarray(np.stack([f.deltas for f in fits]))
+        rest = jnp.asarray(np.stack([f.rest for f in fits]))
+        rest, deltas, changed = reseat_locals(w, deltas, rest, segs, base, cfg)
+        _progress("reseat", k + 1, np.array([changed]), stream)
+        if changed == 0:
+            break
+        fits = [f._replace(converged=False) for f in fits]
+    return [f._replace(iterations=int(t)) for f, t in zip(fits, total, strict=True)]
+
+
+NULL_EIG = 1e-13
+"""Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
 
 
 class Curvature(NamedTuple):
@@ -545,13 +752,18 @@ class Curvature(NamedTuple):
     n_data: int
 
 
+def _one(w, deltas, segs: Segments):
+    """A batch of one start: ``(w (1, n), deltas (1, S, 4), rest (1, S))``, the modes those
+    of ``segs``."""
+    return jnp.asarray(w)[None], jnp.asarray(deltas)[None], jnp.asarray(segs.rest)[None]
+
+
 def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
     """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
     dof``) and the cluster-robust one ``S^-1 (sum_s g_s g_s^T) S^-1`` over segments."""
-    arrs = _arrays(segs)
-    r, Jg, Jl = jacobian(jnp.asarray(w), jnp.asarray(deltas), arrs, base, cfg)
-    Jg = Jg / dxi_dw(jnp.asarray(w), cfg.free)  # chain rule to xi
+    r, Jg, Jl = (x[0] for x in jacobian_b(*_one(w, deltas, segs), _arrays(segs), base, cfg))
+    Jg = Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))  # chain rule to xi
     Hgg, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
     Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
     S = Hgg - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
@@ -559,8 +771,13 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     n_data = int(np.sum(np.asarray(segs.mask))) * 3 + segs.z.shape[0]
     dof = n_data - len(cfg.free) - N_LOCAL * segs.z.shape[0]
     s2 = float(jnp.sum(r**2)) / dof
-    S_inv = np.linalg.inv(np.asarray(S))
-    S_inv = 0.5 * (S_inv + S_inv.T)
+    # A direction the data do not see (a parameter without effect, as Fs pinned at Fs = Fc
+    # where only max(Fs, Fc) matters) makes S singular: those directions are dropped from the
+    # inverse and every parameter that loads on them gets an infinite variance.
+    ev, V = np.linalg.eigh(np.asarray(S))
+    seen = ev > NULL_EIG * max(ev.max(), 1e-300)
+    S_inv = (V[:, seen] / ev[seen]) @ V[:, seen].T
+    blind = np.any(np.abs(V[:, ~seen]) > 1e-6, axis=1)
     # Cluster-robust ("sandwich") covariance, one cluster per segment: the residuals of a
     # segment are correlated (encoder quantisation of a slowly moving piston is nearly
     # constant for many samples), those of different segments are not. Scores with the
@@ -569,16 +786,26 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
     n_seg = segs.z.shape[0]
     meat = np.asarray(jnp.einsum("si,sj->ij", g, g)) * n_seg / max(n_seg - len(cfg.free), 1)
-    cov_robust = S_inv @ meat @ S_inv
-    return Curvature(cov_robust, s2 * S_inv, s2, dof, n_data)
+    cov_robust, cov_gn = S_inv @ meat @ S_inv, s2 * S_inv
+    for cov in (cov_robust, cov_gn):
+        cov[blind, :] = cov[:, blind] = 0.0
+        cov[blind, blind] = np.inf
+    return Curvature(cov_robust, cov_gn, s2, dof, n_data)
 
 
 def second_opinion(
-    w0: np.ndarray, segs: Segments, base: Params, cfg: Config, *, max_nfev: int = 40
+    w0: np.ndarray,
+    segs: Segments,
+    base: Params,
+    cfg: Config,
+    *,
+    deltas0: np.ndarray | None = None,
+    max_nfev: int = 200,
 ):
     """The same objective by ``scipy.optimize.least_squares`` (trust-region reflective with LSMR
-    on the same Jacobian, sparse), started from ``w0`` with the locals at their measurements
-    (``delta = 0``).
+    on the same Jacobian, sparse), started from ``w0`` with the locals ``deltas0`` (default:
+    at their measurements, ``delta = 0``) and the friction modes of ``segs`` (the primary
+    fit's).
 
     Returns ``(w, deltas, cost, scipy_result)``."""
     import scipy.optimize
@@ -591,8 +818,7 @@ def second_opinion(
         return jnp.asarray(x[:n]), jnp.asarray(x[n:].reshape(S, N_LOCAL))
 
     def fun(x):
-        w, d = split(x)
-        return np.asarray(residuals(w, d, arrs, base, cfg)).ravel()
+        return np.asarray(residuals_b(*_one(*split(x), segs), arrs, base, cfg)).ravel()
 
     import scipy.sparse
 
@@ -605,12 +831,12 @@ def second_opinion(
     cols = np.concatenate([cols_g, cols_l])
 
     def jac(x):
-        w, d = split(x)
-        _, Jg, Jl = jacobian(w, d, arrs, base, cfg)
+        _, Jg, Jl = jacobian_b(*_one(*split(x), segs), arrs, base, cfg)
         vals = np.concatenate([np.asarray(Jg).ravel(), np.asarray(Jl).ravel()])
         return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(S * R, n + S * N_LOCAL))
 
-    x0 = np.concatenate([np.asarray(w0), np.zeros(S * N_LOCAL)])
+    d0 = np.zeros((S, N_LOCAL)) if deltas0 is None else np.asarray(deltas0)
+    x0 = np.concatenate([np.asarray(w0), d0.ravel()])
     res = scipy.optimize.least_squares(
         fun,
         x0,

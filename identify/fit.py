@@ -27,6 +27,13 @@ from . import core
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
+SEGMENT = 50
+"""Default segment length [periods] of the multiple shooting. Measured on the bundled logs
+(1 kHz): with 100-period segments the stick-slip segments' locals have several basins and the
+fit from the search's best start ended in poorer optima (cost 8.1e3 to 1.1e4, not converged);
+with 50 it converged at 7.3e3, every parameter within 0.2 % of the generator's truth."""
+LOWER_COST_TOL = 1e-3
+"""A second-solver cost below the first fit's by more than this (relative) is reported."""
 AGREE_TOL = 0.01  # the second solver must agree within 1 % on every parameter
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the normal distribution
 _DEFAULT_PARAMS = Params()
@@ -88,9 +95,7 @@ def _check_logs(logs: list[RigLog], base: Params) -> float:
 def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
     """Per log: the multiple-shooting prediction (each segment from its fitted start), from the
     residuals (the same compiled function as the fit)."""
-    r = np.asarray(
-        core.residuals(jnp.asarray(w), jnp.asarray(deltas), core._arrays(segs), base, cfg)
-    )
+    r = np.asarray(core.residuals_b(*core._one(w, deltas, segs), core._arrays(segs), base, cfg)[0])
     L = segs.z.shape[1]
     sigma = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
     out = []
@@ -141,11 +146,12 @@ def identify(
     starts: int = 4,
     search_iters: int = 8,
     iters: int = 60,
-    segment: int = 100,
+    segment: int = SEGMENT,
     seed: int = 0,
     heldout: list[RigLog] | None = None,
     second_opinion: bool = True,
-    second_nfev: int = 40,
+    second_nfev: int = 200,
+    refine_starts: int = 4,
     st: Settings = _DEFAULT_SETTINGS,
     stream: TextIO | None = sys.stderr,
     names: list[str] | None = None,
@@ -177,11 +183,19 @@ def identify(
         raise ValueError(f"--iters {iters}: must be >= 1")
     Tc = _check_logs(logs + list(heldout or []), base)
     check_params(base)
+    start = core.initial_values(base, free)
     for n in free:
         b = core.BOUNDS[n]
-        v = core.initial_values(base, (n,))[n]
+        v = start[n]
         if not b.lo < v < b.hi:
             raise ValueError(f"{n} = {v:g}: the start must lie inside its bounds ({b.lo}, {b.hi})")
+    if "Fs" in free and "Fc" in free:
+        r = start["Fs"] / start["Fc"]
+        if not core.FS_RATIO.lo < r < core.FS_RATIO.hi:
+            raise ValueError(
+                f"Fs / Fc = {r:g} at the start: must lie in ({core.FS_RATIO.lo:g},"
+                f" {core.FS_RATIO.hi:g}); static friction is at least the Coulomb friction"
+            )
     names = names or [log.source for log in logs]
     heldout = list(heldout or [])
     heldout_names = heldout_names or [log.source for log in heldout]
@@ -203,13 +217,19 @@ def identify(
     )
     timing["search"] = time.perf_counter() - t
     t = time.perf_counter()
-    best = int(np.argmin(np.where(np.isfinite(c_s), c_s, np.inf)))
-    fits = core.levenberg_marquardt(
-        w_s[best : best + 1], d_s[best : best + 1], segs, base, cfg, max_iter=iters, stream=stream
-    )
+    # The search ranks the starts; the best ``refine_starts`` of them are refined together
+    # (vmapped) and the lowest final cost is kept: the stick-slip segments give the fit local
+    # optima that a few Adam steps do not tell apart.
+    ranked = np.argsort(np.where(np.isfinite(c_s), c_s, np.inf))[: max(1, refine_starts)]
+    fits = core.refine(w_s[ranked], segs, base, cfg, max_iter=iters, stream=stream)
     timing["fit"] = time.perf_counter() - t
     final = np.array([x.cost for x in fits])
-    fr = fits[0]
+    best_fit = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
+    best = int(ranked[best_fit])
+    fr = fits[best_fit]
+    encoder_rest = np.asarray(segs.rest, bool)
+    # From here on, each segment starts in the friction mode the fit chose.
+    segs = segs._replace(rest=jnp.asarray(fr.rest))
     start_finals = [
         dict(
             zip(
@@ -248,13 +268,24 @@ def identify(
         n for n, s in zip(free, sig, strict=True) if s < core.AT_BOUND or s > 1 - core.AT_BOUND
     ]
     for n in at_bound:
-        b = core.BOUNDS[n]
-        problems.append(f"{n} = {values[n]:.6g} {b.unit} ended at a bound ({b.lo:g}..{b.hi:g})")
+        b = core.coordinate_bound(n, free)
+        if b is core.FS_RATIO:
+            problems.append(
+                f"Fs / Fc = {values['Fs'] / values['Fc']:.6g} ended at a bound ({b.lo:g}..{b.hi:g})"
+                + (
+                    ": no static friction above the Coulomb friction is seen"
+                    if values["Fs"] / values["Fc"] < 1.01
+                    else ""
+                )
+            )
+        else:
+            problems.append(f"{n} = {values[n]:.6g} {b.unit} ended at a bound ({b.lo:g}..{b.hi:g})")
 
     # Parameter table with intervals.
     std = np.sqrt(np.maximum(np.diag(cv.cov_xi), 0.0))
     std_gn = np.sqrt(np.maximum(np.diag(cv.cov_gn), 0.0))
-    corr = cv.cov_xi / np.outer(std, std)
+    with np.errstate(invalid="ignore"):  # an unseen parameter's correlations are undefined
+        corr = cv.cov_xi / np.outer(std, std)
     table = {}
     for i, n in enumerate(free):
         b = core.BOUNDS[n]
@@ -272,7 +303,11 @@ def identify(
             "ci95": ci,
             "std_relative": rel,
             "std_relative_gauss_newton": float(std_gn[i] if b.log else std_gn[i] / abs(values[n])),
-            "bounds": [b.lo, b.hi],
+            "bounds": (
+                [core.FS_RATIO.lo * values["Fc"], core.FS_RATIO.hi * values["Fc"]]
+                if core.coordinate_bound(n, free) is core.FS_RATIO
+                else [b.lo, b.hi]
+            ),
             "at_bound": n in at_bound,
         }
 
@@ -354,25 +389,47 @@ def identify(
     second: dict[str, Any] = {"solver": "none (disabled)"}
     if second_opinion:
         t = time.perf_counter()
-        w2, _, c2, res2 = core.second_opinion(w_base, segs, base, cfg, max_nfev=second_nfev)
-        timing["second_opinion"] = time.perf_counter() - t
-        v2 = dict(
-            zip(
-                free,
-                [float(v) for v in core.xi_to_values(core.w_to_xi(w2, free), free)],
-                strict=True,
+        # Two starts: the first fit's optimum, locals included (does another solver find a
+        # descent from it? Its result is the one compared), and the given parameters with the
+        # locals at the measurements (independent of the first fit's path; reported, and
+        # flagged below if it reaches a lower cost).
+        runs = []
+        starts2 = (("first fit's optimum", fr.w, fr.deltas), ("given parameters", w_base, None))
+        for label, w0, d0 in starts2:
+            w2, _, c2, res2 = core.second_opinion(
+                w0, segs, base, cfg, deltas0=d0, max_nfev=second_nfev
             )
-        )
+            v2 = dict(
+                zip(
+                    free,
+                    [float(v) for v in core.xi_to_values(core.w_to_xi(w2, free), free)],
+                    strict=True,
+                )
+            )
+            runs.append(
+                {
+                    "start": label,
+                    "values": v2,
+                    "cost": c2,
+                    "nfev": int(res2.nfev),
+                    "status": int(res2.status),
+                    "message": str(res2.message),
+                }
+            )
+        timing["second_opinion"] = time.perf_counter() - t
+        pick = runs[0]
+        v2, c2 = pick["values"], pick["cost"]
+        c_low = min(run["cost"] for run in runs)
         rel = {n: abs(v2[n] - values[n]) / abs(values[n]) for n in free}
         agree = max(rel.values()) <= AGREE_TOL
         second = {
             "solver": "scipy.optimize.least_squares (trf, LSMR trust-region solves; the same"
-            " residuals and finite-difference Jacobian), started from the given parameters",
+            " residuals, finite-difference Jacobian and friction modes), from two starts; the"
+            " values compared are those from the first fit's optimum",
             "values": v2,
             "cost": c2,
-            "nfev": int(res2.nfev),
-            "status": int(res2.status),
-            "message": str(res2.message),
+            "runs": runs,
+            "lowest_cost": c_low,
             "relative_difference": rel,
             "max_relative_difference": max(rel.values()),
             "agree_within_1pct": agree,
@@ -382,6 +439,11 @@ def identify(
             problems.append(
                 f"the second solver disagrees: {worst} = {v2[worst]:.6g} against"
                 f" {values[worst]:.6g} ({rel[worst]:.2%} > {AGREE_TOL:.0%})"
+            )
+        if c_low < fr.cost * (1.0 - LOWER_COST_TOL):
+            problems.append(
+                f"the second solver found a lower cost ({c_low:.6g} against {fr.cost:.6g}):"
+                " the first fit did not reach the best optimum"
             )
     timing["total"] = time.perf_counter() - t0
 
@@ -420,6 +482,14 @@ def identify(
         "optimizer": {
             "segment_periods": segment,
             "segments": int(segs.z.shape[0]),
+            "friction_modes": {
+                "method": "each segment starts at rest or sliding; the encoder's guess (at rest"
+                " where it shows no count change over +-5 samples), then per segment the mode"
+                " of lower cost at the fitted globals (core.reseat_locals)",
+                "at_rest": int(np.sum(fr.rest)),
+                "sliding": int(np.sum(~fr.rest)),
+                "changed_from_encoder_guess": int(np.sum(fr.rest != encoder_rest)),
+            },
             "search": {
                 "method": "optax.adam on the globals + Gauss-Newton on the segment locals, vmapped",
                 "starts": starts,
@@ -430,13 +500,15 @@ def identify(
                     for x in xi_starts
                 ],
                 "costs_after_search": c_s,
+                "refined": [int(i) for i in ranked],
                 "final_costs": final,
                 "final_values": start_finals,
                 "best": best,
             },
             "fit": {
-                "method": "Levenberg-Marquardt from the search's best start, block normal"
-                " equations (Schur complement)",
+                "method": "Levenberg-Marquardt (More's scaling, block normal equations with the"
+                " locals eliminated by the Schur complement) from the search's best"
+                f" {len(ranked)} starts together, vmapped; the lowest final cost kept",
                 "iterations": fr.iterations,
                 "iteration_limit": iters,
                 "converged": fr.converged,
