@@ -95,9 +95,8 @@ def _paper_section(out: Path) -> str:
 
 # The chain, in order: each later section reads what the earlier ones put in ``context``
 # (identification sets "params", tuning sets "gains").
-# Identification (identify.report.demo_section) is not in the chain yet: on the bundled logs it
-# takes far longer than a demo should and its two solvers do not agree yet (issue 3, open).
 SECTIONS = (
+    ("identification", "identify.report"),
     ("tuning", "tune.cli"),
     ("Monte Carlo and the paper's section 3", "pneuleg_jax.commands.montecarlo"),
     ("firmware export", "pneuleg_jax.commands.export"),
