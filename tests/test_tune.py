@@ -163,7 +163,7 @@ def write(tmp_path, name, obj):
     ],
 )
 def test_infeasible_requests_are_refused_up_front(tmp_path, capsys, scenario, params, message):
-    args = ["tune", "--out", str(tmp_path / "out"), "--no-casadi"]
+    args = ["tune", "--out", str(tmp_path / "out"), "--no-casadi", "--cache-dir", ""]
     args += ["--scenario", write(tmp_path, "sc.json", scenario)]
     args += ["--params", write(tmp_path, "p.json", params)]
     assert main(args) == 2
@@ -184,7 +184,8 @@ def test_a_solve_that_ends_infeasible_writes_no_gains(tmp_path, capsys, monkeypa
 
     monkeypatch.setattr(optimize, "solve", infeasible)
     out = tmp_path / "out"
-    args = ["tune", "--shared", "--no-casadi", "--t-final", "0.2", "--out", str(out)]
+    args = ["tune", "--shared", "--no-casadi", "--t-final", "0.2", "--cache-dir", ""]
+    args += ["--out", str(out)]
     assert main(args) == 3
     assert "infeasible" in capsys.readouterr().err
     assert not (out / "gains.json").exists()
@@ -196,6 +197,7 @@ def test_tune_beats_the_paper_without_overshoot(tmp_path):
     lower objective than the paper's, no overshoot on the exact model, settle no later."""
     out = tmp_path / "out"
     args = ["tune", "--shared", "--no-casadi", "--t-final", "0.2", "--rounds", "3"]
+    args += ["--cache-dir", ""]
     assert main([*args, "--out", str(out)]) == 0
     gains = json.loads((out / "gains.json").read_text())
     assert sorted(gains) == sorted(["Kp1", "Kp2", "Kd1", "Kd2", "dE1", "dE2", "Tc"])
@@ -209,3 +211,98 @@ def test_tune_beats_the_paper_without_overshoot(tmp_path):
     assert tuned["summary"]["settling_time_s"] <= paper["summary"]["settling_time_s"]
     assert tuned["solver"]["iterations"] > 0 and tuned["solver"]["wall_s"] > 0
     assert (out / "response.png").stat().st_size > 10_000
+
+
+def test_corner_samples_cover_the_box():
+    s = tuner.sample_params(P, 20, 0.2, jax.random.PRNGKey(5), corners=True)
+    rel = np.column_stack([np.asarray(getattr(s, f)) / getattr(P, f) for f in tuner.ROBUST_FIELDS])
+    corners = {tuple(r) for r in np.round(rel[:16], 12)}
+    assert len(corners) == 16 and corners <= {
+        tuple(c) for c in np.array(np.meshgrid(*[[0.8, 1.2]] * 4)).reshape(4, -1).T
+    }
+    assert np.all((rel[16:] > 0.8) & (rel[16:] < 1.2))
+    few = tuner.sample_params(P, 4, 0.2, jax.random.PRNGKey(5), corners=True)
+    assert np.asarray(few.Fc).shape == (4,)
+
+
+def test_batched_settings_change_only_the_derivative_path():
+    """The vmapped search runs with ad="native": same rollout values as the default."""
+    st = tuner.batched_settings(Settings())
+    assert st.ad == "native" and st.checkpoint and st.n_sub == Settings().n_sub
+    from pneuleg_jax import closed_loop
+
+    a = closed_loop(P, PAPER_GAINS, PAPER_SCENARIO, 40, Settings())
+    b = closed_loop(P, PAPER_GAINS, PAPER_SCENARIO, 40, st)
+    np.testing.assert_array_equal(np.asarray(a.z), np.asarray(b.z))
+
+
+def test_bound_comparison_ratios():
+    limits = bound.worst_case_error_bound(P, PAPER_SCENARIO, 0.2)
+    assert limits["bound_energy_stiffness_mm"] > limits["bound_mm"]  # K_E < K
+    chk = {"worst_abs_final_error_mm": limits["bound_mm"], "worst_abs_final_p_error_MPa": 1e-3}
+    cmp_ = bound.compare(limits, chk, chk)
+    assert cmp_["fresh"]["ratio_to_bound"] == pytest.approx(1.0)
+    assert cmp_["samples"]["ratio_to_bound_energy_stiffness"] < 1.0
+
+
+@pytest.mark.slow  # two smoothed-problem solves, 400 periods: ~45 s each on one core
+@pytest.mark.parametrize("shared", [True, False])
+def test_ipopt_and_optax_agree_on_the_smoothed_problem(shared):
+    """The cross-check's acceptance on the command's horizon (0.4 s): 1 % in objective, 5 % in
+    every gain, from the same start. Not a shorter horizon: at 120 periods the move has not
+    ended, the constraint binds only in the last period, and the problem has a flat valley of
+    optima (separate gains: objectives within 2e-4, gains up to 22 % apart)."""
+    from tune import crosscheck_run
+
+    st = Settings()
+    rep = crosscheck_run.run(P, PAPER_GAINS, PAPER_SCENARIO, 400, st, Weights(), shared=shared)
+    assert not rep["cross_started"]  # the first pass agrees: no restart needed
+    assert rep["ipopt"]["status"] == "Solve_Succeeded"
+    assert rep["relative_difference"]["objective"] <= crosscheck_run.OBJECTIVE_TOL
+    assert max(rep["relative_difference"]["gains"].values()) <= crosscheck_run.GAIN_TOL
+    assert rep["agree_within_1pct_objective_5pct_gains"]
+
+
+@pytest.mark.slow  # one vmapped gradient compile: ~1-2 min quiet
+def test_robust_tuning_has_no_overshoot_in_any_sample(tmp_path):
+    out = tmp_path / "out"
+    args = ["tune", "--robust", "16", "--spread", "0.2", "--shared", "--no-casadi"]
+    args += ["--t-final", "0.2", "--rounds", "3", "--cache-dir", "", "--out", str(out)]
+    assert main(args) == 0
+    rep = json.loads((out / "tuning.json").read_text())["robust"]
+    assert rep["corners_in_samples"] and rep["tuned_on_samples"]["n_any_excursion"] == 0
+    assert rep["tuned_on_fresh"]["N"] == 1000
+    assert rep["paper_on_samples"]["n_overshoot"] > 0  # the problem is not trivial
+    assert set(rep["versus_bound"]) == {"samples", "fresh"}
+
+
+def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
+    """The demo's tuning reads ``context["params"]`` (the identification's plant), evaluates both
+    gain sets on it and reports paper beside tuned (the solves stubbed: wiring only)."""
+    from tune import cli as tune_cli
+
+    identified = P._replace(Fc=13.0, ps=0.5e6)
+    tuned = PAPER_GAINS._replace(Kp1=0.06, Kp2=0.06, dE1=0.03)
+    seen = []
+
+    def fake_tune(p, g0, sc, n, st, w, shared, **kw):
+        seen.append(("tune", p))
+        return tuned, optimize.Result(np.zeros(4), 0.5, -1e-3, True, 7, 9, 2, 0.1, [])
+
+    def fake_evaluate(p, g, sc, n, st, w):
+        seen.append(("evaluate", p))
+        s = {"overshoot_mm": 0.0, "final_error_mm": -1e-3, "final_p1_error_MPa": 1e-5}
+        s |= {"final_p2_error_MPa": -1e-5, "settling_time_s": 0.07 if g is tuned else 0.116}
+        return {"objective": 0.5 if g is tuned else 1.27, "feasible": True, "summary": s}
+
+    monkeypatch.setattr(tune_cli, "tune_nominal", fake_tune)
+    monkeypatch.setattr(tune_cli, "_evaluate", fake_evaluate)
+    monkeypatch.setattr(tune_cli, "figure", lambda *a, **k: None)
+    context = {"params": identified}
+    md = tune_cli.demo_section(tmp_path, context)
+    assert seen and all(p is identified for _, p in seen)
+    assert context["gains"] is tuned
+    assert "identified plant" in md and "| | paper | tuned |" in md
+    assert "| Kp [V/J] | 0.0458 | 0.06 |" in md and "| settling time [s] | 0.116 | 0.07 |" in md
+    assert json.loads((tmp_path / "tuned_gains.json").read_text())["Kp1"] == 0.06
+    assert "default plant" in tune_cli.demo_section(tmp_path, {})

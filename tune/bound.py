@@ -22,10 +22,30 @@ pressure and ``B_v`` change the transient, not the rest point, and do not enter.
 beaten only by changing ``K``: raising both set pressures (through ``dE``) stiffens the piston at
 the price of a pressure error, ``dz' = 2 X F_c / K(p1', p2')``.
 
-The controller's own long-run stiffness is softer: once the energies reach their targets with the
-piston held, ``p_i V_i`` (gauge) is fixed, ``K_E = A^2 (p1g / V1 + p2g / V2)``; a piston that
-creeps on while the energies settle meets that stiffness, so ``2 X F_c / K_E`` is what a design
-that lets it creep would pay. Both are reported.
+Which stiffness binds. The closed-chamber ``K`` holds only while the valves stay shut. The
+energy-PD law has no integral action but drives ``E_i`` to ``E_id + dE_i`` whatever the gains
+(a steady state needs ``u_i = u_0``, i.e. a zero energy error); once the energies reach their
+targets with the piston held, ``p_i V_i`` (gauge) is fixed and the force falls with ``z`` at
+
+    K_E = A^2 (p1g / V1 + p2g / V2)                     [N/m]   (stiffness at fixed energies)
+
+(gauge pressures, no ``k``: about half of ``K`` at the paper's set points). A piston that creeps
+on while the energies settle meets ``K_E``, and at the end of a horizon long enough to settle
+every sample that is the stiffness the rest points spread by:
+
+    dz_E = 2 X F_c / K_E.
+
+Measured (paper's scenario, 0.4 s, spread 0.2): the paper's gains put 1000 random plants' rest
+points between -0.234 and +0.235 mm, a span of 0.469 mm = ``dz_E`` (0.4694 mm), not ``dz``
+(0.252 mm). So ``dz_E`` is the bound a settled design meets; ``dz`` would need the valves shut
+before the energies settle. The robust tuner (N = 64 with the box's corners, shared gains) ends
+at 0.4708 mm on its samples (1.003 ``dz_E``) with 0.93 kPa pressure error.
+
+Neither is a theorem: a piston that stops early (inertia, static friction ``F_s > F_c``) may
+rest anywhere ``|F_app| <= F_s`` holds; the bound is that of a slow approach, which is how the
+no-overshoot constraint makes the piston arrive. (Measured: one of 1000 fresh plants, Fc +1.5 %,
+Fs +12 %, Bv -20 %, ps +19 %, stops early under those gains and rests 0.620 mm short; the SciPy
+reference agrees, 0.625 mm.)
 """
 
 from __future__ import annotations
@@ -48,6 +68,21 @@ def energy_stiffness(p: Params, sc: Scenario) -> float:
     V1 = p.A * (p.s - sc.zd + p.z10)
     V2 = p.A * (sc.zd + p.z20)
     return float(p.A**2 * (sc.p1d / V1 + sc.p2d / V2))
+
+
+def compare(limits: dict, on_samples: dict, on_fresh: dict) -> dict:
+    """Worst ``|e_z|`` [mm] (tuning samples, fresh samples) against both bounds, as ratios
+    (1.0: at the bound; below 1: beaten)."""
+    out = {}
+    for name, chk in (("samples", on_samples), ("fresh", on_fresh)):
+        e = chk["worst_abs_final_error_mm"]
+        out[name] = {
+            "worst_abs_final_error_mm": e,
+            "worst_abs_final_p_error_MPa": chk["worst_abs_final_p_error_MPa"],
+            "ratio_to_bound": e / limits["bound_mm"],
+            "ratio_to_bound_energy_stiffness": e / limits["bound_energy_stiffness_mm"],
+        }
+    return out
 
 
 def worst_case_error_bound(p: Params, sc: Scenario, spread: float) -> dict:

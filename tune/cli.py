@@ -39,6 +39,9 @@ T_FINAL = 0.4
 N_FRESH = 1000
 """Fresh samples the robust gains are checked on (never seen by the tuner)."""
 
+CACHE_DIR = Path("~/.cache/pneuleg/jax")
+"""Default persistent compilation cache (``--cache-dir``)."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model(parser)
@@ -49,6 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--alpha", type=float, default=0.9, help="robust tail level: CVaR of the worst 1-alpha"
     )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="robust sampling seed")
+    parser.add_argument(
+        "--no-corners",
+        action="store_true",
+        help="robust: all N samples random (default: the box's 16 corners among them)",
+    )
     parser.add_argument("--no-casadi", action="store_true", help="skip the IPOPT cross-check")
     parser.add_argument(
         "--t-final", type=float, default=T_FINAL, metavar="S", help=f"horizon [s] ({T_FINAL})"
@@ -57,7 +65,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-evals", type=int, default=150, help="cap on value-and-gradient evaluations"
     )
+    parser.add_argument(
+        "--cache-dir",
+        default=str(CACHE_DIR),
+        metavar="DIR",
+        help=f"persistent XLA compilation cache ('' for none; default {CACHE_DIR})",
+    )
     add_out(parser, "tune_out")
+
+
+def use_compilation_cache(path: str) -> None:
+    """Keep compiled programs in ``path`` across runs (JAX's persistent cache): a repeat tune of
+    the same horizon, mode and sample count skips its compiles. Set here, at the command's edge,
+    never in the library."""
+    if not path:
+        return
+    Path(path).expanduser().mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(Path(path).expanduser()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _log(msg: str) -> None:
@@ -142,6 +167,7 @@ def robust_check(p, g, sc, n, st, params_samples) -> dict:
         "n_any_excursion": int(np.sum(over > 0.0)),
         "max_overshoot_mm": float(over.max()),
         "worst_abs_final_error_mm": float(np.max(np.abs(ez))),
+        "p99_abs_final_error_mm": float(np.percentile(np.abs(ez), 99)),
         "final_error_mm": {"min": float(ez.min()), "max": float(ez.max())},
         "worst_abs_final_p_error_MPa": float(max(np.max(np.abs(e1)), np.max(np.abs(e2)))),
     }
@@ -165,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
 
     p, g0, sc, st = load_model(args)
     check_request(p, sc, args)
+    use_compilation_cache(args.cache_dir)
     n = n_periods(args.t_final, g0.Tc)
     out = io.prepare_out(args.out)
     w = Weights()
@@ -188,8 +215,12 @@ def run(args: argparse.Namespace) -> int:
     if args.robust:
         key = jax.random.PRNGKey(args.seed)
         k_tune, k_fresh = jax.random.split(key)
-        samples = tuner.sample_params(p, args.robust, args.spread, k_tune)
-        _log(f"tune: robust, {args.robust} samples of Fc Fs Bv ps +-{args.spread:g}, {n} periods")
+        corners = not args.no_corners
+        samples = tuner.sample_params(p, args.robust, args.spread, k_tune, corners=corners)
+        _log(
+            f"tune: robust, {args.robust} samples of Fc Fs Bv ps +-{args.spread:g}"
+            f"{' (16 corners among them)' if corners else ''}, {n} periods"
+        )
         x_ref = optimize.from_gains(g0, shared)
         fc = optimize.regularized(
             tuner.robust_problem(samples, sc, n, st, w, shared, float(g0.Tc), args.alpha), x_ref
@@ -203,17 +234,21 @@ def run(args: argparse.Namespace) -> int:
             )
         fresh = tuner.sample_params(p, N_FRESH, args.spread, k_fresh)
         _log(f"tune: checking on {N_FRESH} fresh samples")
+        on_fresh = robust_check(p, g, sc, n, st, fresh)
+        limits = bound.worst_case_error_bound(p, sc, args.spread)
         report["robust"] = {
             "N": args.robust,
             "spread": args.spread,
             "seed": args.seed,
             "alpha": args.alpha,
+            "corners_in_samples": corners,
             "varied": list(tuner.ROBUST_FIELDS),
             "tuned_on_samples": seen,
             "paper_on_samples": robust_check(p, PAPER_GAINS, sc, n, st, samples),
-            "tuned_on_fresh": robust_check(p, g, sc, n, st, fresh),
+            "tuned_on_fresh": on_fresh,
             "paper_on_fresh": robust_check(p, PAPER_GAINS, sc, n, st, fresh),
-            "bound": bound.worst_case_error_bound(p, sc, args.spread),
+            "bound": limits,
+            "versus_bound": bound.compare(limits, seen, on_fresh),
         }
     else:
         _log(f"tune: nominal, {'shared' if shared else 'separate'} gains, {n} periods")
@@ -230,7 +265,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_casadi:
         from . import crosscheck_run
 
-        report["crosscheck"] = crosscheck_run.run(p, g0, sc, n, st, w, shared, log=_log)
+        xc = crosscheck_run.run(p, g0, sc, n, st, w, shared, log=_log)
+        # Robust mode too cross-checks the nominal problem: IPOPT over N vmapped plants is not
+        # what the check is for (the solvers' agreement on one problem); the robust search
+        # differs from the nominal one only in its objective (a tail mean over the samples).
+        report["crosscheck"] = {"problem": "nominal, smoothed plant", **xc}
     io.write_json(out / "gains.json", tuner.gains_dict(g))
     figure(
         out / "response.png",
@@ -256,8 +295,12 @@ def figure(path: Path, p: Params, runs: dict, sc: Scenario, st: Settings, n: int
 
 
 def demo_section(out: Path, context: dict) -> str:
-    """Tune (nominal, shared gains: the fastest mode) from the identified plant and compare."""
-    p = context.get("params", Params())
+    """Tune (nominal, shared gains: the fastest mode) from the identified plant
+    (``context["params"]``, set by the identification section; MODEL.md's defaults when absent)
+    and compare with the paper's gains; sets ``context["gains"]``."""
+    identified = context.get("params") is not None
+    p = context["params"] if identified else Params()
+    source = "the identified plant" if identified else "MODEL.md's default plant (not identified)"
     sc = Scenario()
     st = Settings()
     check_request(p, sc)
@@ -283,8 +326,9 @@ def demo_section(out: Path, context: dict) -> str:
         [
             "## Tuned gains (`pneuleg tune`, nominal, shared Kp/Kd)",
             "",
-            f"Objective over {n * PAPER_GAINS.Tc:g} s of the paper's scenario, exact stick-slip"
-            f" model; no overshoot as a hard constraint. Tuned in {wall:.0f} s"
+            f"Tuned on {source}. Objective over {n * PAPER_GAINS.Tc:g} s of the paper's"
+            " scenario, exact stick-slip model; no overshoot as a hard constraint; both gain"
+            f" sets evaluated on the same plant. Tuned in {wall:.0f} s"
             f" ({res.iterations} L-BFGS iterations, {res.outer}"
             " augmented-Lagrangian rounds).",
             "",

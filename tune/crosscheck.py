@@ -3,8 +3,9 @@ optax (JAX, ``lax.scan``) and by IPOPT (CasADi, ``Function.mapaccum`` over the s
 function), from the same start, with the same objective, constraint rows and RK4 steps.
 
 The period is one source, :func:`tune.smooth.period`, evaluated with the ``jax.numpy`` shim in one
-solver and with CasADi SX symbols in the other; IPOPT gets exact first derivatives (CasADi's AD)
-and a limited-memory Hessian.
+solver and with CasADi SX symbols in the other; IPOPT gets exact first and second derivatives
+(CasADi's AD; :func:`build_casadi` says why not a limited-memory Hessian). optax runs with
+:data:`tune.crosscheck_run.SMOOTH_OPTIONS`.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class CasadiProblem(NamedTuple):
     solver: object  # casadi nlpsol
     fg: object  # casadi Function x -> (J, c)
     n_c: int
+    warm_solver: object  # the same NLP, IPOPT warm-started (a restart at a given point)
 
 
 def build_casadi(
@@ -71,16 +73,34 @@ def build_casadi(
     J = ca.sum2(out[0, :]) + w_reg * ca.sumsqr(X - ca.DM(np.asarray(x_ref, dtype=float)))
     cons = out[1, :].T
     fg = ca.Function("fg", [X], [J, cons])
+    # The exact Hessian of the Lagrangian (CasADi's forward-over-adjoint AD through the
+    # mapaccum: a few directions, the NLP has only 4 or 6 unknowns). With IPOPT's
+    # limited-memory quasi-Newton approximation instead, measured at 400 periods: shared gains
+    # stopped 11 % off in Kd after 241 iterations (143 s), separate gains ended in
+    # Infeasible_Problem_Detected at a feasible point (its restoration phase failed on the
+    # poor curvature model of 400 nearly active rows); exact: Solve_Succeeded in 32
+    # iterations, 12 s (shared).
     opts = {
-        "ipopt.hessian_approximation": "limited-memory",
+        "ipopt.hessian_approximation": "exact",
         "ipopt.tol": 1e-10,
         "ipopt.acceptable_tol": 1e-8,
         "ipopt.max_iter": 300,
         "ipopt.print_level": 0,
         "print_time": False,
     }
-    solver = ca.nlpsol("tune", "ipopt", {"x": X, "f": J, "g": cons}, opts)
-    return CasadiProblem(solver, fg, n)
+    nlp = {"x": X, "f": J, "g": cons}
+    solver = ca.nlpsol("tune", "ipopt", nlp, opts)
+    # A restart at another solver's optimum: a small initial barrier parameter and bound push,
+    # so IPOPT starts at that point instead of first moving into the interior (with the cold
+    # options it left a feasible, better point it was given and went back to its own optimum).
+    warm = {
+        "ipopt.warm_start_init_point": "yes",
+        "ipopt.mu_init": 1e-8,
+        "ipopt.warm_start_bound_push": 1e-9,
+        "ipopt.warm_start_mult_bound_push": 1e-9,
+    }
+    warm_solver = ca.nlpsol("tune_warm", "ipopt", nlp, {**opts, **warm})
+    return CasadiProblem(solver, fg, n, warm_solver)
 
 
 class IpoptResult(NamedTuple):
@@ -93,14 +113,16 @@ class IpoptResult(NamedTuple):
     success: bool
 
 
-def solve_ipopt(prob: CasadiProblem, x0: np.ndarray) -> IpoptResult:
-    """Solve with IPOPT from ``x0`` (scaled variables)."""
+def solve_ipopt(prob: CasadiProblem, x0: np.ndarray, warm: bool = False) -> IpoptResult:
+    """Solve with IPOPT from ``x0`` (scaled variables); ``warm``: start at ``x0`` itself (see
+    :func:`build_casadi`)."""
     start = time.perf_counter()
+    solver = prob.warm_solver if warm else prob.solver
     # Bounds only keep IPOPT's trial steps out of exp() overflow; the optimum lies inside.
     lbx = np.where(np.arange(x0.size) < x0.size - 2, -4.0, -50.0)
-    sol = prob.solver(x0=x0, lbg=-np.inf, ubg=0.0, lbx=lbx, ubx=-lbx)
+    sol = solver(x0=x0, lbg=-np.inf, ubg=0.0, lbx=lbx, ubx=-lbx)
     wall = time.perf_counter() - start
-    stats = prob.solver.stats()
+    stats = solver.stats()
     x = np.asarray(sol["x"]).ravel()
     J, c = prob.fg(x)
     return IpoptResult(

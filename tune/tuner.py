@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -29,13 +30,25 @@ def nominal_problem(p: Params, sc: Scenario, n: int, st: Settings, w: Weights, s
     return fc
 
 
-def sample_params(p: Params, n: int, spread: float, key: jax.Array) -> Params:
+def sample_params(
+    p: Params, n: int, spread: float, key: jax.Array, corners: bool = False
+) -> Params:
     """``n`` plants with ``Fc Fs Bv ps`` drawn independently, uniform in ``(1 +- spread)`` times
-    their nominal values (a pytree of ``(n,)`` arrays; other fields broadcast)."""
+    their nominal values (a pytree of ``(n,)`` arrays; other fields broadcast).
+
+    ``corners``: the first ``min(n, 16)`` samples are the box's 16 corners instead (every
+    combination of ``1 +- spread``), the rest random. The overshoot is worst in a corner (the
+    low-friction one) and the rest error in another (the high-friction one); random samples
+    only approach them, so a tuner that never saw the corners leaves fresh samples beyond its
+    worst case (measured: tuned on 64 random samples, 14 of 1000 fresh ones overshot, up to
+    0.12 mm)."""
     keys = jax.random.split(key, len(ROBUST_FIELDS))
     values = {f: jnp.full(n, float(v)) for f, v in zip(p._fields, p, strict=True)}
-    for f, k in zip(ROBUST_FIELDS, keys, strict=True):
-        u = jax.random.uniform(k, (n,), minval=-spread, maxval=spread)
+    n_corner = min(n, 2 ** len(ROBUST_FIELDS)) if corners else 0
+    bits = (np.arange(n_corner)[:, None] >> np.arange(len(ROBUST_FIELDS))[None, :]) & 1
+    for j, (f, k) in enumerate(zip(ROBUST_FIELDS, keys, strict=True)):
+        u = jax.random.uniform(k, (n - n_corner,), minval=-spread, maxval=spread)
+        u = jnp.concatenate([jnp.asarray(spread * (2.0 * bits[:, j] - 1.0)), u])
         values[f] = float(getattr(p, f)) * (1.0 + u)
     return Params(**values)
 
@@ -47,10 +60,26 @@ def tail_mean(values: jnp.ndarray, alpha: float) -> jnp.ndarray:
     return jnp.mean(jax.lax.top_k(values, k)[0])
 
 
+def batched_settings(st: Settings) -> Settings:
+    """``st`` with the AD mode for a gradient of a *vmapped* rollout: ``ad="native"`` with each
+    period checkpointed. The values are the same (only the derivative's code path differs).
+
+    Why: the default ``ad="jacobian"`` (a period's forward-mode Jacobian over ~35 input
+    directions, stored and transposed in reverse mode) is the cheaper one for a single rollout,
+    but under ``vmap`` its reverse pass collapses: measured on one core, 400 periods, shared
+    gains, the value-and-gradient of 8 vmapped samples took 135-175 s per call (compile 158 s),
+    against 0.4-0.5 s per call for 64 samples with ``ad="native"`` (compile 50 s). That, not
+    the horizon, is what kept ``--robust 64`` from finishing."""
+    return dataclasses.replace(st, ad="native", checkpoint=True)
+
+
 def robust_problem(
     ps: Params, sc: Scenario, n: int, st: Settings, w: Weights, shared: bool, Tc, alpha: float
 ):
-    """``fc(x) -> (J, c)``: the tail mean of the samples' objectives, every sample's rows."""
+    """``fc(x) -> (J, c)``: the tail mean of the samples' objectives, every sample's rows.
+    The rollouts run with :func:`batched_settings` of ``st`` (same values, a gradient that
+    vectorises)."""
+    st = batched_settings(st)
 
     def one(p, g):
         ev = evaluate_exact(p, g, sc, n, st, w)
