@@ -47,7 +47,7 @@ locals eliminated, ``s^2 (J^T J)^-1`` with the residual variance ``s^2``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import jax
@@ -369,7 +369,22 @@ def _batched(fn):
     return jax.jit(batch, static_argnames=("cfg",))
 
 
+def _jacobian_ad(w, deltas, segs: Segments, base: Params, cfg: Config):
+    """``(r, Jg, Jl)`` as :func:`_jacobian`, by forward-mode AD (the derivative of the smooth
+    piece the point lies on). For the curvature: a difference step can straddle a stick-slip
+    event of one segment and put a spurious slope in a whole column (measured: the Cd column
+    20 times too large at the bundled logs' optimum, its interval 500 times too narrow)."""
+
+    def one(d, seg):
+        f = lambda w, d: segment_residuals(w, d, seg, base, cfg)  # noqa: E731
+        Jg, Jl = jax.jacfwd(f, argnums=(0, 1))(w, d)
+        return f(w, d), Jg, Jl
+
+    return jax.vmap(one, (0, _SEG_AXES))(deltas, segs)
+
+
 jacobian_b = _batched(_jacobian)
+jacobian_ad_b = _batched(_jacobian_ad)
 local_jacobian_b = _batched(_local_jacobian)
 residuals_b = _batched(_residuals)
 
@@ -762,7 +777,10 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
     dof``) and the cluster-robust one ``S^-1 (sum_s g_s g_s^T) S^-1`` over segments."""
-    r, Jg, Jl = (x[0] for x in jacobian_b(*_one(w, deltas, segs), _arrays(segs), base, cfg))
+    # Forward mode through the plain period (ad="native": the same values; the default
+    # "jacobian" rule is built for reverse mode and compiles far slower under jacfwd).
+    cfg_ad = replace(cfg, st=replace(cfg.st, ad="native"))
+    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
     Jg = Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))  # chain rule to xi
     Hgg, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
     Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
