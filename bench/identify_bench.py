@@ -46,15 +46,17 @@ def main(argv: list[str] | None = None) -> int:
         )
         return time.perf_counter() - start, res
 
-    first, res = once()
-    walls = [once()[0] for _ in range(args.repeat)]
+    first, res0 = once()
+    timed = [once() for _ in range(args.repeat)]
+    walls = [t for t, _ in timed]
     out = {
         "first_run_with_compilation_s": first,
         "wall_after_compilation_s": statistics.median(walls),
         "runs": walls,
-        "stages_s": res.report["timing_s"],
+        "stages_first_run_s": res0.report["timing_s"],
+        "stages_last_run_s": timed[-1][1].report["timing_s"] if timed else None,
         "starts": args.starts,
-        "status": res.report["status"],
+        "status": (timed[-1][1] if timed else res0).report["status"],
         "cpu_count": os.cpu_count(),
         "backend": jax.default_backend(),
     }
