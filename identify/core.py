@@ -1,17 +1,18 @@
 """Fitting plant parameters to rig logs by multiple shooting (the numerical core of `identify`).
 
-Objective. Each log is cut into segments of ``L`` periods (default 100 ms). Every segment is
+Objective. Each log is cut into segments of ``L`` periods (default 50 ms). Every segment is
 simulated from its own initial state with the log's voltages held per period (the plant of
 ``pneuleg_jax.plant.period``, the step ``pneuleg_jax.open_loop`` scans), so a long log cannot
 make the fit diverge. The states no sensor measures are estimated:
 
 - the spools, from the voltages before the segment through the valve lag (eq. 6, with the
   free ``tau_v``; the first segment of a log starts at rest for the first voltage, CONTRACT);
-- the friction mode: a segment whose encoder reads the same count over the +-5 samples around
-  its first row starts at rest (``plant.initial_state``: held by static friction unless the
-  applied force exceeds the break-away force); any other segment starts sliding at ``v0``. A
-  resting piston whose force lies between ``Fc`` and ``Fs`` (common after a closed-loop move)
-  stays put in the rig, but a start sliding at ``v0 ~ 0`` would accelerate it;
+- the friction mode: a segment starts at rest (``plant.initial_state``: held by static friction
+  unless the applied force exceeds the break-away force) or sliding at ``v0``. The first guess
+  is the encoder's (at rest where it reads the same count over the +-5 samples around the
+  segment's first row); :func:`reseat_locals` then chooses per segment by cost. A resting piston
+  whose force lies between ``Fc`` and ``Fs`` (common after a closed-loop move) stays put in the
+  rig, but a start sliding at ``v0 ~ 0`` would accelerate it;
 - the velocity ``v0`` of a sliding start, a free variable per segment, started from the
   encoder's least-squares slope over +-5 samples and held to it by a weak prior (sigma
   ``SIGMA_V_PRIOR``) that keeps it defined where it has no effect (a start at rest);
@@ -35,13 +36,17 @@ rollouts: on this (shared, loaded) 2-core CPU a reverse-mode gradient of 90 segm
 periods took 400 ms against 12 ms for the forward pass, after 175 s of compilation, and
 ``jax.jacfwd`` of the same had not finished compiling after 8 minutes; a batched forward pass
 compiles in ~7 s. Each segment's locals touch only that
-segment's residuals, so the 4 local columns cost 4 rollouts for all segments together.
+segment's residuals, so the 4 local columns cost 4 rollouts for all segments together. The
+curvature at the optimum, computed once, uses forward-mode AD instead (:func:`_jacobian_ad`).
 
 Solvers: ``search`` runs several starts under ``vmap`` with ``optax.adam`` on the globals (the
 gradient ``J^T r`` exact from the Jacobian) and a Gauss-Newton step on each segment's locals per
-iteration; ``levenberg_marquardt`` finishes from the best start with the block (Schur
-complement) normal equations; ``curvature`` gives the covariance of the globals with the
-locals eliminated, ``s^2 (J^T J)^-1`` with the residual variance ``s^2``.
+iteration; :func:`refine` finishes the best starts together: Levenberg-Marquardt with the block
+(Schur complement) normal equations, the locals re-seated between its rounds; ``curvature``
+gives the covariance of the globals with the locals eliminated, ``s^2 (J^T J)^-1`` with the
+residual variance ``s^2`` (and a cluster-robust one). The stick-slip events make the cost
+rugged: single starts far from the optimum end in different local optima (measured; see
+``tests/test_identify.py``'s strict xfail), so several starts are refined and the lowest kept.
 """
 
 from __future__ import annotations
@@ -321,8 +326,9 @@ def _residuals(w, deltas, segs: Segments, base: Params, cfg: Config) -> jnp.ndar
 
 LAM0 = 1.0
 """Starting damping (relative to the scaled diagonal). Measured on the bundled logs from the
-default start: 1e-3 lets the first steps (the cost falling from 1e8 to 1e5) throw stick-slip
-segments' locals into poor basins, and the fit ends at 4.8e4; 1 reaches 7.9e3."""
+default start (100-period segments, the encoder's modes): 1e-3 lets the first steps (the cost
+falling from 1e8 to 1e5) throw stick-slip segments' locals into poor basins, and the fit ends
+at 4.8e4; 1 reaches 7.9e3."""
 LAM_UP = 4.0  # damping factor after a failed trial step
 LAM_MAX = 1e10  # largest damping (relative to the diagonal)
 LAM_FLAT = 1e2  # a decrease below ftol at a damping above this is not convergence
