@@ -765,6 +765,73 @@ NULL_EIG = 1e-13
 """Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
 
 
+FS_SCAN = (0.85, 0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1)
+"""Factors on ``F_s`` tried by :func:`scan_fs` (1.0: the locals refitted at the fit's own
+globals, the reference)."""
+
+
+def scan_fs(fr: FitResult, segs: Segments, base: Params, cfg: Config, iters: int = 8):
+    """``F_s`` scanned about a fit's optimum: the globals of ``fr`` with ``F_s`` times each of
+    :data:`FS_SCAN`, every segment's locals refitted (friction modes held).
+
+    Why: ``F_s`` acts only through break-away events. A segment whose piston stays stuck
+    at the fitted ``F_s`` but would break away at a slightly lower one has a cost that is flat
+    in ``F_s`` on one side and steps down on the other: no derivative sees the step. Measured
+    on the bundled logs (50 ms segments), fits that other starts ended in: ``F_s`` = 16.41 N,
+    cost 1.09e4 (one segment holding 3.5e3 of it), scanned to 7.5e3 at 0.97 times that, and
+    Levenberg-Marquardt from there reached 7.44e3, ``F_s`` 15.94 N (the best start: 7.31e3,
+    15.99 N); one at 17.8 N, 1.56e4, went to 1.13e4 (its ``B_v`` 144 N s/m still off); one at
+    17.0 N, 1.58e4, to 1.28e4.
+
+    Returns ``(factor, w (n,), deltas (S, 4), cost)`` of the lowest total cost."""
+    xi = np.asarray(w_to_xi(jnp.asarray(fr.w), cfg.free))
+    values = dict(zip(cfg.free, [float(v) for v in xi_to_values(xi, cfg.free)], strict=True))
+    ws = []
+    for f in FS_SCAN:
+        v = dict(values, Fs=values["Fs"] * f)
+        ws.append(xi_to_w(values_to_xi(v, cfg.free), cfg.free))
+    B = len(FS_SCAN)
+    d0 = jnp.asarray(np.repeat(np.asarray(fr.deltas)[None], B, 0))
+    m0 = jnp.asarray(np.repeat(np.asarray(fr.rest)[None], B, 0))
+    d, c = fit_locals(np.stack(ws), d0, m0, segs, base, cfg, iters)
+    total = np.sum(c, axis=-1)
+    k = int(np.argmin(np.where(np.isfinite(total), total, np.inf)))
+    return FS_SCAN[k], ws[k], np.asarray(d[k]), float(total[k])
+
+
+def polish_fs(
+    fr: FitResult,
+    segs: Segments,
+    base: Params,
+    cfg: Config,
+    *,
+    max_iter: int = 50,
+    scans: int = 3,
+    stream=None,
+) -> tuple[FitResult, list[dict]]:
+    """The fit ``fr`` continued across ``F_s``'s steps: :func:`scan_fs`, and where a factor
+    other than 1 lowers the cost by more than ``SWITCH_GAIN``, Levenberg-Marquardt from there
+    (modes held); repeated while it helps (at most ``scans`` times). Returns the final fit and
+    one record per scan."""
+    records = []
+    if not ("Fs" in cfg.free and "Fc" in cfg.free):
+        return fr, records
+    for _ in range(scans):
+        f, w, d, c = scan_fs(fr, segs, base, cfg)
+        records.append({"factor": f, "cost_scanned": c, "cost_before": fr.cost})
+        _progress("scan Fs", len(records), np.array([f, c]), stream)
+        if f == 1.0 or c > fr.cost - SWITCH_GAIN:
+            break
+        new = levenberg_marquardt(
+            w[None], d[None], np.asarray(fr.rest)[None], segs, base, cfg,
+            max_iter=max_iter, stream=stream,
+        )[0]  # fmt: skip
+        if not new.cost < fr.cost:
+            break
+        fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
+    return fr, records
+
+
 class Curvature(NamedTuple):
     cov_xi: np.ndarray  # (n, n) covariance of xi (log of positive parameters), robust
     cov_gn: np.ndarray  # (n, n) the plain Gauss-Newton covariance s^2 S^-1

@@ -227,6 +227,9 @@ def identify(
     best_fit = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
     best = int(ranked[best_fit])
     fr = fits[best_fit]
+    t = time.perf_counter()
+    fr, fs_scans = core.polish_fs(fr, segs, base, cfg, max_iter=iters, stream=stream)
+    timing["fs_scan"] = time.perf_counter() - t
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
@@ -515,6 +518,10 @@ def identify(
                 "cost_start": fr.cost0,
                 "cost": fr.cost,
                 "history": fr.history,
+                "fs_scans": fs_scans,
+                "fs_scan_method": "Fs times each of core.FS_SCAN with the locals refitted;"
+                " Levenberg-Marquardt from a lower cost (break-away events make the cost"
+                " step in Fs where no derivative sees it)",
             },
         },
         "second_opinion": second,
