@@ -463,6 +463,7 @@ class FitResult(NamedTuple):
     iterations: int
     converged: bool  # the step and the relative decrease fell below the tolerances
     history: list[float]  # cost per iteration
+    at_limit: bool = False  # ran out of iterations (neither converged nor stalled)
 
 
 def _progress(label: str, it: int, values, stream) -> None:
@@ -714,6 +715,7 @@ def levenberg_marquardt(
             int(iterations[b]),
             bool(converged[b]),
             history[b],
+            bool(active[b]),
         )
         for b in range(B)
     ]

@@ -257,7 +257,7 @@ def identify(
 
     problems: list[str] = []
     if not fr.converged:
-        if fr.iterations >= iters:
+        if fr.at_limit:
             problems.append(f"the fit stopped on its iteration limit ({iters}) before converging")
         else:
             problems.append("the fit could not reduce the loss further but has not converged")
