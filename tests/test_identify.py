@@ -198,7 +198,8 @@ def test_iteration_limit_fails_with_status_3_and_no_params(tmp_path, capsys, sma
     strict=True,
     reason="issue 3, open: from single random starts the stick-slip segments lead "
     "Levenberg-Marquardt to different local optima (measured: relative spread of Fs 4.9 over "
-    "ten starts); the command's best-of-starts is what reaches the optimum",
+    "ten starts); the whole command (several starts, the Fs scan) reached one optimum from 9 "
+    "of 10 random guesses (python -m bench.identify_starts)",
 )
 def test_ten_random_starts_reach_the_same_optimum(small_logs):
     """Ten starts across the bounds (vmapped search), each finished by :func:`core.refine`."""
