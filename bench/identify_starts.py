@@ -43,8 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     for k in range(1, args.runs + 1):
         u = rng.uniform(0.15, 0.85, size=len(free))
-        xi = np.asarray(core.w_to_xi(np.log(u) - np.log1p(-u), free))
-        guess = dict(zip(free, [float(x) for x in core.xi_to_values(xi, free)], strict=True))
+        guess = core.values_of(np.log(u) - np.log1p(-u), free)
         start = time.perf_counter()
         res = identify(logs, Params()._replace(**guess), seed=k, stream=None)
         run = {

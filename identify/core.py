@@ -235,6 +235,17 @@ def values_to_xi(values: dict[str, float], free: tuple[str, ...]) -> np.ndarray:
     return np.array([math.log(values[n]) if BOUNDS[n].log else values[n] for n in free])
 
 
+def values_of(w, free: tuple[str, ...]) -> dict[str, float]:
+    """The free parameters' physical values (SI) at the bounded coordinates ``w`` (n,)."""
+    xi = w_to_xi(jnp.asarray(w), free)
+    return dict(zip(free, [float(v) for v in xi_to_values(xi, free)], strict=True))
+
+
+def w_of(values: dict[str, float], free: tuple[str, ...]) -> np.ndarray:
+    """The bounded coordinates ``w`` (n,) of physical values (the inverse of :func:`values_of`)."""
+    return xi_to_w(values_to_xi(values, free), free)
+
+
 def initial_values(base: Params, free: tuple[str, ...]) -> dict[str, float]:
     """The starting values of the free parameters from ``base`` (``u0_i``: ``base.u0``)."""
     return {n: float(base.u0 if n.startswith("u0_") else getattr(base, n)) for n in free}
@@ -601,7 +612,6 @@ def levenberg_marquardt(
     xtol: float = 1e-8,
     stream=None,
     label: str = "fit",
-    lam0: float = LAM0,
 ) -> list[FitResult]:
     """Levenberg-Marquardt on globals and locals together (block normal equations), for a
     batch of starts at once (vmapped; ``w0`` (B, n), ``deltas0`` (B, S, 4), friction modes
@@ -622,7 +632,7 @@ def levenberg_marquardt(
     pred_b = jax.vmap(predicted_cost)
     w, deltas = jnp.asarray(w0), jnp.asarray(deltas0)
     B = w.shape[0]
-    lam = np.full(B, lam0)
+    lam = np.full(B, LAM0)
     active = np.ones(B, bool)
     converged = np.zeros(B, bool)
     iterations = np.zeros(B, int)
@@ -763,10 +773,6 @@ def refine(
     return [f._replace(iterations=int(t)) for f, t in zip(fits, total, strict=True)]
 
 
-NULL_EIG = 1e-13
-"""Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
-
-
 FS_SCAN = (0.85, 0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1)
 """Factors on ``F_s`` tried by :func:`scan_fs` (1.0: the locals refitted at the fit's own
 globals, the reference)."""
@@ -786,12 +792,8 @@ def scan_fs(fr: FitResult, segs: Segments, base: Params, cfg: Config, iters: int
     17.0 N, 1.58e4, to 1.28e4.
 
     Returns ``(factor, w (n,), deltas (S, 4), cost)`` of the lowest total cost."""
-    xi = np.asarray(w_to_xi(jnp.asarray(fr.w), cfg.free))
-    values = dict(zip(cfg.free, [float(v) for v in xi_to_values(xi, cfg.free)], strict=True))
-    ws = []
-    for f in FS_SCAN:
-        v = dict(values, Fs=values["Fs"] * f)
-        ws.append(xi_to_w(values_to_xi(v, cfg.free), cfg.free))
+    values = values_of(fr.w, cfg.free)
+    ws = [w_of(dict(values, Fs=values["Fs"] * f), cfg.free) for f in FS_SCAN]
     B = len(FS_SCAN)
     d0 = jnp.asarray(np.repeat(np.asarray(fr.deltas)[None], B, 0))
     m0 = jnp.asarray(np.repeat(np.asarray(fr.rest)[None], B, 0))
@@ -832,6 +834,10 @@ def polish_fs(
             break
         fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
     return fr, records
+
+
+NULL_EIG = 1e-13
+"""Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
 
 
 class Curvature(NamedTuple):

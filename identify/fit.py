@@ -205,7 +205,7 @@ def identify(
 
     segs = core.make_segments(logs, segment)
     # Starts: the given values, then random ones across the bounds.
-    w_base = core.xi_to_w(core.values_to_xi(core.initial_values(base, free), free), free)
+    w_base = core.w_of(core.initial_values(base, free), free)
     rng = np.random.default_rng(seed)
     u = rng.uniform(0.15, 0.85, size=(starts - 1, len(free)))
     w_starts = np.concatenate([w_base[None], np.log(u) - np.log1p(-u)])
@@ -233,23 +233,10 @@ def identify(
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
-    start_finals = [
-        dict(
-            zip(
-                free,
-                [float(v) for v in core.xi_to_values(core.w_to_xi(x.w, free), free)],
-                strict=True,
-            )
-        )
-        for x in fits
-    ]
+    start_finals = [core.values_of(x.w, free) for x in fits]
     p_fit, du1, du2 = core.model_of(jnp.asarray(fr.w), base, free)
     p_fit = Params(*(float(x) for x in p_fit))
-    values = dict(
-        zip(
-            free, [float(v) for v in core.xi_to_values(core.w_to_xi(fr.w, free), free)], strict=True
-        )
-    )
+    values = core.values_of(fr.w, free)
 
     t = time.perf_counter()
     cv = core.curvature(fr.w, fr.deltas, segs, base, cfg)
@@ -402,17 +389,10 @@ def identify(
             w2, _, c2, res2 = core.second_opinion(
                 w0, segs, base, cfg, deltas0=d0, max_nfev=second_nfev
             )
-            v2 = dict(
-                zip(
-                    free,
-                    [float(v) for v in core.xi_to_values(core.w_to_xi(w2, free), free)],
-                    strict=True,
-                )
-            )
             runs.append(
                 {
                     "start": label,
-                    "values": v2,
+                    "values": core.values_of(w2, free),
                     "cost": c2,
                     "nfev": int(res2.nfev),
                     "status": int(res2.status),

@@ -33,6 +33,10 @@ off) or left it short (400 periods, separate: Kd1 38 % off); with these, both ag
 to 1e-3 in every gain (400 periods, separate: 360 evaluations, 58 s on one core)."""
 
 
+def _ipopt_line(r) -> str:
+    return f"  IPOPT: {r.status}, J = {r.J:.6g}, {r.iterations} iterations, {r.wall_s:.1f} s"
+
+
 def _within(agree: dict) -> bool:
     return agree["objective"] <= OBJECTIVE_TOL and max(agree["gains"].values()) <= GAIN_TOL
 
@@ -59,7 +63,7 @@ def run(
     build_s = time.perf_counter() - t
     ip = crosscheck.solve_ipopt(prob, x0)
     if log:
-        log(f"  IPOPT: {ip.status}, J = {ip.J:.6g}, {ip.iterations} iterations, {ip.wall_s:.1f} s")
+        log(_ipopt_line(ip))
         log("tune: cross-check, smoothed plant: optax (JAX)")
     fc = optimize.regularized(crosscheck.jax_problem(p, sc, n, sm, w, shared, Tc), x0)
     jr = optimize.solve(fc, x0, log=log, **SMOOTH_OPTIONS)
@@ -76,8 +80,7 @@ def run(
             log("tune: cross-check: optima differ; each solver restarted from the other's")
         ip_runs.append(crosscheck.solve_ipopt(prob, jr.x, warm=True))
         if log:
-            r = ip_runs[-1]
-            log(f"  IPOPT: {r.status}, J = {r.J:.6g}, {r.iterations} iterations, {r.wall_s:.1f} s")
+            log(_ipopt_line(ip_runs[-1]))
         jr_runs.append(optimize.solve(fc, ip.x, log=log, **SMOOTH_OPTIONS))
     ip = min((r for r in ip_runs if r.success), key=lambda r: r.J, default=ip_runs[0])
     jr = min((r for r in jr_runs if r.feasible), key=lambda r: r.J, default=jr_runs[0])
