@@ -42,11 +42,14 @@ curvature at the optimum, computed once, uses forward-mode AD instead (:func:`_j
 Solvers: ``search`` runs several starts under ``vmap`` with ``optax.adam`` on the globals (the
 gradient ``J^T r`` exact from the Jacobian) and a Gauss-Newton step on each segment's locals per
 iteration; :func:`refine` finishes the best starts together: Levenberg-Marquardt with the block
-(Schur complement) normal equations, the locals re-seated between its rounds; ``curvature``
-gives the covariance of the globals with the locals eliminated, ``s^2 (J^T J)^-1`` with the
-residual variance ``s^2`` (and a cluster-robust one). The stick-slip events make the cost
-rugged: single starts far from the optimum end in different local optima (measured; see
-``tests/test_identify.py``'s strict xfail), so several starts are refined and the lowest kept.
+(Schur complement) normal equations, the locals re-seated between its rounds; :func:`polish`
+then scans each parameter in turn across the cost's steps, Levenberg-Marquardt again from any
+lower point; ``curvature`` gives the covariance of the globals with the locals eliminated,
+``s^2 (J^T J)^-1`` with the residual variance ``s^2`` (and a cluster-robust one). The
+stick-slip events make the cost rugged: Levenberg-Marquardt from a start far from the optimum,
+or even from one a few per cent off in ``F_c``, stops in another local optimum (measured), so
+the fit starts from the logs' own equation-error estimate (:mod:`identify.initial`) beside the
+guess and the search's best, and the scans carry it across the steps.
 """
 
 from __future__ import annotations
@@ -503,8 +506,10 @@ def search(
     a Gauss-Newton step on every segment's locals per iteration, the friction modes as the
     encoder suggests.
 
-    Returns ``(w (B, n), deltas (B, S, 4), cost (B,), cost at the starts (B,))`` after
-    ``iters`` iterations; the loss of every start is printed to ``stream`` each iteration."""
+    Returns ``(w (B, n), deltas (B, S, 4), cost (B,), cost at the starts (B,))``: each
+    start's best iterate over ``iters`` iterations (the start itself, its locals at the
+    measurements, included). The loss of every start is printed
+    to ``stream`` each iteration."""
     B = w_starts.shape[0]
     S = segs.z.shape[0]
     opt = optax.adam(optax.cosine_decay_schedule(lr, max(iters, 1), alpha=0.1))
@@ -520,17 +525,29 @@ def search(
         upd, state = jax.vmap(opt.update)(grad, state, w)
         return optax.apply_updates(w, upd), deltas + jax.vmap(local_gn_step)(r, Jl), state
 
+    # Each start's best iterate is kept: Adam's steps are not descent steps, and a start that
+    # is already good (the equation-error one) can leave its basin (measured: the bundled logs'
+    # equation-error start went from cost 4.3e5 at once to 1.2e6 after 8 steps).
+    best_w, best_d = np.asarray(w).copy(), np.asarray(deltas).copy()
+    best_c = np.full(B, np.inf)
     costs0 = None
-    for it in range(iters):
-        r, Jg, Jl = jacobian_b(w, deltas, rest, arrs, base, cfg)
-        costs = jax.vmap(cost)(r)
-        costs0 = np.asarray(costs) if costs0 is None else costs0
+    for it in range(iters + 1):
+        if it < iters:
+            r, Jg, Jl = jacobian_b(w, deltas, rest, arrs, base, cfg)
+        else:
+            r = residuals_b(w, deltas, rest, arrs, base, cfg)
+        costs = np.asarray(jax.vmap(cost)(r))
+        costs0 = costs if costs0 is None else costs0
         _progress("search", it, costs, stream)
-        w, deltas, state = update(w, deltas, state, r, Jg, Jl)
-    costs = jax.vmap(cost)(residuals_b(w, deltas, rest, arrs, base, cfg))
-    _progress("search", iters, costs, stream)
-    costs0 = np.asarray(costs) if costs0 is None else costs0
-    return np.asarray(w), np.asarray(deltas), np.asarray(costs), costs0
+        better = np.isfinite(costs) & (costs < best_c)
+        best_w[better], best_d[better], best_c[better] = (
+            np.asarray(w)[better],
+            np.asarray(deltas)[better],
+            costs[better],
+        )
+        if it < iters:
+            w, deltas, state = update(w, deltas, state, r, Jg, Jl)
+    return best_w, best_d, best_c, costs0
 
 
 @jax.jit
@@ -745,7 +762,8 @@ def refine(
     measurements and the friction modes chosen per segment (:func:`reseat_locals`; a search's
     locals, fitted under wrong globals, can sit in a poor basin of a stick-slip segment), then
     Levenberg-Marquardt; the locals re-seated at its optimum and the fit repeated while any
-    segment changes (at most ``rounds`` times). Iterations add up over the rounds."""
+    segment changes (at most ``rounds`` fits; the last is not re-seated). Iterations add up
+    over the rounds."""
     B = w0.shape[0]
     S = segs.z.shape[0]
     w = jnp.asarray(w0)
@@ -765,74 +783,106 @@ def refine(
         w = jnp.asarray(np.stack([f.w for f in fits]))
         deltas = jnp.asarray(np.stack([f.deltas for f in fits]))
         rest = jnp.asarray(np.stack([f.rest for f in fits]))
+        if k == rounds - 1:
+            # The result is always a Levenberg-Marquardt one, its convergence that of the fit
+            # with these modes (re-seating after it and discarding that marked a fit at its
+            # optimum "not converged").
+            break
         rest, deltas, changed = reseat_locals(w, deltas, rest, segs, base, cfg)
         _progress("reseat", k + 1, np.array([changed]), stream)
         if changed == 0:
             break
-        fits = [f._replace(converged=False) for f in fits]
     return [f._replace(iterations=int(t)) for f, t in zip(fits, total, strict=True)]
 
 
-FS_SCAN = (0.85, 0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1)
-"""Factors on ``F_s`` tried by :func:`scan_fs` (1.0: the locals refitted at the fit's own
-globals, the reference)."""
+SCAN_COARSE = (0.85, 0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1, 1.15)
+SCAN_FINE = (0.98, 0.99, 0.995, 0.998, 0.999, 1.0, 1.001, 1.002, 1.005, 1.01, 1.02)
+SCAN_VOLTS = (-0.02, -0.01, -0.005, -0.002, -0.001, 0.0, 0.001, 0.002, 0.005, 0.01, 0.02)
+SCAN: dict[str, tuple[float, ...]] = {
+    "Fs": SCAN_COARSE,
+    "Fc": SCAN_COARSE,
+    "Bv": SCAN_COARSE,
+    "tau_v": SCAN_FINE,
+    "Cd": SCAN_FINE,
+    "u0_1": SCAN_VOLTS,
+    "u0_2": SCAN_VOLTS,
+}
+"""What :func:`scan` tries per parameter: factors on a positive one, offsets [V] on a valve
+null (1.0 and 0.0: the locals refitted at the fit's own globals, the reference). The friction
+terms act through stick-slip events and get the coarse factors; ``tau_v`` and ``Cd`` shape
+every pressure trace and are known to 0.1 %, so they get the fine ones. Every list has the
+same length: one compiled batch for all."""
 
 
-def scan_fs(fr: FitResult, segs: Segments, base: Params, cfg: Config, iters: int = 8):
-    """``F_s`` scanned about a fit's optimum: the globals of ``fr`` with ``F_s`` times each of
-    :data:`FS_SCAN`, every segment's locals refitted (friction modes held).
+def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, iters: int = 8):
+    """The free parameter ``name`` scanned about a fit's optimum: the globals of ``fr`` with
+    ``name`` moved by each of :data:`SCAN`, every segment's locals refitted (friction modes
+    held), all in one batch.
 
-    Why: ``F_s`` acts only through break-away events. A segment whose piston stays stuck
-    at the fitted ``F_s`` but would break away at a slightly lower one has a cost that is flat
-    in ``F_s`` on one side and steps down on the other: no derivative sees the step. Measured
-    on the bundled logs (50 ms segments), fits that other starts ended in: ``F_s`` = 16.41 N,
-    cost 1.09e4 (one segment holding 3.5e3 of it), scanned to 7.5e3 at 0.97 times that, and
-    Levenberg-Marquardt from there reached 7.44e3, ``F_s`` 15.94 N (the best start: 7.31e3,
-    15.99 N); one at 17.8 N, 1.56e4, went to 1.13e4 (its ``B_v`` 144 N s/m still off); one at
-    17.0 N, 1.58e4, to 1.28e4.
+    Why: the stick-slip events make the cost piecewise smooth with steps between the pieces.
+    ``F_s`` acts only through break-away events: a segment whose piston stays stuck at the
+    fitted ``F_s`` but would break away at a slightly lower one has a cost that is flat in
+    ``F_s`` on one side and steps down on the other; a sticking event that flips with ``F_c``
+    does the same. No derivative sees the step, so Levenberg-Marquardt stops at its edge.
+    Measured on the bundled logs (50 ms segments): the fit from the equation-error start
+    (:mod:`identify.initial`) stopped at cost 9.6e3 with ``F_c`` 13.39 N; the ``F_c`` scan
+    found 7.69e3 at 0.97 times that and an ``F_s`` scan then 7.45e3 (the best optimum known,
+    7.26e3). Fits that poor random starts ended in: ``F_s`` = 16.41 N, cost 1.09e4 (one segment
+    holding 3.5e3 of it), scanned to 7.5e3 at 0.97 times that.
 
-    Returns ``(factor, w (n,), deltas (S, 4), cost)`` of the lowest total cost."""
+    Returns ``(shift, w (n,), deltas (S, 4), cost)`` of the lowest total cost."""
     values = values_of(fr.w, cfg.free)
-    ws = [w_of(dict(values, Fs=values["Fs"] * f), cfg.free) for f in FS_SCAN]
-    B = len(FS_SCAN)
+    log = BOUNDS[name].log
+    steps = SCAN[name]
+    ws = [
+        w_of(dict(values, **{name: values[name] * f if log else values[name] + f}), cfg.free)
+        for f in steps
+    ]
+    B = len(steps)
     d0 = jnp.asarray(np.repeat(np.asarray(fr.deltas)[None], B, 0))
     m0 = jnp.asarray(np.repeat(np.asarray(fr.rest)[None], B, 0))
     d, c = fit_locals(np.stack(ws), d0, m0, segs, base, cfg, iters)
     total = np.sum(c, axis=-1)
     k = int(np.argmin(np.where(np.isfinite(total), total, np.inf)))
-    return FS_SCAN[k], ws[k], np.asarray(d[k]), float(total[k])
+    return steps[k], ws[k], np.asarray(d[k]), float(total[k])
 
 
-def polish_fs(
+def polish(
     fr: FitResult,
     segs: Segments,
     base: Params,
     cfg: Config,
     *,
     max_iter: int = 50,
-    scans: int = 3,
+    sweeps: int = 3,
     stream=None,
 ) -> tuple[FitResult, list[dict]]:
-    """The fit ``fr`` continued across ``F_s``'s steps: :func:`scan_fs`, and where a factor
-    other than 1 lowers the cost by more than ``SWITCH_GAIN``, Levenberg-Marquardt from there
-    (modes held); repeated while it helps (at most ``scans`` times). Returns the final fit and
-    one record per scan."""
-    records = []
-    if not ("Fs" in cfg.free and "Fc" in cfg.free):
-        return fr, records
-    for _ in range(scans):
-        f, w, d, c = scan_fs(fr, segs, base, cfg)
-        records.append({"factor": f, "cost_scanned": c, "cost_before": fr.cost})
-        _progress("scan Fs", len(records), np.array([f, c]), stream)
-        if f == 1.0 or c > fr.cost - SWITCH_GAIN:
+    """The fit ``fr`` continued across the cost's steps (a pattern search at the kinks,
+    Levenberg-Marquardt on the smooth pieces): every free parameter in turn is scanned
+    (:func:`scan`), and where a move lowers the cost by more than ``SWITCH_GAIN``,
+    Levenberg-Marquardt goes on from there (modes held). Sweeps over the parameters repeat
+    while one helps (at most ``sweeps``). Returns the final fit and one record per scan."""
+    records: list[dict] = []
+    reference = {n: 1.0 if BOUNDS[n].log else 0.0 for n in cfg.free}
+    for _ in range(sweeps):
+        improved = False
+        for name in cfg.free:
+            shift, w, d, c = scan(fr, name, segs, base, cfg)
+            rec = {"parameter": name, "shift": shift, "cost_scanned": c, "cost_before": fr.cost}
+            records.append(rec)
+            _progress(f"scan {name}", len(records), np.array([shift, c]), stream)
+            if shift == reference[name] or c > fr.cost - SWITCH_GAIN:
+                continue
+            new = levenberg_marquardt(
+                w[None], d[None], np.asarray(fr.rest)[None], segs, base, cfg,
+                max_iter=max_iter, stream=stream,
+            )[0]  # fmt: skip
+            rec["cost_after"] = new.cost
+            if new.cost < fr.cost - SWITCH_GAIN:
+                fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
+                improved = True
+        if not improved:
             break
-        new = levenberg_marquardt(
-            w[None], d[None], np.asarray(fr.rest)[None], segs, base, cfg,
-            max_iter=max_iter, stream=stream,
-        )[0]  # fmt: skip
-        if not new.cost < fr.cost:
-            break
-        fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
     return fr, records
 
 

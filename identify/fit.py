@@ -23,7 +23,7 @@ from pneuleg_jax import Params, Settings, open_loop
 from pneuleg_jax.params import as_dict, check_params
 from pneuleg_jax.summary import nrmse
 
-from . import core
+from . import core, initial
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
@@ -151,7 +151,7 @@ def identify(
     heldout: list[RigLog] | None = None,
     second_opinion: bool = True,
     second_nfev: int = 200,
-    refine_starts: int = 4,
+    refine_starts: int = 2,
     st: Settings = _DEFAULT_SETTINGS,
     stream: TextIO | None = sys.stderr,
     names: list[str] | None = None,
@@ -164,14 +164,18 @@ def identify(
         base: the plant; its values of the free parameters are the first start, the others
             stay fixed.
         free: parameters to fit (``core.BOUNDS``).
-        starts: starting guesses searched together (vmapped); the first is ``base``, the others
-            drawn uniformly across the middle 70 % of each bound (seeded by ``seed``).
+        starts: starting guesses searched together (vmapped); the first is ``base``, the
+            second the equation-error estimate from the logs (:mod:`identify.initial`), the
+            others drawn uniformly across the middle 70 % of each bound (seeded by ``seed``).
         search_iters: optax (Adam) iterations of the search (0: the starts as given, locals
             by Gauss-Newton only).
         iters: iteration limit of the final Levenberg-Marquardt fit.
         segment: segment length [periods] of the multiple shooting.
         heldout: logs for validation only (not fitted).
         second_opinion: also solve with ``scipy.optimize.least_squares`` from ``base``.
+        refine_starts: how many starts Levenberg-Marquardt finishes: the equation-error one
+            and the search's best others (measured on the bundled logs: four took 53 s of a
+            70 s identification, two about half that).
         stream: where the progress (loss per iteration) goes; None for silence.
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
@@ -204,32 +208,46 @@ def identify(
     t0 = time.perf_counter()
 
     segs = core.make_segments(logs, segment)
-    # Starts: the given values, then random ones across the bounds.
-    w_base = core.w_of(core.initial_values(base, free), free)
+    # Starts: the given values, the equation-error estimate (from the logs alone, so the result
+    # does not hang on the guess), then random ones across the bounds.
+    given = core.initial_values(base, free)
+    w_base = core.w_of(given, free)
+    t = time.perf_counter()
+    ee = initial.estimate(logs, base, st)
+    timing["equation_error"] = time.perf_counter() - t
+    w_ee = core.w_of({n: ee.values.get(n, v) for n, v in given.items()}, free)
     rng = np.random.default_rng(seed)
-    u = rng.uniform(0.15, 0.85, size=(starts - 1, len(free)))
-    w_starts = np.concatenate([w_base[None], np.log(u) - np.log1p(-u)])
+    u = rng.uniform(0.15, 0.85, size=(max(starts - 2, 0), len(free)))
+    w_starts = np.concatenate([w_base[None], w_ee[None], np.log(u) - np.log1p(-u)])[:starts]
     xi_starts = np.asarray(core.w_to_xi(jnp.asarray(w_starts), free))
 
+    # The search (optax) runs on the given and the random starts; the equation-error start is
+    # refined as it is: a few Adam steps on the globals move it out of its basin (measured on
+    # the bundled logs, tau_v 5.51 -> 5.0 ms, and the fit from there ended at 5 times the cost).
+    searched = [i for i in range(len(w_starts)) if i != 1]
     t = time.perf_counter()
     w_s, d_s, c_s, c_start = core.search(
-        w_starts, segs, base, cfg, iters=search_iters, stream=stream
+        w_starts[searched], segs, base, cfg, iters=search_iters, stream=stream
     )
     timing["search"] = time.perf_counter() - t
     t = time.perf_counter()
-    # The search ranks the starts; the best ``refine_starts`` of them are refined together
-    # (vmapped) and the lowest final cost is kept: the stick-slip segments give the fit local
-    # optima that a few Adam steps do not tell apart.
-    ranked = np.argsort(np.where(np.isfinite(c_s), c_s, np.inf))[: max(1, refine_starts)]
-    fits = core.refine(w_s[ranked], segs, base, cfg, max_iter=iters, stream=stream)
+    # The search ranks its starts; the equation-error start and the best of the others
+    # (``refine_starts`` in all) are refined together (vmapped) and the lowest final cost is
+    # kept: the stick-slip segments give the fit local optima that a few Adam steps do not
+    # tell apart.
+    order = [searched[i] for i in np.argsort(np.where(np.isfinite(c_s), c_s, np.inf))]
+    ranked = np.array(([1] if len(w_starts) > 1 else []) + order)[: max(1, refine_starts)]
+    w_all = np.array(w_starts)
+    w_all[searched] = w_s
+    fits = core.refine(w_all[ranked], segs, base, cfg, max_iter=iters, stream=stream)
     timing["fit"] = time.perf_counter() - t
     final = np.array([x.cost for x in fits])
     best_fit = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
     best = int(ranked[best_fit])
     fr = fits[best_fit]
     t = time.perf_counter()
-    fr, fs_scans = core.polish_fs(fr, segs, base, cfg, max_iter=iters, stream=stream)
-    timing["fs_scan"] = time.perf_counter() - t
+    fr, scans = core.polish(fr, segs, base, cfg, max_iter=iters, stream=stream)
+    timing["scans"] = time.perf_counter() - t
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
@@ -476,13 +494,22 @@ def identify(
             "search": {
                 "method": "optax.adam on the globals + Gauss-Newton on the segment locals, vmapped",
                 "starts": starts,
+                "equation_error": {
+                    "method": "identify.initial: the equation of motion and the chamber"
+                    " equation with the measured states put in (the second start)",
+                    "values": ee.values,
+                    "counts": ee.counts,
+                    "not_estimated": ee.notes,
+                },
                 "iterations": search_iters,
                 "seed": seed,
                 "start_values": [
                     dict(zip(free, [float(v) for v in core.xi_to_values(x, free)], strict=True))
                     for x in xi_starts
                 ],
-                "costs_after_search": c_s,
+                "costs_after_search": {
+                    int(i): float(c) for i, c in zip(searched, c_s, strict=True)
+                },  # by start (1, the equation-error one, is not searched)
                 "refined": [int(i) for i in ranked],
                 "final_costs": final,
                 "final_values": start_finals,
@@ -498,10 +525,11 @@ def identify(
                 "cost_start": fr.cost0,
                 "cost": fr.cost,
                 "history": fr.history,
-                "fs_scans": fs_scans,
-                "fs_scan_method": "Fs times each of core.FS_SCAN with the locals refitted;"
-                " Levenberg-Marquardt from a lower cost (break-away events make the cost"
-                " step in Fs where no derivative sees it)",
+                "scans": scans,
+                "scan_method": "each free parameter in turn moved by each of core.SCAN with"
+                " the locals refitted; Levenberg-Marquardt from a lower cost (stick-slip"
+                " events make the cost step where no derivative sees it); repeated while a"
+                " sweep helps",
             },
         },
         "second_opinion": second,

@@ -119,6 +119,33 @@ def test_slope_estimate_of_the_encoder():
     np.testing.assert_allclose(v[5:-5], 0.2, atol=2e-3)
 
 
+def test_equation_error_start_on_the_bundled_logs():
+    """The equation-error estimate (the start that does not depend on the guess) lands near
+    the generator's truth: within 5 % for Fc Bv tau_v Cd (the leak and the sensors' noise
+    bias it), and Fs between Fc and 1.3 times its truth (break-away forces are few and noisy)."""
+    from identify import initial
+    from identify.report import bundled_logs
+
+    logs = [read_log(p) for p in bundled_logs()[0]]
+    est = initial.estimate(logs, Params())
+    for name in ("Fc", "Bv", "tau_v", "Cd"):
+        assert est.values[name] == pytest.approx(getattr(TRUTH, name), rel=0.05), name
+    assert est.values["Fc"] < est.values["Fs"] < 1.3 * TRUTH.Fs
+    assert est.counts["friction_windows"] > 20 and est.counts["break_aways"] > 0
+
+
+def test_equation_error_says_what_a_still_log_cannot_give():
+    n = 300
+    t = np.arange(n) * 1e-3
+    log = make_log(t, np.full(n, 0.1), np.full(n, 2e5), np.full(n, 2.2e5), np.full(n, 5.2),
+                   np.full(n, 4.8))  # fmt: skip
+    from identify import initial
+
+    est = initial.estimate([log], Params())
+    assert {"Fc", "Bv", "Fs"}.isdisjoint(est.values)
+    assert "sliding" in est.notes["Fc"] and "sliding" in est.notes["Bv"]
+
+
 def test_cli_refuses_bad_options(tmp_path, capsys, tiny_log):
     out = tmp_path / "out"
     assert main(["identify", tiny_log, "--free", "Kva", "--out", str(out)]) == 2
@@ -194,26 +221,23 @@ def test_iteration_limit_fails_with_status_3_and_no_params(tmp_path, capsys, sma
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 3, open: from single random starts the stick-slip segments lead "
-    "Levenberg-Marquardt to different local optima (measured: relative spread of Fs 4.9 over "
-    "ten starts); the whole command (several starts, the Fs scan) reached one optimum from 9 "
-    "of 10 random guesses (python -m bench.identify_starts)",
-)
-def test_ten_random_starts_reach_the_same_optimum(small_logs):
-    """Ten starts across the bounds (vmapped search), each finished by :func:`core.refine`."""
+def test_ten_random_guesses_reach_the_same_optimum(small_logs):
+    """The whole fit from ten guesses drawn across the bounds (the middle 70 % of each, in the
+    fit's coordinates), each with its own seed for the random starts: one optimum, every
+    parameter within 1 % over the ten, and every run says it converged."""
     logs = [read_log(p) for p in small_logs]
-    base = Params()
-    cfg = core.Config()
-    segs = core.make_segments(logs, fit.SEGMENT)
-    rng = np.random.default_rng(1)
-    u = rng.uniform(0.15, 0.85, size=(10, len(cfg.free)))
-    w0 = np.log(u) - np.log1p(-u)
-    w_s, _, _, _ = core.search(w0, segs, base, cfg, iters=10)
-    fits = core.refine(w_s, segs, base, cfg, max_iter=80)
-    finals = np.array(
-        [np.asarray(core.xi_to_values(core.w_to_xi(f.w, cfg.free), cfg.free)) for f in fits]
-    )
+    free = core.DEFAULT_FREE
+    rng = np.random.default_rng(7)
+    finals, costs = [], []
+    for k in range(10):
+        u = rng.uniform(0.15, 0.85, size=len(free))
+        guess = core.values_of(np.log(u) - np.log1p(-u), free)
+        res = fit.identify(
+            logs, Params()._replace(**guess), seed=k, second_opinion=False, stream=None
+        )
+        assert res.ok, (guess, res.problems)
+        finals.append([res.report["parameters"][n]["value"] for n in free])
+        costs.append(res.report["optimizer"]["fit"]["cost"])
+    finals = np.array(finals)
     spread = (finals.max(axis=0) - finals.min(axis=0)) / np.median(finals, axis=0)
-    assert np.all(spread < 0.01), dict(zip(cfg.free, spread, strict=True))
+    assert np.all(spread < 0.01), (dict(zip(free, spread, strict=True)), costs)

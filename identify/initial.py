@@ -1,0 +1,192 @@
+"""Equation-error estimates of the free parameters: a start that does not depend on the guess.
+
+The output-error fit (``identify.core``) is rugged: the stick-slip events give it local optima,
+and from a poor guess Levenberg-Marquardt ends in one of them (measured on the bundled logs:
+from random guesses across the bounds, the fit ended at 4 to 70 times the best cost). The
+logs themselves give a start near the optimum, by solving the model's equations with the
+measured states put in (equation error, the classic first step of a rig identification):
+
+- friction, from the equation of motion (eq. 1) integrated over windows where the encoder
+  shows the piston sliding one way: ``m (v_b - v_a) = int F_app dt - F_c d T_w - B_v (z_b - z_a)``
+  with ``F_app`` from the measured pressures and ``v_a v_b`` from the encoder's slope. Linear in
+  ``F_c B_v``: least squares;
+- static friction, from the applied force at each break-away: where the piston leaves a rest
+  away from the stops, ``F_s ~ d F_app`` at the moment it broke away, taken as the time the
+  net force ``F_s - F_c`` needs to carry it one encoder count before the count changes;
+- the flow gain ``C_d`` and the valve lag ``tau_v``, from the chamber equation (eq. 3)
+  integrated over windows: ``dp + k p dV / V = C_d k R (T_s q_in - T_i q_out) / V dt`` with the
+  flows of unit ``C_d`` at the measured pressure and the spool driven through the lag (eq. 6)
+  by the logged voltages. Linear in ``C_d`` for a given ``tau_v``; ``tau_v`` is the one of the
+  least residual on a logarithmic grid.
+
+Noise in the measured states biases these estimates (errors in the variables), and the leak of
+the bundled logs is not in them either: they are starts, and the output-error fit finishes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+
+from data import sensors
+from data.logs import RigLog
+from pneuleg_jax import Params, Settings, chamber, mechanics, valve
+from pneuleg_jax.constants import P_ATM
+from pneuleg_jax.flow import flow_law
+
+FRICTION_WINDOW = 20  # samples per window of the equation of motion
+FLOW_WINDOW = 10  # samples per window of the chamber equation
+V_SLIDE = 5e-3  # m/s: |encoder slope| above which a sample counts as sliding
+STOP_MARGIN = 2e-3  # m: windows and rests this close to a stop are left out (stop forces)
+REST_MIN = 10  # samples: a rest is at least this long before a break-away counts
+TAU_GRID = np.geomspace(0.5e-3, 30e-3, 49)  # s: the valve lags tried
+_DEFAULT_SETTINGS = Settings()
+
+
+@dataclass
+class Estimate:
+    """Equation-error values (SI) of the parameters the logs could give, and how."""
+
+    values: dict[str, float] = field(default_factory=dict)
+    notes: dict[str, str] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def _slope(z: np.ndarray, Tc: float, half: int) -> np.ndarray:
+    from .core import _slope as slope
+
+    return slope(z, Tc, half)
+
+
+def _friction(logs: list[RigLog], p: Params, est: Estimate) -> None:
+    rows, rhs = [], []
+    for log in logs:
+        z, Tc = np.asarray(log.z), log.Tc
+        v = _slope(z, Tc, 5)
+        F = np.asarray(mechanics.applied_force(np.asarray(log.p1), np.asarray(log.p2), p))
+        d = np.sign(v)
+        ok = (np.abs(v) > V_SLIDE) & (z > STOP_MARGIN) & (z < p.s - STOP_MARGIN)
+        n = len(z)
+        W = FRICTION_WINDOW
+        for a in range(0, n - W, W):
+            b = a + W
+            if not (np.all(ok[a : b + 1]) and np.all(d[a : b + 1] == d[a])):
+                continue
+            int_F = Tc * (0.5 * F[a] + F[a + 1 : b].sum() + 0.5 * F[b])
+            rows.append([d[a] * W * Tc, z[b] - z[a]])
+            rhs.append(int_F - p.m * (v[b] - v[a]))
+    est.counts["friction_windows"] = len(rows)
+    if len(rows) < 4:
+        est.notes["Fc"] = est.notes["Bv"] = "too few sliding windows in the logs"
+        est.notes["Fs"] = "no Coulomb friction estimate to compare break-away forces with"
+        return
+    X, y = np.asarray(rows), np.asarray(rhs)
+    (Fc, Bv), *_ = np.linalg.lstsq(X, y, rcond=None)
+    if Fc > 0:
+        est.values["Fc"] = float(Fc)
+    else:
+        est.notes["Fc"] = f"equation error gave Fc = {Fc:.3g} N <= 0"
+    if Bv > 0:
+        est.values["Bv"] = float(Bv)
+    else:
+        est.notes["Bv"] = f"equation error gave Bv = {Bv:.3g} N s/m <= 0"
+    _static(logs, p, est)
+
+
+def _static(logs: list[RigLog], p: Params, est: Estimate) -> None:
+    Fc = est.values.get("Fc", p.Fc)
+    count = sensors.ENCODER_RESOLUTION_M
+    found = []
+    for log in logs:
+        z, Tc = np.asarray(log.z), log.Tc
+        F = np.asarray(mechanics.applied_force(np.asarray(log.p1), np.asarray(log.p2), p))
+        F = np.convolve(F, np.ones(5) / 5, mode="same")  # +-2 samples: PSE520 noise
+        moved = np.flatnonzero(np.diff(z) != 0.0) + 1  # first sample of each new count
+        last = -1
+        for k in moved:
+            rest_len = k - 1 - last  # samples at the same count before k
+            last = k
+            if rest_len < REST_MIN or not STOP_MARGIN < z[k - 1] < p.s - STOP_MARGIN:
+                continue
+            d = math.copysign(1.0, z[k] - z[k - 1])
+            # Break-away: the net force F_s - F_c carries the piston one count in about
+            # sqrt(2 count m / (F_s - F_c)); F_s - F_c taken as d F_app - F_c at the count.
+            excess = max(d * F[k] - Fc, 0.5)
+            lead = int(round(math.sqrt(2.0 * count * p.m / excess) / Tc))
+            found.append(d * F[max(k - 1 - lead, k - rest_len)])
+    est.counts["break_aways"] = len(found)
+    if found and np.median(found) > Fc:
+        est.values["Fs"] = float(np.median(found))
+    else:
+        est.notes["Fs"] = "no break-away above Fc seen away from the stops"
+
+
+def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
+    law = flow_law(p._replace(Cd=1.0), st.flow, st.pr_lam)
+    unit = p._replace(Cd=1.0)
+    ys, xs = [], []  # per tau: stacked windows of both chambers
+    for log in logs:
+        Tc, n = log.Tc, len(log)
+        W = FLOW_WINDOW
+        ends = np.arange(0, n - W, W)
+        z = np.asarray(log.z)
+        V1, V2 = (np.asarray(v) for v in chamber.volumes(z, p))
+        for pg, V, u in ((log.p1, V1, log.u1), (log.p2, V2, log.u2)):
+            pa = np.asarray(pg) + P_ATM
+            # dp + k p dV / V over each period (trapezoid in p, exact in log V).
+            lhs = np.diff(pa) + p.k * 0.5 * (pa[1:] + pa[:-1]) * np.diff(np.log(V))
+            y = np.add.reduceat(lhs, ends)[: len(ends)]
+            xv = _spool(np.asarray(u), p, Tc)  # (taus, n)
+            sT = np.asarray(chamber.sqrt_temperature(pa, p))
+            qi, qo = valve.port_flows(jnp.asarray(xv), pa, sT, unit, law, st.flow)
+            g = np.asarray(p.k * p.R * (p.Ts * qi - sT**2 * qo) / V)  # (taus, n)
+            per = Tc * 0.5 * (g[:, 1:] + g[:, :-1])
+            x = np.add.reduceat(per, ends, axis=1)[:, : len(ends)]
+            ys.append(y)
+            xs.append(x)
+    y, x = np.concatenate(ys), np.concatenate(xs, axis=1)
+    est.counts["flow_windows"] = int(y.size)
+    cd = (x @ y) / np.maximum(np.einsum("tw,tw->t", x, x), 1e-300)
+    sse = np.sum((y[None] - cd[:, None] * x) ** 2, axis=1)
+    i = int(np.argmin(sse))
+    if 0 < i < len(TAU_GRID) - 1:
+        # The parabola through the three grid points about the least residual (log tau).
+        a, b, c = sse[i - 1 : i + 2]
+        h = math.log(TAU_GRID[1] / TAU_GRID[0])
+        shift = 0.5 * h * (a - c) / (a - 2 * b + c) if a - 2 * b + c > 0 else 0.0
+        tau = float(TAU_GRID[i] * math.exp(shift))
+        cd_i = float(np.interp(math.log(tau), np.log(TAU_GRID), cd))
+    else:
+        est.notes["tau_v"] = "the least residual lies at the end of the grid"
+        tau, cd_i = float(TAU_GRID[i]), float(cd[i])
+    est.values["tau_v"] = tau
+    if cd_i > 0:
+        est.values["Cd"] = cd_i
+    else:
+        est.notes["Cd"] = f"equation error gave Cd = {cd_i:.3g} <= 0"
+
+
+def _spool(u: np.ndarray, p: Params, Tc: float) -> np.ndarray:
+    """Spool positions (taus, n) at the samples for every ``TAU_GRID`` lag, from rest for the
+    first voltage, the voltage held over each period (the exact solution of eq. 6)."""
+    target = np.asarray(valve.spool_rest(jnp.asarray(u), p))
+    a = np.exp(-Tc / TAU_GRID)
+    xv = np.empty((len(TAU_GRID), len(u)))
+    x = np.full(len(TAU_GRID), target[0])
+    for k in range(len(u)):
+        xv[:, k] = x
+        x = target[k] + a * (x - target[k])
+    return xv
+
+
+def estimate(logs: list[RigLog], p: Params, st: Settings = _DEFAULT_SETTINGS) -> Estimate:
+    """Equation-error values of ``Fc Bv Fs tau_v Cd`` from ``logs`` at the plant ``p`` (its
+    other parameters, ``m A Kv Kva u0``..., are taken as given). A parameter the logs do not
+    give (no sliding, no break-away) is left out, with the reason in ``notes``."""
+    est = Estimate()
+    _friction(logs, p, est)
+    _flow(logs, p, st, est)
+    return est
