@@ -346,6 +346,13 @@ at 4.8e4; 1 reaches 7.9e3."""
 LAM_UP = 4.0  # damping factor after a failed trial step
 LAM_MAX = 1e10  # largest damping (relative to the diagonal)
 LAM_FLAT = 1e2  # a decrease below ftol at a damping above this is not convergence
+CHI2_TOL = 0.01
+"""Least decrease of the cost (half chi-square) over ``CHI2_WINDOW`` accepted steps that is
+still progress. Measured on the bundled logs: a Levenberg-Marquardt run at a kink spent the
+last 20 of its 55 iterations on decreases below 1e-4 each, with the damping too high for
+``ftol``'s test; with this test it stopped after 32, at the same cost to 3e-7 relative (its
+time only fell from 14.9 s to 13.2 s: the late iterations are the cheap ones)."""
+CHI2_WINDOW = 5
 SWITCH_GAIN = 1.0
 """Least decrease of a segment's cost (half chi-square) for which its friction mode is switched."""
 
@@ -639,9 +646,10 @@ def levenberg_marquardt(
     accepted steps in a row, at a damping below ``LAM_FLAT``, each lowered the cost by less than
     ``ftol`` relative (the stick-slip
     events make the cost only piecewise smooth, and the model's prediction then stays above
-    what any step realises), or when no damping up to ``LAM_MAX`` reduces the cost and the
-    last step tried was below ``xtol`` relative to the point (a kink). It has stalled when no
-    damping reduces the cost and the steps tried stayed larger."""
+    what any step realises), or when the last ``CHI2_WINDOW`` accepted steps together lowered
+    it by less than ``CHI2_TOL`` (half chi-square), or when no damping up to ``LAM_MAX``
+    reduces the cost and the last step tried was below ``xtol`` relative to the point (a kink).
+    It has stalled when no damping reduces the cost and the steps tried stayed larger."""
     arrs = _arrays(segs)
     rest = jnp.asarray(rest)
     step_b = jax.vmap(lm_step)
@@ -722,7 +730,13 @@ def levenberg_marquardt(
         for b in np.flatnonzero(active):
             history[b].append(float(c_new[b]))
         w, deltas, c = jnp.asarray(w_new), jnp.asarray(d_new), c_new
-        done = active & (flat >= 3)
+        # The cost is half a chi-square: a decrease below CHI2_TOL over CHI2_WINDOW accepted
+        # steps moves no parameter by a meaningful fraction of its interval, whatever the
+        # damping (at a stick-slip kink the damping stays high and the steps creep on).
+        stalled = np.array(
+            [len(h) > CHI2_WINDOW and h[-CHI2_WINDOW - 1] - h[-1] < CHI2_TOL for h in history]
+        )
+        done = active & ((flat >= 3) | stalled)
         converged |= done
         active &= ~done
         if not active.any():
@@ -795,9 +809,9 @@ def refine(
     return [f._replace(iterations=int(t)) for f, t in zip(fits, total, strict=True)]
 
 
-SCAN_COARSE = (0.85, 0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1, 1.15)
-SCAN_FINE = (0.98, 0.99, 0.995, 0.998, 0.999, 1.0, 1.001, 1.002, 1.005, 1.01, 1.02)
-SCAN_VOLTS = (-0.02, -0.01, -0.005, -0.002, -0.001, 0.0, 0.001, 0.002, 0.005, 0.01, 0.02)
+SCAN_COARSE = (0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1)
+SCAN_FINE = (0.99, 0.995, 0.998, 0.999, 1.0, 1.001, 1.002, 1.005, 1.01)
+SCAN_VOLTS = (-0.01, -0.005, -0.002, -0.001, 0.0, 0.001, 0.002, 0.005, 0.01)
 SCAN: dict[str, tuple[float, ...]] = {
     "Fs": SCAN_COARSE,
     "Fc": SCAN_COARSE,
@@ -811,7 +825,10 @@ SCAN: dict[str, tuple[float, ...]] = {
 null (1.0 and 0.0: the locals refitted at the fit's own globals, the reference). The friction
 terms act through stick-slip events and get the coarse factors; ``tau_v`` and ``Cd`` shape
 every pressure trace and are known to 0.1 %, so they get the fine ones. Every list has the
-same length: one compiled batch for all."""
+same length: one compiled batch for all. Measured on the bundled logs: eleven entries (0.85
+to 1.15, 0.98 to 1.02) cost 2.1 s a scan; seven (0.9 0.95 0.98 ... 1.1) 1.3 s, but without the
+steps 0.97 and 0.985 the fit from the equation-error start ended at cost 7732 instead of 7365;
+nine (these) give the eleven's results on all ten random guesses of bench.identify_starts."""
 
 
 def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, iters: int = 8):
@@ -824,11 +841,12 @@ def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, it
     fitted ``F_s`` but would break away at a slightly lower one has a cost that is flat in
     ``F_s`` on one side and steps down on the other; a sticking event that flips with ``F_c``
     does the same. No derivative sees the step, so Levenberg-Marquardt stops at its edge.
-    Measured on the bundled logs (50 ms segments): the fit from the equation-error start
-    (:mod:`identify.initial`) stopped at cost 9.6e3 with ``F_c`` 13.39 N; the ``F_c`` scan
-    found 7.69e3 at 0.97 times that and an ``F_s`` scan then 7.45e3 (the best optimum known,
-    7.26e3). Fits that poor random starts ended in: ``F_s`` = 16.41 N, cost 1.09e4 (one segment
-    holding 3.5e3 of it), scanned to 7.5e3 at 0.97 times that.
+    Measured on the bundled logs (50 ms segments, scans with factors 0.85 to 1.15): the fit
+    from the equation-error start (:mod:`identify.initial`) stopped at cost 9.6e3 with ``F_c``
+    13.39 N; the ``F_c`` scan found 7.69e3 at 0.97 times that and an ``F_s`` scan then 7.45e3
+    (the best optimum known, 7.26e3). A fit that a poor random start ended in, ``F_s`` =
+    16.41 N at cost 1.09e4 (one segment holding 3.5e3 of it), scanned to 7.5e3 at 0.97 times
+    that.
 
     Returns ``(shift, w (n,), deltas (S, 4), cost)`` of the lowest total cost."""
     values = values_of(fr.w, cfg.free)

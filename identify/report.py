@@ -68,6 +68,14 @@ def markdown(report: dict[str, Any], figures: dict[str, str], truth: dict | None
         if truth and n in truth:
             row += f" {_fmt(truth[n])} | {(r['value'] / truth[n] - 1):+.2%} |"
         lines.append(row)
+    ee = report.get("optimizer", {}).get("search", {}).get("equation_error")
+    if ee and ee["values"]:
+        lines += [
+            "",
+            "Equation-error start (the logs alone, before any simulation): "
+            + ", ".join(f"{n} {_fmt(v)}" for n, v in ee["values"].items())
+            + ".",
+        ]
     lines += ["", f"Identifiability: {report['identifiability']['verdict']}", ""]
     so = report["second_opinion"]
     if "values" in so:

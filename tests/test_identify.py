@@ -146,6 +146,31 @@ def test_equation_error_says_what_a_still_log_cannot_give():
     assert "sliding" in est.notes["Fc"] and "sliding" in est.notes["Bv"]
 
 
+def test_report_lists_the_equation_error_start():
+    from identify.report import markdown
+
+    q = {"z": 0.01, "p1": 0.02, "p2": 0.03}
+    report = {
+        "parameters": {
+            "Fc": {
+                "unit": "N",
+                "value": 13.0,
+                "ci95": [12.9, 13.1],
+                "std_relative": 0.004,
+                "initial": 10.0,
+            }
+        },  # fmt: skip
+        "identifiability": {"verdict": "each is identifiable"},
+        "second_opinion": {"solver": "none (disabled)"},
+        "fit": {"a": {"free_run": q, "multiple_shooting": q}},
+        "heldout_fit": {},
+        "optimizer": {"search": {"equation_error": {"values": {"Fc": 13.38}}}},
+    }
+    text = markdown(report, {})
+    assert "Equation-error start" in text and "Fc 13.38" in text
+    assert "| Fc [N] | 13 |" in text
+
+
 def test_cli_refuses_bad_options(tmp_path, capsys, tiny_log):
     out = tmp_path / "out"
     assert main(["identify", tiny_log, "--free", "Kva", "--out", str(out)]) == 2
