@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     first, res0 = once()
     timed = [once() for _ in range(args.repeat)]
     walls = [t for t, _ in timed]
+    last = (timed[-1][1] if timed else res0).report
     out = {
         "first_run_with_compilation_s": first,
         "wall_after_compilation_s": statistics.median(walls),
@@ -56,7 +57,16 @@ def main(argv: list[str] | None = None) -> int:
         "stages_first_run_s": res0.report["timing_s"],
         "stages_last_run_s": timed[-1][1].report["timing_s"] if timed else None,
         "starts": args.starts,
-        "status": (timed[-1][1] if timed else res0).report["status"],
+        "status": last["status"],
+        "problems": last["problems"],
+        "parameters": {
+            n: {"value": q["value"], "ci95": q["ci95"]} for n, q in last["parameters"].items()
+        },
+        "cost": last["optimizer"]["fit"]["cost"],
+        "heldout_fit": last["heldout_fit"],
+        "second_opinion_max_relative_difference": last["second_opinion"].get(
+            "max_relative_difference"
+        ),
         "cpu_count": os.cpu_count(),
         "backend": jax.default_backend(),
     }
