@@ -105,10 +105,9 @@ def _static(logs: list[RigLog], p: Params, est: Estimate) -> None:
         F = np.asarray(mechanics.applied_force(np.asarray(log.p1), np.asarray(log.p2), p))
         F = np.convolve(F, np.ones(5) / 5, mode="same")  # +-2 samples: PSE520 noise
         moved = np.flatnonzero(np.diff(z) != 0.0) + 1  # first sample of each new count
-        last = -1
+        start = 0  # first sample of the current count
         for k in moved:
-            rest_len = k - 1 - last  # samples at the same count before k
-            last = k
+            rest_len, start = k - start, k  # samples at the same count before k
             if rest_len < REST_MIN or not STOP_MARGIN < z[k - 1] < p.s - STOP_MARGIN:
                 continue
             d = math.copysign(1.0, z[k] - z[k - 1])
