@@ -269,15 +269,12 @@ def model_of(w: jnp.ndarray, base: Params, free: tuple[str, ...]):
 
 
 def _spool_after(u_pre: jnp.ndarray, p: Params, cfg: Config) -> jnp.ndarray:
-    """Spool position [m] after the voltage history ``u_pre`` [V], from rest for ``u_pre[0]``.
-
-    The lag (eq. 6) under a held voltage is linear, so each period is solved exactly
-    (``exp(-Tc / tau_v)``); the plant's integrator agrees to ~1e-7 of the spool travel."""
-    a = jnp.exp(-cfg.Tc / p.tau_v)
+    """Spool position [m] after the voltage history ``u_pre`` [V], from rest for ``u_pre[0]``,
+    each period solved exactly (:func:`valve.spool_held`; the plant's integrator agrees to
+    ~1e-7 of the spool travel)."""
 
     def body(xv, u):
-        target = valve.spool_rest(u, p)
-        return target + a * (xv - target), None
+        return valve.spool_held(xv, u, cfg.Tc, p), None
 
     xv, _ = jax.lax.scan(body, valve.spool_rest(u_pre[0], p), u_pre)
     return xv

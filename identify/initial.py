@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -36,6 +38,8 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings, chamber, mechanics, valve
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.flow import flow_law
+
+from .core import _slope
 
 FRICTION_WINDOW = 20  # samples per window of the equation of motion
 FLOW_WINDOW = 10  # samples per window of the chamber equation
@@ -53,12 +57,6 @@ class Estimate:
     values: dict[str, float] = field(default_factory=dict)
     notes: dict[str, str] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
-
-
-def _slope(z: np.ndarray, Tc: float, half: int) -> np.ndarray:
-    from .core import _slope as slope
-
-    return slope(z, Tc, half)
 
 
 def _friction(logs: list[RigLog], p: Params, est: Estimate) -> None:
@@ -124,8 +122,8 @@ def _static(logs: list[RigLog], p: Params, est: Estimate) -> None:
 
 
 def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
-    law = flow_law(p._replace(Cd=1.0), st.flow, st.pr_lam)
-    unit = p._replace(Cd=1.0)
+    unit = p._replace(Cd=1.0)  # the flows are linear in Cd
+    law = flow_law(unit, st.flow, st.pr_lam)
     ys, xs = [], []  # per tau: stacked windows of both chambers
     for log in logs:
         Tc, n = log.Tc, len(log)
@@ -141,7 +139,7 @@ def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
             xv = _spool(np.asarray(u), p, Tc)  # (taus, n)
             sT = np.asarray(chamber.sqrt_temperature(pa, p))
             qi, qo = valve.port_flows(jnp.asarray(xv), pa, sT, unit, law, st.flow)
-            g = np.asarray(p.k * p.R * (p.Ts * qi - sT**2 * qo) / V)  # (taus, n)
+            g = np.asarray(chamber.pressure_rate(pa, V, 0.0, qi, qo, sT, unit))  # (taus, n)
             per = Tc * 0.5 * (g[:, 1:] + g[:, :-1])
             x = np.add.reduceat(per, ends, axis=1)[:, : len(ends)]
             ys.append(y)
@@ -170,15 +168,17 @@ def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
 
 def _spool(u: np.ndarray, p: Params, Tc: float) -> np.ndarray:
     """Spool positions (taus, n) at the samples for every ``TAU_GRID`` lag, from rest for the
-    first voltage, the voltage held over each period (the exact solution of eq. 6)."""
-    target = np.asarray(valve.spool_rest(jnp.asarray(u), p))
-    a = np.exp(-Tc / TAU_GRID)
-    xv = np.empty((len(TAU_GRID), len(u)))
-    x = np.full(len(TAU_GRID), target[0])
-    for k in range(len(u)):
-        xv[:, k] = x
-        x = target[k] + a * (x - target[k])
-    return xv
+    first voltage, the voltage held over each period (:func:`valve.spool_held`)."""
+    return np.asarray(_spool_path(jnp.asarray(u), p._replace(tau_v=jnp.asarray(TAU_GRID)), Tc)).T
+
+
+@partial(jax.jit, static_argnames=("Tc",))
+def _spool_path(u: jnp.ndarray, p: Params, Tc: float) -> jnp.ndarray:
+    def body(xv, uk):
+        return valve.spool_held(xv, uk, Tc, p), xv
+
+    x0 = jnp.broadcast_to(valve.spool_rest(u[0], p), jnp.shape(p.tau_v))
+    return jax.lax.scan(body, x0, u)[1]
 
 
 def estimate(logs: list[RigLog], p: Params, st: Settings = _DEFAULT_SETTINGS) -> Estimate:

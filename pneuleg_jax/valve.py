@@ -27,6 +27,14 @@ def spool_rest(u: jnp.ndarray, p: Params) -> jnp.ndarray:
     return p.Kv * (saturate(u) - p.u0)
 
 
+def spool_held(x_v: jnp.ndarray, u: jnp.ndarray, Tc: float, p: Params) -> jnp.ndarray:
+    """Spool position [m] after ``Tc`` [s] with the command ``u`` [V] held, from ``x_v``: the
+    lag (eq. 6) under a held voltage is linear, so the period is solved exactly
+    (``exp(-Tc / tau_v)``); ``p.tau_v`` may be an array of lags."""
+    target = spool_rest(u, p)
+    return target + jnp.exp(-Tc / p.tau_v) * (x_v - target)
+
+
 def port_flows(
     x_v: jnp.ndarray,
     p_i: jnp.ndarray,

@@ -12,7 +12,7 @@ import pytest
 
 from data import generate_logs as gen
 from data import make_log, read_log, write_log
-from identify import core, fit
+from identify import core, fit, initial
 from identify.fit import parse_free
 from pneuleg_jax import Params, Scenario
 from pneuleg_jax.cli import main
@@ -123,7 +123,6 @@ def test_equation_error_start_on_the_bundled_logs():
     """The equation-error estimate (the start that does not depend on the guess) lands near
     the generator's truth: within 5 % for Fc Bv tau_v Cd (the leak and the sensors' noise
     bias it), and Fs between Fc and 1.3 times its truth (break-away forces are few and noisy)."""
-    from identify import initial
     from identify.report import bundled_logs
 
     logs = [read_log(p) for p in bundled_logs()[0]]
@@ -139,8 +138,6 @@ def test_equation_error_says_what_a_still_log_cannot_give():
     t = np.arange(n) * 1e-3
     log = make_log(t, np.full(n, 0.1), np.full(n, 2e5), np.full(n, 2.2e5), np.full(n, 5.2),
                    np.full(n, 4.8))  # fmt: skip
-    from identify import initial
-
     est = initial.estimate([log], Params())
     assert {"Fc", "Bv", "Fs"}.isdisjoint(est.values)
     assert "sliding" in est.notes["Fc"] and "sliding" in est.notes["Bv"]
