@@ -578,14 +578,23 @@ def fit_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters
     r, Jl = local_jacobian_b(w, d, rest, arrs, base, cfg)
     c = segment_costs(r)
     lam = np.full(c.shape, 1e-3)
-    for _ in range(iters):
+    for k in range(iters):
         step = _local_lm_step(r, Jl, jnp.asarray(lam))
-        c_try = segment_costs(residuals_b(w, d + step, rest, arrs, base, cfg))
+        # The trial point's Jacobian comes with its residuals (a segment that takes the step
+        # needs it next, one that does not keeps its own): 1 + 4 rollouts an iteration, not
+        # 1 + (1 + 4); the last iteration needs only the residuals.
+        if k == iters - 1:
+            r_try, Jl_try = residuals_b(w, d + step, rest, arrs, base, cfg), Jl
+        else:
+            r_try, Jl_try = local_jacobian_b(w, d + step, rest, arrs, base, cfg)
+        c_try = segment_costs(r_try)
         ok = np.isfinite(c_try) & (c_try < c)
-        d = jnp.where(jnp.asarray(ok)[..., None], d + step, d)
+        take = jnp.asarray(ok)
+        d = jnp.where(take[..., None], d + step, d)
+        r = jnp.where(take[..., None], r_try, r)
+        Jl = jnp.where(take[..., None, None], Jl_try, Jl)
         c = np.where(ok, c_try, c)
         lam = np.where(ok, np.maximum(lam / 3.0, 1e-9), lam * 4.0)
-        r, Jl = local_jacobian_b(w, d, rest, arrs, base, cfg)
     return d, c
 
 
