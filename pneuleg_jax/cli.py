@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -52,6 +53,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_every_core() -> None:
+    """One JAX CPU device per core this process may run on, so that sharded work (the
+    identification's segments, a Monte Carlo study's samples) runs on all of them; unsharded
+    work runs on the first, as with one. Only before JAX starts its backends; a device count
+    the user chose (``JAX_NUM_CPU_DEVICES``, or ``--xla_force_host_platform_device_count`` in
+    ``XLA_FLAGS``) wins."""
+    import jax
+
+    if "JAX_NUM_CPU_DEVICES" in os.environ or "host_platform_device_count" in os.environ.get(
+        "XLA_FLAGS", ""
+    ):
+        return
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
+
+
+def entry() -> int:
+    """The console script: :func:`main` with one CPU device per core (:func:`use_every_core`;
+    ``main`` itself leaves the devices to its caller, as the tests that call it in-process)."""
+    use_every_core()
+    return main()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     import jax
@@ -77,4 +101,4 @@ def _one_line(exc: BaseException) -> str:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(entry())

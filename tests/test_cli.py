@@ -1,6 +1,10 @@
-"""The ``pneuleg simulate`` command: its files, and every CLI error as one line and exit 2."""
+"""The ``pneuleg simulate`` command: its files, and every CLI error as one line and exit 2;
+the console script's CPU devices."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -94,3 +98,30 @@ class _nullcontext:
 
     def __exit__(self, *exc):
         return False
+
+
+_DEVICES = """
+import jax
+from pneuleg_jax.cli import use_every_core
+use_every_core()
+print(len(jax.devices()))
+"""
+
+
+@pytest.mark.parametrize(
+    ("chosen", "expected"),
+    [
+        ({}, None),  # one per core
+        ({"JAX_NUM_CPU_DEVICES": "1"}, 1),
+        ({"XLA_FLAGS": "--xla_force_host_platform_device_count=3"}, 3),
+    ],
+)
+def test_console_script_makes_one_cpu_device_per_core_unless_told(chosen, expected):
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_NUM_CPU_DEVICES", "XLA_FLAGS")}
+    env.update(chosen, JAX_PLATFORMS="cpu")
+    proc = subprocess.run(
+        [sys.executable, "-c", _DEVICES], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    cores = len(os.sched_getaffinity(0))
+    assert int(proc.stdout) == (cores if expected is None else expected)
