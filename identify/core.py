@@ -62,6 +62,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from data import sensors
 from data.logs import RigLog
@@ -382,11 +384,32 @@ def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
     return r, jnp.moveaxis((res[1:] - r) / FD_STEP_LOCAL, 0, -1)
 
 
+def _over_devices(segs: Segments, deltas, rest):
+    """The segments (and the starts' locals (B, S, 4) and modes (B, S)) laid out
+    over every device JAX sees: given the globals the segments are independent rollouts, so
+    each device runs its share (XLA pads an uneven split). One device: unchanged. Measured on
+    the bundled logs (125 segments, 2 CPU devices on 2 cores, against 1): 9 starts' local
+    Jacobians 172 -> 123 ms, one start's Jacobian 52 -> 32 ms (one device already spreads the
+    larger batches' loops over both cores in part)."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return segs, deltas, rest
+    mesh = Mesh(np.asarray(devices), ("segments",))
+
+    def put(x, axis):
+        spec = P(*([None] * axis), "segments")
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+
+    segs = jax.tree.map(lambda a: put(a, 0) if a.ndim >= 1 else a, segs)
+    return segs, put(deltas, 1), put(rest, 1)
+
+
 def _batched(fn):
     """``fn(w, deltas, segs, base, cfg)`` for a batch of starts, each with its own friction
     modes: ``(w (B, n), deltas (B, S, 4), rest (B, S), segs, base, cfg)``."""
 
     def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+        segs, deltas, rest = _over_devices(segs, deltas, rest)
         one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg)  # noqa: E731
         return jax.vmap(one)(w, deltas, rest)
 

@@ -6,6 +6,10 @@ must contain the truth. The default suite checks everything that needs no compil
 """
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,6 +104,56 @@ def test_segments_cover_every_row_once(tiny_log):
         assert np.all(np.asarray(segs.u1_pre)[first] == log.u1[0])
     with pytest.raises(ValueError, match="segment length"):
         core.make_segments(logs, 1)
+
+
+def _jacobian_on(path: str):
+    """The fit's batched residuals and Jacobian (``core.jacobian_b``) of three starts on a log
+    cut into an odd number of segments, as numpy arrays, and the devices that hold them."""
+    log = read_log(path)
+    segs = core.make_segments([log], 50)
+    free = core.DEFAULT_FREE
+    cfg = core.Config(free=free, Tc=log.Tc)
+    w = core.w_of(core.initial_values(Params(), free), free)
+    ws = np.stack([w, w + 0.01, w - 0.02])
+    deltas = np.zeros((3, segs.z.shape[0], core.N_LOCAL))
+    deltas[1, :, 2] = 3.0 * np.arange(segs.z.shape[0])  # chamber 1 moved 0 to 12 kPa
+    rest = np.repeat(np.asarray(segs.rest)[None], 3, 0)
+    out = core.jacobian_b(ws, deltas, rest, core._arrays(segs), Params(), cfg)
+    return [np.asarray(a) for a in out], len(out[0].sharding.device_set)
+
+
+_TWO_DEVICES = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_num_cpu_devices", 2)
+sys.path.insert(0, {tests!r})
+import numpy as np
+from test_identify import _jacobian_on
+arrays, n_devices = _jacobian_on({path!r})
+np.savez({out!r}, *arrays, n_devices=n_devices, seen=len(jax.devices()))
+"""
+
+
+def test_segments_spread_over_two_cpu_devices_give_the_one_device_results(tmp_path, tiny_log):
+    out = tmp_path / "two.npz"
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    code = _TWO_DEVICES.format(tests=str(Path(__file__).parent), path=tiny_log, out=str(out))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    two = np.load(out)
+    assert int(two["seen"]) == 2 and int(two["n_devices"]) == 2  # the batch ran on both
+    (r, Jg, Jl), n_devices = _jacobian_on(tiny_log)
+    assert n_devices == 1 and r.shape[1] == 5  # five segments (250 rows): uneven over two
+    # The same rollouts, laid out differently: the residuals (in units of the noise) agree to
+    # rounding, the forward-difference Jacobians to twice that over the step.
+    tol = 1e-9
+    np.testing.assert_allclose(two["arr_0"], r, rtol=0, atol=tol)
+    np.testing.assert_allclose(two["arr_1"], Jg, rtol=0, atol=2 * tol / core.FD_STEP_W)
+    np.testing.assert_allclose(two["arr_2"], Jl, rtol=0, atol=2 * tol / core.FD_STEP_LOCAL)
+    assert np.ptp(r) > 1.0  # not a trivial comparison: the residuals vary
 
 
 def test_cli_refuses_a_bad_log(tmp_path, capsys):
