@@ -16,7 +16,7 @@ from pathlib import Path
 
 from data.logs import read_log
 from pneuleg_jax import Params, Settings, io
-from pneuleg_jax.cli import CommandError
+from pneuleg_jax.cli import CommandError, add_cache_dir, use_compilation_cache
 from pneuleg_jax.params import as_dict, load_params
 from pneuleg_jax.settings import FLOW_FORMS
 
@@ -50,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--flow", choices=FLOW_FORMS, default="iso6358", help="valve flow form")
     parser.add_argument("--n-sub", type=int, default=Settings().n_sub, metavar="N")
+    add_cache_dir(parser)
     parser.add_argument("--out", default="identify_out", metavar="DIR", help="output folder")
 
 
@@ -73,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if len(set(names + hnames)) != len(names) + len(hnames):
         raise ValueError("two logs share a file name; their figures would collide")
     out = io.prepare_out(args.out)
+    use_compilation_cache(args.cache_dir)
     result = identify(
         logs,
         base,

@@ -11,6 +11,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 EXIT_BAD_INPUT = 2
@@ -51,6 +52,37 @@ def build_parser() -> argparse.ArgumentParser:
         module.add_arguments(cmd)
         cmd.set_defaults(_module=module)
     return parser
+
+
+CACHE_DIR = Path("~/.cache/pneuleg/jax")
+"""Default persistent compilation cache (``--cache-dir``)."""
+
+
+def add_cache_dir(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--cache-dir",
+        default=str(CACHE_DIR),
+        metavar="DIR",
+        help=f"persistent XLA compilation cache ('' for none; default {CACHE_DIR})",
+    )
+
+
+def use_compilation_cache(path: str) -> None:
+    """Keep compiled programs in ``path`` across runs (JAX's persistent cache): a repeat run of
+    the same problem sizes skips its compiles. Set at a command's edge, never in the library. A
+    folder that cannot be made is reported and the run goes on without the cache."""
+    import jax
+
+    if not path:
+        return
+    folder = Path(path).expanduser()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        sys.stderr.write(f"pneuleg: no compilation cache ({folder}: {exc.strerror})\n")
+        return
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def use_every_core() -> None:

@@ -125,3 +125,17 @@ def test_console_script_makes_one_cpu_device_per_core_unless_told(chosen, expect
     assert proc.returncode == 0, proc.stderr
     cores = len(os.sched_getaffinity(0))
     assert int(proc.stdout) == (cores if expected is None else expected)
+
+
+def test_a_cache_folder_that_cannot_be_made_is_reported_and_skipped(tmp_path, capsys):
+    import jax
+
+    from pneuleg_jax.cli import use_compilation_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    use_compilation_cache(str(blocker / "cache"))
+    assert "no compilation cache" in capsys.readouterr().err
+    use_compilation_cache("")  # none asked for
+    assert jax.config.jax_compilation_cache_dir == before

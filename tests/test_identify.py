@@ -41,6 +41,12 @@ SMALL = (
 TRUTH = gen.TRUTH
 
 
+def identify_cli(args: list[str]) -> int:
+    """``pneuleg identify ARGS`` in this process, without the persistent compilation cache
+    (which would stay set for every later test)."""
+    return main(["identify", "--cache-dir", "", *args])
+
+
 @pytest.fixture
 def tiny_log(tmp_path):
     """A valid synthetic log (no simulation): 250 rows at 1 kHz."""
@@ -160,7 +166,7 @@ def test_cli_refuses_a_bad_log(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("t_s,z_m,p1_MPa,p2_MPa,u1_V\n0,0.1,0.2,0.2,5\n0.001,0.1,0.2,0.2,5\n")
     out = tmp_path / "out"
-    assert main(["identify", str(bad), "--out", str(out)]) == 2
+    assert identify_cli([str(bad), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "bad.csv" in err and "u2" in err and len(err.strip().splitlines()) == 1
     assert not (out / "params.json").exists()
@@ -224,14 +230,14 @@ def test_report_lists_the_equation_error_start():
 
 def test_cli_refuses_bad_options(tmp_path, capsys, tiny_log):
     out = tmp_path / "out"
-    assert main(["identify", tiny_log, "--free", "Kva", "--out", str(out)]) == 2
+    assert identify_cli([tiny_log, "--free", "Kva", "--out", str(out)]) == 2
     assert "product" in capsys.readouterr().err
-    assert main(["identify", tiny_log, "--starts", "0", "--out", str(out)]) == 2
+    assert identify_cli([tiny_log, "--starts", "0", "--out", str(out)]) == 2
     assert "--starts" in capsys.readouterr().err
-    assert main(["identify", tiny_log, "--segment-ms", "1", "--out", str(out)]) == 2
+    assert identify_cli([tiny_log, "--segment-ms", "1", "--out", str(out)]) == 2
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"Fc": 70.0}))  # a start outside Fc's bounds
-    assert main(["identify", tiny_log, "--params", str(params), "--out", str(out)]) == 2
+    assert identify_cli([tiny_log, "--params", str(params), "--out", str(out)]) == 2
     assert "bounds" in capsys.readouterr().err
     assert not (out / "params.json").exists()
 
@@ -244,9 +250,7 @@ def test_recovers_truth_without_the_leak(tmp_path, capsys, small_logs):
     """On exact-model data every 95 % interval holds the truth; params.json is complete; the
     second solver agrees within 1 %."""
     out = tmp_path / "fit"
-    status = main(
-        ["identify", *small_logs, "--starts", "2", "--search-iters", "3", "--out", str(out)]
-    )
+    status = identify_cli([*small_logs, "--starts", "2", "--search-iters", "3", "--out", str(out)])
     captured = capsys.readouterr()
     assert status == 0, captured.err
     assert "[fit] iter" in captured.err  # the progress display
@@ -272,9 +276,8 @@ def test_recovers_truth_without_the_leak(tmp_path, capsys, small_logs):
 @pytest.mark.slow
 def test_iteration_limit_fails_with_status_3_and_no_params(tmp_path, capsys, small_logs):
     out = tmp_path / "fit"
-    status = main(
+    status = identify_cli(
         [
-            "identify",
             small_logs[0],
             "--starts",
             "1",

@@ -28,6 +28,7 @@ from pneuleg_jax import (
     plots,
     summarize,
 )
+from pneuleg_jax.cli import add_cache_dir, use_compilation_cache
 from pneuleg_jax.commands.common import add_model, add_out, load_model, n_periods
 
 from . import bound, optimize, tuner
@@ -38,9 +39,6 @@ T_FINAL = 0.4
 
 N_FRESH = 1000
 """Fresh samples the robust gains are checked on (never seen by the tuner)."""
-
-CACHE_DIR = Path("~/.cache/pneuleg/jax")
-"""Default persistent compilation cache (``--cache-dir``)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,24 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-evals", type=int, default=150, help="cap on value-and-gradient evaluations"
     )
-    parser.add_argument(
-        "--cache-dir",
-        default=str(CACHE_DIR),
-        metavar="DIR",
-        help=f"persistent XLA compilation cache ('' for none; default {CACHE_DIR})",
-    )
+    add_cache_dir(parser)
     add_out(parser, "tune_out")
-
-
-def use_compilation_cache(path: str) -> None:
-    """Keep compiled programs in ``path`` across runs (JAX's persistent cache): a repeat tune of
-    the same horizon, mode and sample count skips its compiles. Set here, at the command's edge,
-    never in the library."""
-    if not path:
-        return
-    Path(path).expanduser().mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(Path(path).expanduser()))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _log(msg: str) -> None:

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from .. import io, plots
-from ..cli import CommandError
+from ..cli import CommandError, add_cache_dir, use_compilation_cache
 from ..params import PAPER_GAINS, PAPER_SCENARIO, Params
 from ..rollout import closed_loop
 from ..settings import Settings
@@ -21,6 +21,7 @@ from .common import add_out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_cache_dir(parser)
     add_out(parser, "demo_out")
 
 
@@ -105,6 +106,7 @@ SECTIONS = (
 
 def run(args: argparse.Namespace) -> int:
     out = io.prepare_out(args.out)
+    use_compilation_cache(args.cache_dir)
     context: dict = {}
     sections = [_paper_section(out)]
     failed = []
