@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     held = [read_log(p) for p in held_paths]
 
     def once():
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         res = identify(
             logs,
             Params(),
@@ -47,18 +47,23 @@ def main(argv: list[str] | None = None) -> int:
             second_opinion=not args.no_second_opinion,
             stream=None,
         )
-        return time.perf_counter() - start, res
+        return time.perf_counter() - start, time.process_time() - cpu, res
 
-    first, res0 = once()
+    first, _, res0 = once()
     timed = [once() for _ in range(args.repeat)]
-    walls = [t for t, _ in timed]
-    last = (timed[-1][1] if timed else res0).report
+    walls = [t for t, _, _ in timed]
+    cpus = [c for _, c, _ in timed]
+    last = (timed[-1][2] if timed else res0).report
     out = {
         "first_run_with_compilation_s": first,
         "wall_after_compilation_s": statistics.median(walls),
         "runs": walls,
+        # CPU seconds of the process (all threads) over wall seconds: 2.0 is both cores busy.
+        "cores_busy": statistics.median(c / t for c, t in zip(cpus, walls, strict=True))
+        if timed
+        else None,
         "stages_first_run_s": res0.report["timing_s"],
-        "stages_last_run_s": timed[-1][1].report["timing_s"] if timed else None,
+        "stages_last_run_s": timed[-1][2].report["timing_s"] if timed else None,
         "starts": args.starts,
         "status": last["status"],
         "problems": last["problems"],
