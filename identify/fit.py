@@ -519,8 +519,10 @@ def identify(
                 "method": "Levenberg-Marquardt (More's scaling, block normal equations with the"
                 " locals eliminated by the Schur complement) from the search's best"
                 f" {len(ranked)} starts together, vmapped; the lowest final cost kept",
+                # Summed over the runs that led to the result (the refine rounds and the
+                # scans' runs); the limit holds for each run.
                 "iterations": fr.iterations,
-                "iteration_limit": iters,
+                "iteration_limit_per_run": iters,
                 "converged": fr.converged,
                 "cost_start": fr.cost0,
                 "cost": fr.cost,
