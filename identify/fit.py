@@ -174,8 +174,8 @@ def identify(
         heldout: logs for validation only (not fitted).
         second_opinion: also solve with ``scipy.optimize.least_squares`` from ``base``.
         refine_starts: how many starts Levenberg-Marquardt finishes: the equation-error one
-            and the search's best others (measured on the bundled logs: four took 53 s of a
-            70 s identification, two 18 s of 66 s).
+            and the search's best others (measured on the bundled logs with one CPU device:
+            four took 53 s of a 70 s identification, two 18 s of 66 s).
         stream: where the progress (loss per iteration) goes; None for silence.
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
