@@ -36,6 +36,14 @@ LOWER_COST_TOL = 1e-3
 """A second-solver cost below the first fit's by more than this (relative) is reported."""
 AGREE_TOL = 0.01  # the second solver must agree within 1 % on every parameter
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the normal distribution
+INTERVAL_SCOPE = (
+    "the noise at this optimum only. The stick-slip events give the cost several local optima"
+    " close in cost, and which one a fit reaches is not in the intervals: on the bundled logs,"
+    " ten random starts ended within 1.5 % of each other's cost with parameters up to 0.5 %"
+    " apart (Bv's spread four times its interval's half-width; python -m"
+    " bench.identify_starts)"
+)
+"""What the 95 % intervals describe (``identification.json``, the demo report)."""
 _DEFAULT_PARAMS = Params()
 _DEFAULT_SETTINGS = Settings()
 
@@ -479,6 +487,7 @@ def identify(
                 " space for positive parameters. std_relative_gauss_newton: s^2 S^-1 with"
                 " s^2 = chi^2/dof, for comparison"
             ),
+            "interval_scope": INTERVAL_SCOPE,
         },
         "optimizer": {
             "segment_periods": segment,

@@ -76,6 +76,9 @@ def markdown(report: dict[str, Any], figures: dict[str, str], truth: dict | None
             + ", ".join(f"{n} {_fmt(v)}" for n, v in ee["values"].items())
             + ".",
         ]
+    scope = report.get("noise_model", {}).get("interval_scope")
+    if scope:
+        lines += ["", f"The intervals describe {scope}."]
     lines += ["", f"Identifiability: {report['identifiability']['verdict']}", ""]
     so = report["second_opinion"]
     if "values" in so:

@@ -222,9 +222,11 @@ def test_report_lists_the_equation_error_start():
         "fit": {"a": {"free_run": q, "multiple_shooting": q}},
         "heldout_fit": {},
         "optimizer": {"search": {"equation_error": {"values": {"Fc": 13.38}}}},
+        "noise_model": {"interval_scope": fit.INTERVAL_SCOPE},
     }
     text = markdown(report, {})
     assert "Equation-error start" in text and "Fc 13.38" in text
+    assert "The intervals describe the noise at this optimum only." in text
     assert "| Fc [N] | 13 |" in text
 
 
