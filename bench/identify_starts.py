@@ -45,8 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     runs = []
     for k in range(1, args.runs + 1):
-        u = rng.uniform(0.15, 0.85, size=len(free))
-        guess = core.values_of(np.log(u) - np.log1p(-u), free)
+        guess = core.values_of(core.random_w(rng, len(free)), free)
         start = time.perf_counter()
         res = identify(logs, Params()._replace(**guess), seed=k, stream=None)
         run = {

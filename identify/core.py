@@ -222,6 +222,13 @@ def xi_to_w(xi: np.ndarray, free: tuple[str, ...]) -> np.ndarray:
     return np.log(s) - np.log1p(-s)
 
 
+def random_w(rng: np.random.Generator, size) -> np.ndarray:
+    """Bounded coordinates ``w`` of shape ``size`` (..., n) drawn uniformly across the middle
+    70 % of each fitted coordinate's range (:func:`eta_bounds`): random starts and guesses."""
+    u = rng.uniform(0.15, 0.85, size=size)
+    return np.log(u) - np.log1p(-u)
+
+
 def dxi_dw(w: jnp.ndarray, free: tuple[str, ...]) -> np.ndarray:
     """The Jacobian ``d xi / d w`` (n, n) at ``w`` (n,). The sigmoid's slope is floored at
     ``AT_BOUND**2`` so that the matrix stays invertible for a coordinate pinned at its bound

@@ -225,8 +225,8 @@ def identify(
     timing["equation_error"] = time.perf_counter() - t
     w_ee = core.w_of({n: ee.values.get(n, v) for n, v in given.items()}, free)
     rng = np.random.default_rng(seed)
-    u = rng.uniform(0.15, 0.85, size=(max(starts - 2, 0), len(free)))
-    w_starts = np.concatenate([w_base[None], w_ee[None], np.log(u) - np.log1p(-u)])[:starts]
+    w_random = core.random_w(rng, (max(starts - 2, 0), len(free)))
+    w_starts = np.concatenate([w_base[None], w_ee[None], w_random])[:starts]
     xi_starts = np.asarray(core.w_to_xi(jnp.asarray(w_starts), free))
 
     # The search (optax) runs on the given and the random starts; the equation-error start is
@@ -526,8 +526,9 @@ def identify(
             },
             "fit": {
                 "method": "Levenberg-Marquardt (More's scaling, block normal equations with the"
-                " locals eliminated by the Schur complement) from the search's best"
-                f" {len(ranked)} starts together, vmapped; the lowest final cost kept",
+                " locals eliminated by the Schur complement) from the equation-error start"
+                f" and the search's best, {len(ranked)} starts together, vmapped; the lowest"
+                " final cost kept",
                 # Summed over the runs that led to the result (the refine rounds and the
                 # scans' runs); the limit holds for each run.
                 "iterations": fr.iterations,

@@ -59,12 +59,11 @@ class Estimate:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def _friction(logs: list[RigLog], p: Params, est: Estimate) -> None:
+def _friction(logs: list[RigLog], forces: list[np.ndarray], p: Params, est: Estimate) -> None:
     rows, rhs = [], []
-    for log in logs:
+    for log, F in zip(logs, forces, strict=True):
         z, Tc = np.asarray(log.z), log.Tc
         v = _slope(z, Tc, 5)
-        F = np.asarray(mechanics.applied_force(np.asarray(log.p1), np.asarray(log.p2), p))
         d = np.sign(v)
         ok = (np.abs(v) > V_SLIDE) & (z > STOP_MARGIN) & (z < p.s - STOP_MARGIN)
         n = len(z)
@@ -91,17 +90,16 @@ def _friction(logs: list[RigLog], p: Params, est: Estimate) -> None:
         est.values["Bv"] = float(Bv)
     else:
         est.notes["Bv"] = f"equation error gave Bv = {Bv:.3g} N s/m <= 0"
-    _static(logs, p, est)
+    _static(logs, forces, p, est)
 
 
-def _static(logs: list[RigLog], p: Params, est: Estimate) -> None:
+def _static(logs: list[RigLog], forces: list[np.ndarray], p: Params, est: Estimate) -> None:
     Fc = est.values.get("Fc", p.Fc)
     count = sensors.ENCODER_RESOLUTION_M
     found = []
-    for log in logs:
+    for log, F_raw in zip(logs, forces, strict=True):
         z, Tc = np.asarray(log.z), log.Tc
-        F = np.asarray(mechanics.applied_force(np.asarray(log.p1), np.asarray(log.p2), p))
-        F = np.convolve(F, np.ones(5) / 5, mode="same")  # +-2 samples: PSE520 noise
+        F = np.convolve(F_raw, np.ones(5) / 5, mode="same")  # +-2 samples: PSE520 noise
         moved = np.flatnonzero(np.diff(z) != 0.0) + 1  # first sample of each new count
         start = 0  # first sample of the current count
         for k in moved:
@@ -186,6 +184,11 @@ def estimate(logs: list[RigLog], p: Params, st: Settings = _DEFAULT_SETTINGS) ->
     other parameters, ``m A Kv Kva u0``..., are taken as given). A parameter the logs do not
     give (no sliding, no break-away) is left out, with the reason in ``notes``."""
     est = Estimate()
-    _friction(logs, p, est)
+    # The applied force [N] from the measured pressures, per log.
+    forces = [
+        np.asarray(mechanics.applied_force(np.asarray(log.p1), np.asarray(log.p2), p))
+        for log in logs
+    ]
+    _friction(logs, forces, p, est)
     _flow(logs, p, st, est)
     return est

@@ -311,8 +311,7 @@ def test_ten_random_guesses_reach_the_same_optimum(small_logs):
     rng = np.random.default_rng(7)
     finals, costs = [], []
     for k in range(10):
-        u = rng.uniform(0.15, 0.85, size=len(free))
-        guess = core.values_of(np.log(u) - np.log1p(-u), free)
+        guess = core.values_of(core.random_w(rng, len(free)), free)
         res = fit.identify(
             logs, Params()._replace(**guess), seed=k, second_opinion=False, stream=None
         )
