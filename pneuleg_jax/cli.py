@@ -1,7 +1,13 @@
 """The ``pneuleg`` console script (CONTRACT.md's commands).
 
 Exit status: 0 done; 2 bad argument or file (a one-line message, no traceback); 3 the work ran
-but failed its own checks (a fit or a tuning that did not converge), with the reason printed.
+but failed its own checks (a fit or a tuning that did not converge), with the reason printed;
+130 interrupted (Ctrl-C), with one line and nothing written.
+
+A command's outputs are one set (:func:`main`): it runs into a fresh staging folder, and only a
+run that ends with status 0, or 3 with diagnostic files, moves its files into ``--out``, after
+removing from there the files of :data:`OUTPUTS` an earlier run of the same command left (files
+the command does not know stay untouched). A refused, interrupted or crashed run creates nothing.
 """
 
 from __future__ import annotations
@@ -9,13 +15,19 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import shutil
+import signal
 import sys
-from collections.abc import Sequence
+import tempfile
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 3
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
 
 # Command name -> module with ``add_arguments(parser)`` and ``run(args) -> int``.
 COMMANDS = {
@@ -25,6 +37,30 @@ COMMANDS = {
     "montecarlo": "pneuleg_jax.commands.montecarlo",
     "export": "pneuleg_jax.commands.export",
     "demo": "pneuleg_jax.commands.demo",
+}
+
+
+# The files each command writes into ``--out`` (glob patterns, top level; a folder is removed
+# whole). A run removes these, as an earlier run of the same command left them, before it moves
+# its own set in; whatever a run writes is moved in too, listed here or not.
+OUTPUTS: dict[str, tuple[str, ...]] = {
+    "simulate": ("trajectory.csv", "summary.json", "trajectory.png"),
+    "identify": ("params.json", "identification.json", "fit_*.png"),
+    "tune": ("gains.json", "tuning.json", "response.png"),
+    "montecarlo": ("montecarlo.json", "samples.csv", "histograms.png", "scatter.png", "worst.png"),
+    "export": ("pneuleg_gains.h", "pneuleg_gains.json"),
+    "demo": (
+        "report.md",
+        "paper_scenario.*",
+        "identify",
+        "tuned_gains.json",
+        "tune_response.png",
+        "fig[0-9]_*.png",
+        "montecarlo.json",
+        "montecarlo_*.png",
+        "pneuleg_gains.h",
+        "firmware_cosim.*",
+    ),
 }
 
 
@@ -109,27 +145,171 @@ def entry() -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
+    """Entry point; returns the exit status. The command runs into a staging folder (see the
+    module docstring); its messages name ``--out``, never the staging folder."""
     import jax
 
     # The application edge chooses float64 for the whole run (the library never does).
     jax.config.update("jax_enable_x64", True)
     args = build_parser().parse_args(argv)
+    prefix = f"pneuleg {args.command}"
+    shown = str(Path(args.out)) if args.out else args.out
+    staged: _Staging | None = None
     try:
-        return int(args._module.run(args) or 0)
+        staged = _Staging(args.out, args.command)
+        args.out = str(staged.path)
+        with _renamed_output(str(staged.path), shown):
+            status = int(args._module.run(args) or 0)
+    except KeyboardInterrupt:
+        if staged is not None:
+            staged.discard()
+        sys.stderr.write(f"{prefix}: interrupted; nothing written to {shown}\n")
+        return EXIT_INTERRUPTED
     except (ValueError, OSError) as exc:
-        sys.stderr.write(f"pneuleg {args.command}: error: {_one_line(exc)}\n")
+        if staged is not None:
+            staged.discard()
+        sys.stderr.write(f"{prefix}: error: {_one_line(exc, staged, shown)}\n")
         return EXIT_BAD_INPUT
     except CommandError as exc:
-        sys.stderr.write(f"pneuleg {args.command}: failed: {_one_line(exc)}\n")
+        if staged is not None:
+            staged.commit(diagnostic=True)
+        sys.stderr.write(f"{prefix}: failed: {_one_line(exc, staged, shown)}\n")
         return EXIT_FAILED
+    except BaseException:
+        if staged is not None:
+            staged.discard()
+        raise
+    assert staged is not None
+    if status in (0, EXIT_FAILED):
+        staged.commit(diagnostic=status != 0)
+    else:
+        staged.discard()
+    return status
 
 
-def _one_line(exc: BaseException) -> str:
+def _one_line(exc: BaseException, staged: _Staging | None = None, shown: str = "") -> str:
     text = str(exc) or type(exc).__name__
     if isinstance(exc, OSError) and exc.filename:
         text = f"{exc.filename}: {exc.strerror}"
+    if staged is not None:
+        text = text.replace(str(staged.path), shown)
     return " ".join(text.split())
+
+
+class _Staging:
+    """A fresh folder a command writes its outputs into, on the file system of ``--out``:
+    inside ``out`` (hidden) when that exists, else beside it (its missing parents are made, and
+    removed again if nothing is moved in)."""
+
+    def __init__(self, out: str, command: str) -> None:
+        if not out:
+            raise ValueError("--out '': give an output folder (use --out . for this one)")
+        self.real = Path(os.path.abspath(out))
+        self.patterns = OUTPUTS.get(command, ())
+        self.made: list[Path] = []  # parents this run created, outermost first
+        if self.real.exists():
+            if not self.real.is_dir():
+                raise ValueError(f"--out {out}: exists and is not a folder")
+            if not os.access(self.real, os.W_OK | os.X_OK):
+                raise ValueError(f"--out {out}: folder is not writable")
+            where = self.real
+        else:
+            missing = []
+            parent = self.real.parent
+            while not parent.exists():
+                missing.append(parent)
+                parent = parent.parent
+            if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+                raise ValueError(f"--out {out}: cannot create the folder ({parent}: not writable)")
+            for folder in reversed(missing):
+                try:
+                    folder.mkdir()
+                except OSError as exc:
+                    self._remove_made()
+                    raise ValueError(
+                        f"--out {out}: cannot create the folder ({exc.strerror})"
+                    ) from None
+                self.made.append(folder)
+            where = self.real.parent
+        self.path = Path(tempfile.mkdtemp(prefix=f".pneuleg-{command}-", dir=where))
+        os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp's 0700 would become --out's mode
+
+    def discard(self) -> None:
+        """Forget the run: remove the staging folder and the parents made for it."""
+        shutil.rmtree(self.path, ignore_errors=True)
+        self._remove_made()
+
+    def commit(self, diagnostic: bool = False) -> None:
+        """Move the run's files into ``--out``, after removing the command's earlier outputs
+        there. A failed run (``diagnostic``) that wrote nothing changes nothing."""
+        new = sorted(os.listdir(self.path))
+        if diagnostic and not new:
+            self.discard()
+            return
+        with _no_interrupt():
+            if not self.real.exists():
+                os.rename(self.path, self.real)
+                return
+            old = {p.name for pattern in self.patterns for p in self.real.glob(pattern)}
+            for name in sorted(old | set(new)):
+                target = self.real / name
+                if target.is_dir() and not target.is_symlink():
+                    shutil.rmtree(target)
+                elif target.exists() or target.is_symlink():
+                    target.unlink()
+            for name in new:
+                os.replace(self.path / name, self.real / name)
+            os.rmdir(self.path)
+
+    def _remove_made(self) -> None:
+        for folder in reversed(self.made):
+            try:
+                folder.rmdir()
+            except OSError:
+                break  # something else put a file there meanwhile: leave it
+        self.made = []
+
+
+@contextmanager
+def _no_interrupt() -> Iterator[None]:
+    """Hold Ctrl-C off while a result set is moved into place (a few renames)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _Renaming:
+    """A text stream that writes ``old`` as ``new`` (the staging folder as ``--out``)."""
+
+    def __init__(self, stream: Any, old: str, new: str) -> None:
+        self._stream, self._old, self._new = stream, old, new
+
+    def write(self, text: str) -> int:
+        return self._stream.write(text.replace(self._old, self._new))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+@contextmanager
+def _renamed_output(old: str, new: str) -> Iterator[None]:
+    out, err = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Renaming(out, old, new), _Renaming(err, old, new)
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = out, err
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 if __name__ == "__main__":
