@@ -42,7 +42,7 @@ import data.sensors as sensors
 from . import plant
 from .constants import U_MAX, U_MIN
 from .flow import flow_law
-from .params import Gains, Params, Scenario, as_dict, check_gains, read_json_object
+from .params import Gains, Params, Scenario, as_dict, check_gains, load_gains
 from .rollout import Trajectory
 from .settings import DEFAULT_SETTINGS, Settings
 
@@ -87,32 +87,10 @@ def to_iq(value: float, q: int, name: str) -> int:
 
 # --- the gains file, strictly -----------------------------------------------------------------
 def read_gains_strict(path: str | Path) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md) for export: unlike :func:`~pneuleg_jax.params.load_gains`
-    every field must be present (firmware must not run a default it was not given); non-numbers,
-    NaN/inf and ``Tc <= 0`` are refused with the field named."""
-    obj = read_json_object(path, "gains")
-    try:
-        missing = [name for name in Gains._fields if name not in obj]
-        if missing:
-            raise ValueError(
-                f"missing field {', '.join(missing)} (needs {' '.join(Gains._fields)})"
-            )
-        unknown = sorted(set(obj) - set(Gains._fields))
-        if unknown:
-            raise ValueError(
-                f"unknown field {', '.join(unknown)}; known: {' '.join(Gains._fields)}"
-            )
-        values = {}
-        for name in Gains._fields:
-            v = obj[name]
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise ValueError(f"{name}: expected a number, got {v!r}")
-            if not math.isfinite(v):
-                raise ValueError(f"{name}: expected a finite number, got {v!r}")
-            values[name] = float(v)
-        return check_gains(Gains(**values))
-    except ValueError as exc:
-        raise ValueError(f"gains file {path}: {exc}") from None
+    """Read ``gains.json`` (CONTRACT.md) as every command does (``params.load_gains``): every
+    gain and ``Tc`` present (firmware must not run a default it was not given), numbers, finite,
+    gains >= 0, ``Tc > 0``; other keys ignored."""
+    return load_gains(path)
 
 
 def file_sha256(path: str | Path) -> str:

@@ -7,6 +7,8 @@ absolute where thermodynamics needs it.
 
 The ``*_from_dict`` builders are the checked entry points used by files and the CLI: they
 refuse unknown keys, non-numbers and non-physical values with a ``ValueError`` naming the field.
+:data:`PLAUSIBLE` gives each parameter the range a pneumatic cylinder rig can have; the loaders
+refuse a value outside it (a unit slip, most likely), unless asked to allow unusual values.
 """
 
 from __future__ import annotations
@@ -42,6 +44,52 @@ class Params(NamedTuple):
     k: float = 1.4  # ratio of specific heats [-]
     b: float = 0.23  # critical pressure ratio of the iso6358 flow form [-]
     g: float = 9.81  # gravitational acceleration [m/s^2]
+
+
+class Range(NamedTuple):
+    """The values a parameter can plausibly have on a pneumatic cylinder rig, and the units a
+    number outside them was most likely written in."""
+
+    lo: float  # SI
+    hi: float  # SI
+    span: str  # the range as people write it, e.g. "10 kPa .. 2 MPa gauge"
+    unit: str  # the SI unit the field is in
+    slips: tuple[
+        tuple[str, float, float], ...
+    ] = ()  # (unit, scale, offset): SI = x * scale + offset
+
+
+# One row per Params field (README, "Plausible parameter ranges"). Wide on purpose: they bracket
+# the cylinders, valves and supplies of bench-top to industrial rigs, so that only a value in the
+# wrong unit or of the wrong order of magnitude falls outside.
+PLAUSIBLE: dict[str, Range] = {
+    "m": Range(0.01, 200.0, "10 g .. 200 kg", "kg", (("g", 1e-3, 0.0),)),
+    "A": Range(1e-5, 0.1, "10 mm^2 .. 0.1 m^2", "m^2", (("mm^2", 1e-6, 0.0), ("cm^2", 1e-4, 0.0))),
+    "s": Range(0.005, 3.0, "5 mm .. 3 m", "m", (("mm", 1e-3, 0.0), ("cm", 1e-2, 0.0))),
+    "z10": Range(1e-5, 0.5, "0.01 mm .. 0.5 m", "m", (("mm", 1e-3, 0.0),)),
+    "z20": Range(1e-5, 0.5, "0.01 mm .. 0.5 m", "m", (("mm", 1e-3, 0.0),)),
+    "Fc": Range(0.0, 5e3, "0 .. 5 kN", "N"),
+    "Bv": Range(0.0, 1e5, "0 .. 1e5 N s/m", "N s/m"),
+    "Fs": Range(0.0, 5e3, "0 .. 5 kN", "N"),
+    "Cd": Range(0.05, 1.0, "0.05 .. 1", "", (("%", 1e-2, 0.0),)),
+    "Kv": Range(1e-5, 1e-2, "0.01 .. 10 mm/V", "m/V", (("mm/V", 1e-3, 0.0),)),
+    "Kva": Range(1e-4, 1.0, "0.1 mm^2/mm .. 1 m^2/m", "m", (("mm^2/mm", 1e-3, 0.0),)),
+    "u0": Range(1.0, 9.0, "1 .. 9 V", "V", (("mV", 1e-3, 0.0),)),
+    "tau_v": Range(1e-4, 1.0, "0.1 ms .. 1 s", "s", (("ms", 1e-3, 0.0),)),
+    "Ts": Range(233.15, 373.15, "233 .. 373 K (-40 .. 100 degC)", "K", (("degC", 1.0, 273.15),)),
+    "ps": Range(
+        1e4,
+        2e6,
+        "10 kPa .. 2 MPa gauge",
+        "Pa",
+        (("MPa", 1e6, 0.0), ("bar", 1e5, 0.0), ("kPa", 1e3, 0.0), ("psi", 6894.757, 0.0)),
+    ),
+    "R": Range(200.0, 600.0, "200 .. 600 J/(kg K)", "J/(kg K)", (("kJ/(kg K)", 1e3, 0.0),)),
+    "k": Range(1.05, 1.7, "1.05 .. 1.7", ""),
+    "b": Range(0.0, 0.9, "0 .. 0.9", "", (("%", 1e-2, 0.0),)),
+    "g": Range(0.0, 9.9, "0 .. 9.9 m/s^2 (along the axis; 0 lying flat)", "m/s^2",
+               (("cm/s^2", 1e-2, 0.0),)),
+}  # fmt: skip
 
 
 class Gains(NamedTuple):
@@ -110,31 +158,82 @@ def check_params(p: Params) -> Params:
     return p
 
 
+def unusual(p: Params) -> list[str]:
+    """What is implausible in ``p`` (:data:`PLAUSIBLE`), one message per field, each naming the
+    field, its value, the range and the unit it was most likely written in."""
+    return [_unusual(name, float(getattr(p, name))) for name in p._fields if _outside(p, name)]
+
+
+def _outside(p: Params, name: str) -> bool:
+    r = PLAUSIBLE[name]
+    return not r.lo <= float(getattr(p, name)) <= r.hi
+
+
+def _unusual(name: str, value: float) -> str:
+    r = PLAUSIBLE[name]
+    default = float(getattr(Params(), name))
+    fits = [
+        (abs(math.log(si / default)) if si > 0 and default > 0 else 0.0, unit)
+        for unit, scale, offset in r.slips
+        if r.lo <= (si := value * scale + offset) <= r.hi
+    ]
+    shown = f"{value:g} {r.unit}".strip()
+    hint = f": did you mean {value:g} {min(fits)[1]}?" if fits else ""
+    return f"{name} = {shown}{hint} (plausible on a pneumatic rig: {r.span})"
+
+
+def check_plausible(p: Params) -> Params:
+    """Refuse a parameter outside :data:`PLAUSIBLE` (concrete values only); returns ``p``."""
+    found = unusual(p)
+    if found:
+        raise ValueError("; ".join(found) + "; pass --allow-unusual if it is meant")
+    return p
+
+
+GAINS_REQUIRED = Gains._fields
+"""Every gains file gives all of these (CONTRACT.md): firmware must not run a default it was not
+given. Other keys (a record of the plant they were tuned on, ...) are welcome and ignored."""
+
+
 def check_gains(g: Gains) -> Gains:
     """Refuse gains that no controller can run (concrete values only); returns ``g``."""
+    for name in ("Kp1", "Kp2", "Kd1", "Kd2"):
+        value = getattr(g, name)
+        _require(value >= 0, name, value, ">= 0 (a negative gain drives the error up)")
     _require(g.Tc > 0, "Tc", g.Tc, "> 0 s")
     return g
 
 
 def check_scenario(sc: Scenario, p: Params) -> Scenario:
-    """Refuse a scenario that does not fit the plant ``p`` (concrete values only)."""
+    """Refuse a scenario that does not fit the plant ``p`` (concrete values only): positions
+    outside the stroke, pressures below vacuum, set points above the supply (no valve opening
+    reaches them)."""
     for name in ("z0", "zd"):
         value = getattr(sc, name)
         _require(0 <= value <= p.s, name, value, f"inside the stroke [0, {p.s:g}] m")
     for name in ("p10", "p20", "p1d", "p2d"):
         value = getattr(sc, name)
         _require(value > -P_ATM, name, value, f"> {-P_ATM:g} Pa gauge (absolute > 0)")
+    for name in ("p1d", "p2d"):
+        value = getattr(sc, name)
+        _require(value <= p.ps, name, value, f"<= the supply pressure ps = {p.ps:g} Pa gauge")
     return sc
 
 
-def params_from_dict(values: Mapping[str, Any]) -> Params:
-    """Parameters from a (partial) mapping of MODEL.md symbols; missing keys take the defaults."""
-    return check_params(_build(Params, values, "params"))
+def params_from_dict(values: Mapping[str, Any], allow_unusual: bool = True) -> Params:
+    """Parameters from a (partial) mapping of MODEL.md symbols; missing keys take the defaults.
+    ``allow_unusual=False`` also refuses values outside :data:`PLAUSIBLE`."""
+    p = check_params(_build(Params, values, "params"))
+    return p if allow_unusual else check_plausible(p)
 
 
-def gains_from_dict(values: Mapping[str, Any]) -> Gains:
-    """Gains from a (partial) mapping; missing keys take the paper's values."""
-    return check_gains(_build(Gains, values, "gains"))
+def gains_from_dict(values: Mapping[str, Any], partial: bool = True) -> Gains:
+    """Gains from a mapping; with ``partial`` missing keys take the paper's values, else every
+    key of :data:`GAINS_REQUIRED` must be there. Keys that are not gains are ignored."""
+    missing = [name for name in GAINS_REQUIRED if name not in values]
+    if missing and not partial:
+        raise ValueError(f"missing field {', '.join(missing)} (needs {' '.join(GAINS_REQUIRED)})")
+    return check_gains(_build(Gains, {k: v for k, v in values.items() if k in Gains._fields}, ""))
 
 
 def scenario_from_dict(values: Mapping[str, Any], params: Params) -> Scenario:
@@ -170,14 +269,15 @@ def _from_file(path: str | Path, what: str, build: Any) -> Any:
         ) from None
 
 
-def load_params(path: str | Path) -> Params:
-    """Read ``params.json`` (CONTRACT.md): a flat object of SI values keyed by MODEL.md symbols."""
-    return _from_file(path, "params", params_from_dict)
+def load_params(path: str | Path, allow_unusual: bool = False) -> Params:
+    """Read ``params.json`` (CONTRACT.md): a flat object of SI values keyed by MODEL.md symbols;
+    a value outside :data:`PLAUSIBLE` is refused unless ``allow_unusual``."""
+    return _from_file(path, "params", lambda d: params_from_dict(d, allow_unusual))
 
 
 def load_gains(path: str | Path) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md)."""
-    return _from_file(path, "gains", gains_from_dict)
+    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys ignored."""
+    return _from_file(path, "gains", lambda d: gains_from_dict(d, partial=False))
 
 
 def load_scenario(path: str | Path, params: Params) -> Scenario:

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from typing import Any
+
+import numpy as np
 
 from ..params import (
     PAPER_GAINS,
@@ -14,6 +18,7 @@ from ..params import (
     load_gains,
     load_params,
     load_scenario,
+    unusual,
 )
 from ..settings import FLOW_FORMS, Settings
 
@@ -25,8 +30,9 @@ def add_out(parser: argparse.ArgumentParser, default: str) -> None:
 def add_model(
     parser: argparse.ArgumentParser, *, gains: bool = True, scenario: bool = True
 ) -> None:
-    """``--params``, ``--gains``, ``--scenario`` and the numerical settings."""
-    parser.add_argument("--params", metavar="F", help="params.json (partial is fine; SI)")
+    """``--params`` (with ``--allow-unusual``), ``--gains``, ``--scenario`` and the numerical
+    settings."""
+    add_params(parser)
     if gains:
         parser.add_argument("--gains", metavar="F", help="gains.json (default: the paper's)")
     if scenario:
@@ -37,16 +43,44 @@ def add_model(
     )
 
 
-def load_model(args: argparse.Namespace) -> tuple[Params, Gains, Scenario, Settings]:
-    """The plant, gains, scenario and settings the options name (defaults: MODEL.md, the paper)."""
-    params = load_params(args.params) if args.params else Params()
+def add_params(parser: argparse.ArgumentParser, help: str = "params.json (partial is fine; SI)"):
+    """``--params F`` and ``--allow-unusual``."""
+    parser.add_argument("--params", metavar="F", help=help)
+    parser.add_argument(
+        "--allow-unusual",
+        action="store_true",
+        help="accept --params values outside the plausible ranges of a pneumatic rig (README)",
+    )
+
+
+def load_plant(args: argparse.Namespace) -> Params:
+    """The plant ``--params`` names (MODEL.md's defaults without one)."""
+    return load_params(args.params, args.allow_unusual) if args.params else Params()
+
+
+def load_scenario_for(args: argparse.Namespace, params: Params) -> Scenario:
+    """The scenario ``--scenario`` names (the paper's without one), checked against the plant;
+    a misfit names the file at fault and where the plant came from."""
+    path = getattr(args, "scenario", None)
+    try:
+        return load_scenario(path, params) if path else check_scenario(Scenario(), params)
+    except ValueError as exc:
+        where = "" if path else "the paper's scenario (no --scenario): "
+        plant = f"params file {args.params}" if args.params else "MODEL.md's default plant"
+        raise ValueError(f"{where}{exc} (the plant: {plant})") from None
+
+
+def load_model(
+    args: argparse.Namespace, scenario: bool = True
+) -> tuple[Params, Gains, Scenario, Settings]:
+    """The plant, gains, scenario and settings the options name (defaults: MODEL.md, the paper);
+    ``scenario=False`` for a run that uses none (the paper's is returned unchecked)."""
+    params = load_plant(args)
     gains = load_gains(args.gains) if getattr(args, "gains", None) else PAPER_GAINS
-    scenario_file = getattr(args, "scenario", None)
-    scenario = load_scenario(scenario_file, params) if scenario_file else Scenario()
-    check_scenario(scenario, params)
+    sc = load_scenario_for(args, params) if scenario else Scenario()
     if args.n_sub < 1:
         raise ValueError(f"--n-sub {args.n_sub}: must be >= 1")
-    return params, gains, scenario, Settings(flow=args.flow, n_sub=args.n_sub)
+    return params, gains, sc, Settings(flow=args.flow, n_sub=args.n_sub)
 
 
 def n_periods(t_final: float, Tc: float) -> int:
@@ -57,3 +91,83 @@ def n_periods(t_final: float, Tc: float) -> int:
     if n < 1 or abs(n * Tc - t_final) > 1e-9 * max(1.0, t_final):
         raise ValueError(f"--t-final {t_final:g}: must be a whole number of periods Tc = {Tc:g} s")
     return n
+
+
+SEED_MAX = 2**63 - 1
+"""Largest seed ``jax.random.key`` (and numpy's generator) takes: a signed 64-bit integer."""
+
+
+def seed(text: str) -> int:
+    """``--seed``: an integer in 0..:data:`SEED_MAX` (argparse type; refuses with one line)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(
+            f"{text} is outside the valid seeds 0..{SEED_MAX} (2**63 - 1)"
+        )
+    return value
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this machine can give a new allocation now (``MemAvailable``; the free
+    physical pages where ``/proc/meminfo`` is missing), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(request: str, need: float, available: int | None = None) -> None:
+    """Refuse, before anything is computed, a ``request`` (the options, as the user gave them)
+    whose estimated memory ``need`` [bytes] exceeds what the machine has available."""
+    have = available_memory() if available is None else available
+    if have is not None and need > have:
+        raise ValueError(
+            f"{request}: needs about {_bytes(need)} of memory; this machine has"
+            f" {_bytes(have)} available"
+        )
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    raise AssertionError  # unreachable
+
+
+def check_finite(traj: Any, params: Params, settings: Settings) -> None:
+    """Refuse to report a simulation that produced NaN or infinity (``CommandError``, exit 3),
+    naming where it diverged and its likely cause: an implausible parameter let through by
+    ``--allow-unusual``, or a step too coarse for the plant."""
+    from ..cli import CommandError
+
+    first = {}
+    for name in ("z", "v", "p1", "p2"):
+        bad = np.flatnonzero(~np.isfinite(np.asarray(getattr(traj, name))))
+        if bad.size:
+            first[name] = int(bad[0])
+    if not first:
+        return
+    name = min(first, key=first.__getitem__)
+    k = first[name]
+    value = np.asarray(getattr(traj, name))[k]
+    odd = unusual(params)
+    cause = (
+        "; ".join(odd)
+        if odd
+        else f"an integration step too coarse for this plant (--n-sub {settings.n_sub})"
+    )
+    raise CommandError(
+        f"the simulation diverged: {name} is {value} from t = {float(traj.t[k]):g} s (period"
+        f" {k}) on; likely cause: {cause}; nothing written"
+    )

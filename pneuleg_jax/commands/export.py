@@ -25,14 +25,11 @@ from ..params import (
     Gains,
     Params,
     Scenario,
-    check_scenario,
-    load_params,
-    load_scenario,
 )
 from ..rollout import closed_loop
 from ..settings import Settings
 from ..summary import summarize
-from .common import add_out
+from .common import add_out, add_params, load_plant, load_scenario_for
 
 FORMATS = ("c-header", "json")
 
@@ -52,16 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="one IQmath format QN (1..30) for every constant and quantity; default: per quantity",
     )
-    parser.add_argument("--params", metavar="F", help="params.json (partial is fine; SI)")
+    add_params(parser)
     parser.add_argument("--scenario", metavar="F", help="scenario JSON (default: the paper's)")
     add_out(parser, "out/export")
 
 
 def run(args: argparse.Namespace) -> int:
     gains = export.read_gains_strict(args.gains)
-    params = load_params(args.params) if args.params else Params()
-    scenario = load_scenario(args.scenario, params) if args.scenario else PAPER_SCENARIO
-    check_scenario(scenario, params)
+    params = load_plant(args)
+    scenario = load_scenario_for(args, params)
     prov = export.provenance(
         params,
         gains,

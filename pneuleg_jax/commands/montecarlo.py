@@ -33,7 +33,19 @@ from ..params import PAPER_GAINS, PAPER_SCENARIO, Gains, Params, Scenario, as_di
 from ..rollout import Trajectory, closed_loop
 from ..settings import DEFAULT_SETTINGS, Settings
 from ..summary import summarize
-from .common import add_model, add_out, load_model, n_periods
+from .common import add_model, add_out, check_memory, load_model, n_periods, seed
+
+BYTES_PER_SAMPLE = 1000
+"""Memory a study keeps per sample [bytes]: the peak RSS grew by 400 B per sample from 1024 to
+65536 samples (values, summaries, samples.csv's text); rounded up. A chunk's rollouts keep only
+their summaries, so the memory does not grow with the periods."""
+
+SAMPLE_PERIODS_PER_S_PER_CORE = 1.5e7
+"""A generous rate [sample-periods/s per core]: ten times the batched rate measured on this
+project's 2-core machine (1024 rollouts of 1000 periods in 0.34 s, bench.compare)."""
+
+LONGEST_S = 30 * 86400.0
+"""A study that would take longer than this [s] even at the generous rate is refused."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--spread", type=float, required=True, metavar="X", help="relative spread, 0.2 = +-20 %%"
     )
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="jax.random seed (0)")
+    parser.add_argument("--seed", type=seed, default=0, metavar="S", help="jax.random seed (0)")
     parser.add_argument(
         "--vary",
         default=",".join(montecarlo.DEFAULT_VARY),
@@ -103,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
     if args.worst < 0:
         raise ValueError(f"--worst {args.worst}: must be >= 0")
     n = n_periods(args.t_final, gains.Tc)
+    check_study_size(args.samples, n)
     out = io.prepare_out(args.out)
 
     study = montecarlo.run_study(
@@ -187,6 +200,20 @@ def run(args: argparse.Namespace) -> int:
             " (left out of the metrics; see samples.csv)\n"
         )
     return 0
+
+
+def check_study_size(samples: int, n: int, cores: int | None = None) -> None:
+    """Refuse a study plainly beyond this machine: more memory than it has, or more time than
+    :data:`LONGEST_S` at a rate ten times the measured one."""
+    check_memory(f"--samples {samples}", samples * BYTES_PER_SAMPLE)
+    cores = cores or len(jax.devices())
+    seconds = samples * n / (SAMPLE_PERIODS_PER_S_PER_CORE * cores)
+    if seconds > LONGEST_S:
+        raise ValueError(
+            f"--samples {samples} x {n} periods: would take at least {seconds / 86400:.3g} days"
+            f" on {cores} core(s) (at {SAMPLE_PERIODS_PER_S_PER_CORE:g} sample-periods/s per"
+            f" core, ten times the measured rate); split the study or shorten --t-final"
+        )
 
 
 def _title(args: argparse.Namespace, vary: tuple[str, ...]) -> str:

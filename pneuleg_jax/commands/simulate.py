@@ -15,28 +15,47 @@ from .. import io, plots
 from ..params import as_dict
 from ..rollout import Trajectory, closed_loop, open_loop
 from ..summary import nrmse, summarize
-from .common import add_model, add_out, load_model, n_periods
+from .common import add_model, add_out, check_finite, check_memory, load_model, n_periods
+
+BYTES_PER_PERIOD = 1000
+"""Memory a closed-loop run needs per controller period [bytes]: the peak RSS grew by 590 B per
+period from 1e3 to 1e5 periods (the trajectory, its log text, the figure); rounded up."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model(parser)
-    parser.add_argument("--t-final", type=float, default=1.0, metavar="S", help="duration (1 s)")
+    parser.add_argument("--t-final", type=float, metavar="S", help="duration (1 s)")
     parser.add_argument(
         "--open-loop", metavar="LOG.csv", help="drive the plant with this log's u1 u2 instead"
     )
     add_out(parser, "out/simulate")
 
 
+T_FINAL = 1.0
+"""Default duration of a closed-loop run [s]."""
+
+
 def run(args: argparse.Namespace) -> int:
-    params, gains, scenario, settings = load_model(args)
     if args.open_loop:
+        # The log gives the commands and the time base: closed-loop options do nothing then.
+        for flag, value in (("--gains", args.gains), ("--scenario", args.scenario),
+                            ("--t-final", args.t_final)):  # fmt: skip
+            if value is not None:
+                raise ValueError(
+                    f"{flag}: has no effect with --open-loop (the log drives the plant)"
+                )
+        params, _, _, settings = load_model(args, scenario=False)
         return _open_loop(args, params, settings)
-    n = n_periods(args.t_final, gains.Tc)
+    params, gains, scenario, settings = load_model(args)
+    t_final = T_FINAL if args.t_final is None else args.t_final
+    n = n_periods(t_final, gains.Tc)
+    check_memory(f"--t-final {t_final:g} ({n} periods)", n * BYTES_PER_PERIOD)
     out = io.prepare_out(args.out)
     start = time.perf_counter()
     traj = closed_loop(params, gains, scenario, n, settings)
     traj.z.block_until_ready()
     wall = time.perf_counter() - start
+    check_finite(traj, params, settings)
     m = {k: float(v) for k, v in summarize(traj, scenario).items()}
     summary: dict[str, object] = dict(m)
     summary.update(
@@ -98,6 +117,7 @@ def _open_loop(args: argparse.Namespace, params, settings) -> int:
         settings,
     )
     traj = traj._replace(t=jnp.asarray(log.t))  # the log's own time base
+    check_finite(traj, params, settings)
     metrics = fit_metrics(traj, log)
     summary = {
         "log": str(Path(args.open_loop)),
