@@ -15,9 +15,10 @@ import sys
 from pathlib import Path
 
 from data.logs import read_log
-from pneuleg_jax import Params, Settings, io
+from pneuleg_jax import Settings, io
 from pneuleg_jax.cli import CommandError, add_cache_dir, use_compilation_cache
-from pneuleg_jax.params import as_dict, load_params
+from pneuleg_jax.commands.common import add_params, flag_names, load_plant, seed
+from pneuleg_jax.params import as_dict
 from pneuleg_jax.settings import FLOW_FORMS
 
 from . import core, report
@@ -26,7 +27,7 @@ from .fit import identify, parse_free
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", nargs="+", metavar="LOG.csv", help="rig logs to fit")
-    parser.add_argument("--params", metavar="F", help="params.json: the start and fixed values")
+    add_params(parser, help="params.json: the start and fixed values")
     parser.add_argument(
         "--free",
         metavar="LIST",
@@ -43,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--segment-ms", type=float, default=50.0, metavar="MS", help="segment length (50 ms)"
     )
     parser.add_argument("--heldout", nargs="*", default=[], metavar="LOG.csv", help="validation")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the random starts")
     parser.add_argument(
         "--no-second-opinion", action="store_true", help="skip scipy.optimize.least_squares"
     )
@@ -59,7 +60,7 @@ def _stem(path: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    base = load_params(args.params) if args.params else Params()
+    base = load_plant(args)
     free = parse_free(args.free)
     if args.n_sub < 1:
         raise ValueError(f"--n-sub {args.n_sub}: must be >= 1")
@@ -69,13 +70,20 @@ def run(args: argparse.Namespace) -> int:
     segment = round(args.segment_ms * 1e-3 / Tc)
     if segment < 2:
         raise ValueError(f"--segment-ms {args.segment_ms:g}: must be at least two periods")
+    longest = max(range(len(logs)), key=lambda i: len(logs[i]))
+    if segment > len(logs[longest]):
+        raise ValueError(
+            f"--segment-ms {args.segment_ms:g}: longer than every log (the longest,"
+            f" {args.logs[longest]}, has {len(logs[longest])} rows)"
+        )
     names = [_stem(f) for f in args.logs]
     hnames = [_stem(f) for f in args.heldout]
     if len(set(names + hnames)) != len(names) + len(hnames):
         raise ValueError("two logs share a file name; their figures would collide")
     out = io.prepare_out(args.out)
     use_compilation_cache(args.cache_dir)
-    result = identify(
+    flags = {"starts": "--starts", "search_iters": "--search-iters", "iters": "--iters"}
+    result = flag_names(flags)(identify)(  # the library's argument names as our flags
         logs,
         base,
         free=free,

@@ -190,9 +190,11 @@ def identify(
     iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees.
     """
     if starts < 1:
-        raise ValueError(f"--starts {starts}: must be >= 1")
-    if iters < 1 or search_iters < 0:
-        raise ValueError(f"--iters {iters}: must be >= 1")
+        raise ValueError(f"starts = {starts}: must be >= 1")
+    if search_iters < 0:
+        raise ValueError(f"search_iters = {search_iters}: must be >= 0")
+    if iters < 1:
+        raise ValueError(f"iters = {iters}: must be >= 1")
     Tc = _check_logs(logs + list(heldout or []), base)
     check_params(base)
     start = core.initial_values(base, free)

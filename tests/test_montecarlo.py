@@ -110,8 +110,8 @@ def test_a_spread_of_one_on_friction_is_physical():
 @pytest.mark.parametrize(
     ("argv", "match"),
     [
-        (["--samples", "0", "--spread", "0.2"], "samples = 0"),
-        (["--samples", "10", "--spread", "-0.2"], "spread = -0.2"),
+        (["--samples", "0", "--spread", "0.2"], "--samples 0: must be >= 1"),
+        (["--samples", "10", "--spread", "-0.2"], "--spread -0.2: must be"),
         (["--samples", "10", "--spread", "1.5", "--vary", "m"], "m = 1.277 x -0.5"),
         (["--samples", "10", "--spread", "0.2", "--vary", "Fc,zz"], "unknown parameter"),
     ],

@@ -29,7 +29,15 @@ from pneuleg_jax import (
     summarize,
 )
 from pneuleg_jax.cli import add_cache_dir, use_compilation_cache
-from pneuleg_jax.commands.common import add_model, add_out, load_model, n_periods
+from pneuleg_jax.commands.common import (
+    add_model,
+    add_out,
+    check_memory,
+    load_model,
+    n_periods,
+    seed,
+)
+from pneuleg_jax.params import check_scenario
 
 from . import bound, optimize, tuner
 from .objective import MARGIN_MM, Weights
@@ -40,16 +48,28 @@ T_FINAL = 0.4
 N_FRESH = 1000
 """Fresh samples the robust gains are checked on (never seen by the tuner)."""
 
+SPREAD = 0.2
+"""Default ``--spread`` of ``--robust`` (+-20 %, the paper's fluctuations)."""
+
+ALPHA = 0.9
+"""Default ``--alpha``: the mean of the worst 10 %."""
+
+BYTES_PER_PERIOD = 4000
+"""Memory per controller period and plant of a tuning run [bytes]: the reverse pass keeps one
+small Jacobian per period (README: 8 MB for a 5 s log, 1.6 kB per period), doubled for the rest."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model(parser)
     parser.add_argument("--shared", action="store_true", help="one Kp and one Kd (the paper's)")
     parser.add_argument("--robust", type=int, default=0, metavar="N", help="samples (0: nominal)")
-    parser.add_argument("--spread", type=float, default=0.2, metavar="X", help="+-X of Fc Fs Bv ps")
     parser.add_argument(
-        "--alpha", type=float, default=0.9, help="robust tail level: CVaR of the worst 1-alpha"
+        "--spread", type=float, metavar="X", help=f"robust: +-X of Fc Fs Bv ps ({SPREAD:g})"
     )
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="robust sampling seed")
+    parser.add_argument(
+        "--alpha", type=float, help=f"robust tail level: CVaR of the worst 1-alpha ({ALPHA:g})"
+    )
+    parser.add_argument("--seed", type=seed, metavar="S", help="robust sampling seed (0)")
     parser.add_argument(
         "--no-corners",
         action="store_true",
@@ -73,12 +93,14 @@ def _log(msg: str) -> None:
 
 
 def check_request(p: Params, sc: Scenario, args: argparse.Namespace | None = None) -> None:
-    """Refuse requests no gains can satisfy, before any solve (``ValueError``)."""
+    """Refuse requests no gains can satisfy, and options that would do nothing, before any solve
+    (``ValueError``); fill in the robust options' defaults."""
+    check_scenario(sc, p)
     for name in ("z0", "zd"):
         v = float(getattr(sc, name))
         if not 0.0 < v < p.s:
             raise ValueError(f"scenario {name} = {v:g} m: outside the stroke (0, {p.s:g}) m")
-    for name in ("p1d", "p2d", "p10", "p20"):
+    for name in ("p10", "p20"):
         v = float(getattr(sc, name))
         if v > p.ps:
             raise ValueError(
@@ -89,6 +111,16 @@ def check_request(p: Params, sc: Scenario, args: argparse.Namespace | None = Non
         return
     if args.robust < 0 or args.robust == 1:
         raise ValueError(f"--robust {args.robust}: must be 0 (nominal) or >= 2 samples")
+    robust_only = {"--spread": args.spread, "--alpha": args.alpha, "--seed": args.seed}
+    if not args.robust:
+        robust_only["--no-corners"] = args.no_corners or None
+        for flag, value in robust_only.items():
+            if value is not None:
+                raise ValueError(f"{flag}: has no effect without --robust N (nominal tuning)")
+    args.spread_default = args.spread is None
+    args.spread = SPREAD if args.spread is None else args.spread
+    args.alpha = ALPHA if args.alpha is None else args.alpha
+    args.seed = 0 if args.seed is None else args.seed
     if not 0.0 <= args.spread < 1.0:
         raise ValueError(f"--spread {args.spread:g}: must be in [0, 1)")
     if not 0.0 <= args.alpha < 1.0:
@@ -175,6 +207,11 @@ def run(args: argparse.Namespace) -> int:
     check_request(p, sc, args)
     use_compilation_cache(args.cache_dir)
     n = n_periods(args.t_final, g0.Tc)
+    plants = max(1, args.robust)
+    check_memory(
+        f"--t-final {args.t_final:g} ({n} periods) x {plants} plant(s)",
+        n * plants * BYTES_PER_PERIOD,
+    )
     out = io.prepare_out(args.out)
     w = Weights()
     shared = bool(args.shared)
@@ -201,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
         samples = tuner.sample_params(p, args.robust, args.spread, k_tune, corners=corners)
         _log(
             f"tune: robust, {args.robust} samples of Fc Fs Bv ps +-{args.spread:g}"
+            f"{' (the default; --spread X to choose)' if args.spread_default else ''}"
             f"{' (16 corners among them)' if corners else ''}, {n} periods"
         )
         x_ref = optimize.from_gains(g0, shared)
@@ -208,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
             tuner.robust_problem(samples, sc, n, st, w, shared, float(g0.Tc), args.alpha), x_ref
         )
         g, res = tuner.tune(fc, g0, shared, log=_log, **exact_options(args.rounds, args.max_evals))
+        check_converged(res, args.max_evals)
         seen = robust_check(p, g, sc, n, st, samples)
         if not res.feasible or seen["n_any_excursion"] > 0:
             raise CommandError(
@@ -235,6 +274,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         _log(f"tune: nominal, {'shared' if shared else 'separate'} gains, {n} periods")
         g, res = tune_nominal(p, g0, sc, n, st, w, shared, args.rounds, max_evals=args.max_evals)
+        check_converged(res, args.max_evals)
     wall = time.perf_counter() - t0
     tuned = _evaluate(p, g, sc, n, st, w)
     if not res.feasible or not tuned["feasible"]:
@@ -264,6 +304,17 @@ def run(args: argparse.Namespace) -> int:
     io.write_json(out / "tuning.json", report)
     _log(f"tune: wrote {out / 'gains.json'}, {out / 'tuning.json'}, {out / 'response.png'}")
     return 0
+
+
+def check_converged(res: optimize.Result, max_evals: int) -> None:
+    """A search the evaluation cap stopped has not converged: ``CommandError`` (exit 3)."""
+    from pneuleg_jax.cli import CommandError
+
+    if res.evaluations >= max_evals:
+        raise CommandError(
+            f"tuning stopped at --max-evals {max_evals} ({res.evaluations} evaluations) before"
+            " it converged; no gains written"
+        )
 
 
 def figure(path: Path, p: Params, runs: dict, sc: Scenario, st: Settings, n: int) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -21,6 +23,22 @@ from ..params import (
     unusual,
 )
 from ..settings import FLOW_FORMS, Settings
+
+
+@contextmanager
+def flag_names(flags: Mapping[str, str]) -> Iterator[None]:
+    """Map a library's ``ValueError`` about an argument (``"starts = 0: must be >= 1"``,
+    ``"vary: ..."``) to the command line's flag (``"--starts 0: must be >= 1"``): the library
+    speaks in its own terms, the CLI in its flags."""
+    try:
+        yield
+    except ValueError as exc:
+        text = str(exc)
+        for name, flag in flags.items():
+            for sep, to in ((" = ", " "), (": ", ": ")):
+                if text.startswith(name + sep):
+                    raise ValueError(flag + to + text[len(name + sep) :]) from None
+        raise
 
 
 def add_out(parser: argparse.ArgumentParser, default: str) -> None:

@@ -33,7 +33,7 @@ from ..params import PAPER_GAINS, PAPER_SCENARIO, Gains, Params, Scenario, as_di
 from ..rollout import Trajectory, closed_loop
 from ..settings import DEFAULT_SETTINGS, Settings
 from ..summary import summarize
-from .common import add_model, add_out, check_memory, load_model, n_periods, seed
+from .common import add_model, add_out, check_memory, flag_names, load_model, n_periods, seed
 
 BYTES_PER_SAMPLE = 1000
 """Memory a study keeps per sample [bytes]: the peak RSS grew by 400 B per sample from 1024 to
@@ -110,8 +110,10 @@ class _ProgressLine:
 
 def run(args: argparse.Namespace) -> int:
     params, gains, scenario, settings = load_model(args)
-    vary = montecarlo.parse_vary(args.vary)
-    montecarlo.validate(params, args.samples, args.spread, vary, args.chunk)
+    flags = {"samples": "--samples", "spread": "--spread", "chunk": "--chunk", "vary": "--vary"}
+    with flag_names(flags):
+        vary = montecarlo.parse_vary(args.vary)
+        montecarlo.validate(params, args.samples, args.spread, vary, args.chunk)
     if args.worst < 0:
         raise ValueError(f"--worst {args.worst}: must be >= 0")
     n = n_periods(args.t_final, gains.Tc)
