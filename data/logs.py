@@ -571,16 +571,9 @@ def _first_problem(log: RigLog, stroke: float, exps: Mapping[str, int]) -> _Prob
             k + 1,
         )
     h = float(np.median(dt))
-    bad = np.flatnonzero(np.abs(dt - h) > TIME_STEP_TOLERANCE * h)
-    if bad.size:
-        k = int(bad[0])
-        return _Problem(
-            f"uneven time: the step to this row is {_show(dt[k], 't', exps)}, the median step"
-            f" {_show(h, 't', exps)} (tolerance {TIME_STEP_TOLERANCE:.0%} of it; a log is never"
-            " resampled)",
-            "t",
-            k + 1,
-        )
+    problem = _step_change(dt, h, exps)
+    if problem is not None:
+        return problem
     if "Tc_s" in log.meta:
         text = log.meta["Tc_s"]
         try:
@@ -609,18 +602,22 @@ def _first_problem(log: RigLog, stroke: float, exps: Mapping[str, int]) -> _Prob
     u_what = f"a valve voltage outside {sensors.U_MIN_V:g}..{sensors.U_MAX_V:g} V"
     z_what = f"a position outside the stroke [0, {stroke:g}] m (tolerance {z_tol * 1e3:g} mm)"
     # A pressure hint names a unit only if the values then reach 10 kPa: any chamber on the rig's
-    # supply does, and it keeps "Pa" from explaining every column of small numbers.
+    # supply does, and it keeps "Pa" from explaining every column of small numbers; a voltage
+    # hint only if they reach 1 V (a valve commanded near its 5 V null does).
     ranges: list[tuple[str, float, float, str, Mapping[str | None, int], float]] = [
         ("z", -z_tol, stroke + z_tol, z_what, {"m": 0, "mm": -3}, 0.0),
         ("p1", p_lo, p_hi, p_what, _PRESSURE_UNITS, 1e4),
         ("p2", p_lo, p_hi, p_what, _PRESSURE_UNITS, 1e4),
-        ("u1", sensors.U_MIN_V - u_tol, sensors.U_MAX_V + u_tol, u_what, {"V": 0, "mV": -3}, 0.0),
-        ("u2", sensors.U_MIN_V - u_tol, sensors.U_MAX_V + u_tol, u_what, {"V": 0, "mV": -3}, 0.0),
+        ("u1", sensors.U_MIN_V - u_tol, sensors.U_MAX_V + u_tol, u_what, {"V": 0, "mV": -3}, 1.0),
+        ("u2", sensors.U_MIN_V - u_tol, sensors.U_MAX_V + u_tol, u_what, {"V": 0, "mV": -3}, 1.0),
     ]
     for q, lo, hi, what, candidates, plausible in ranges:
         problem = _range_problem(getattr(log, q), q, exps, lo, hi, what, candidates, plausible)
         if problem:
             return problem
+    problem = _metres_as_mm(log, exps)
+    if problem:
+        return problem
     if log.contact is not None:
         bad = np.flatnonzero((log.contact != 0.0) & (log.contact != 1.0))
         if bad.size:
@@ -628,6 +625,57 @@ def _first_problem(log: RigLog, stroke: float, exps: Mapping[str, int]) -> _Prob
             return _Problem(
                 f"contact = {log.contact[k]:g}; the touchdown switch reads 0 or 1", "contact", k
             )
+    return None
+
+
+def _step_change(dt: np.ndarray, h: float, exps: Mapping[str, int]) -> _Problem | None:
+    """The first uneven time step: the first step off the median ``h`` by more than the
+    tolerance, except where the log starts with a run of such steps: then where the step changes
+    (a log whose step changes at row 600 is reported there, not at its first row)."""
+    tol = TIME_STEP_TOLERANCE
+    bad = np.abs(dt - h) > tol * h
+    if not bad.any():
+        return None
+    k = int(np.argmax(bad))
+    if k == 0 and bad.size > 1 and bad[1]:
+        # The end of the leading run (there is one, else dt[0] would be the median).
+        k = int(np.argmin(np.abs(dt - dt[0]) <= tol * dt[0]))
+        return _Problem(
+            f"uneven time: the step changes here to {_show(dt[k], 't', exps)}; the {k} steps"
+            f" before step by {_show(float(np.median(dt[:k])), 't', exps)} (tolerance {tol:.0%};"
+            " a log is never resampled)",
+            "t",
+            k + 1,
+        )
+    return _Problem(
+        f"uneven time: the step to this row is {_show(dt[k], 't', exps)}, the median step"
+        f" {_show(h, 't', exps)} (tolerance {tol:.0%} of it; a log is never resampled)",
+        "t",
+        k + 1,
+    )
+
+
+# The rig's piston (1649 mm^2, MODEL.md's A) is pushed up by 165 N at this pressure difference,
+# against its weight and friction of some 35 N: no log can hold it at the bottom stop so.
+LIFTING_DP_PA = 1e5
+
+
+def _metres_as_mm(log: RigLog, exps: Mapping[str, int]) -> _Problem | None:
+    """A ``z_mm`` column holding metres: its whole range lies within 1 mm of the bottom stop
+    while ``p2 - p1`` reaches :data:`LIFTING_DP_PA`, which would have lifted the piston."""
+    if exps.get("z") != -3:
+        return None
+    z = log.z
+    dp = log.p2 - log.p1
+    k = int(np.argmax(dp))
+    if np.max(z) < 1e-3 and dp[k] >= LIFTING_DP_PA:
+        return _Problem(
+            f"every position lies between {np.min(z) * 1e3:g} and {np.max(z) * 1e3:g} mm, at the"
+            f" bottom stop, while p2 - p1 reaches {dp[k] / 1e3:g} kPa here, which lifts the"
+            " piston: the column looks like m written as mm (is its header z_m?)",
+            "z",
+            k,
+        )
     return None
 
 
@@ -644,15 +692,18 @@ def _range_problem(
     """The first sample of `a` [SI] outside [lo, hi], with a hint when the column's numbers would
     fit if read in one of the `candidates` units (unit -> power of ten to SI) and reach
     `plausible_max` [SI] there."""
-    bad = np.flatnonzero((a < lo) | (a > hi))
+    outside = (a < lo) | (a > hi)
+    bad = np.flatnonzero(outside)
     if not bad.size:
         return None
     k = int(bad[0])
     exp = exps.get(q, 0)
     numbers = a / 10.0**exp  # as written in the file
     fits: list[str] = []
+    # Outliers among values that fit are not explained by a unit: hint only when most are out.
+    units = candidates if np.mean(outside) > 0.5 else {}
     too_large = a[k] > hi
-    for unit, e in candidates.items():
+    for unit, e in units.items():
         # Numbers too large are in a smaller unit than the header says, too small in a larger one
         # (a negative outlier is not explained by any unit).
         if (e >= exp) if too_large else (e <= exp):
