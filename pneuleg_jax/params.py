@@ -182,12 +182,21 @@ def _unusual(name: str, value: float) -> str:
     return f"{name} = {shown}{hint} (plausible on a pneumatic rig: {r.span})"
 
 
+def _slipped(p: Params, name: str) -> bool:
+    """Whether ``p.name`` is outside its plausible range and one of its slips explains it."""
+    r, value = PLAUSIBLE[name], float(getattr(p, name))
+    return _outside(p, name) and any(r.lo <= value * a + b <= r.hi for _, a, b in r.slips)
+
+
 def check_plausible(p: Params) -> Params:
     """Refuse a parameter outside :data:`PLAUSIBLE` (concrete values only); returns ``p``."""
-    found = unusual(p)
+    _refuse(unusual(p))
+    return p
+
+
+def _refuse(found: list[str]) -> None:
     if found:
         raise ValueError("; ".join(found) + "; pass --allow-unusual if it is meant")
-    return p
 
 
 GAINS_REQUIRED = Gains._fields
@@ -223,7 +232,12 @@ def check_scenario(sc: Scenario, p: Params) -> Scenario:
 def params_from_dict(values: Mapping[str, Any], allow_unusual: bool = True) -> Params:
     """Parameters from a (partial) mapping of MODEL.md symbols; missing keys take the defaults.
     ``allow_unusual=False`` also refuses values outside :data:`PLAUSIBLE`."""
-    p = check_params(_build(Params, values, "params"))
+    p = _build(Params, values, "params")
+    if not allow_unusual:  # a unit slip explains a value better than the physics it breaks
+        _refuse(
+            [_unusual(name, float(getattr(p, name))) for name in p._fields if _slipped(p, name)]
+        )
+    check_params(p)
     return p if allow_unusual else check_plausible(p)
 
 

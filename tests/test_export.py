@@ -428,10 +428,10 @@ def test_refuses_non_positive_period(tmp_path, capsys, tc):
     assert "Tc = " in err and "must be > 0 s" in err
 
 
-def test_refuses_unknown_field(tmp_path, capsys):
-    gf = gains_file(tmp_path, Kp3=1.0)
-    err = refused(tmp_path, capsys, ["export", str(gf), "--out", str(tmp_path / "o")])
-    assert "unknown field Kp3" in err
+def test_extra_keys_are_ignored(tmp_path):
+    # CONTRACT.md welcomes extra keys (e.g. a record of the plant the gains were tuned on).
+    gf = gains_file(tmp_path, plant={"Fc": 10.0}, note="tuned 2026-12-16")
+    assert main(["export", str(gf), "--out", str(tmp_path / "o")]) == 0
 
 
 def test_refuses_value_that_does_not_fit_requested_q(tmp_path, capsys):
