@@ -500,3 +500,10 @@ def test_interrupted_identify_prints_one_line_exits_130_and_writes_nothing(tmp_p
     assert lines == [f"pneuleg identify: interrupted; nothing written to {out}"], rest
     assert "Traceback" not in rest
     assert _listing(out) == {"params.json": "earlier run", "mine.txt": "earlier run"}
+
+
+def test_readme_documents_every_plausible_range():
+    text = (ROOT / "README.md").read_text()
+    for name, r in PLAUSIBLE.items():
+        slips = ", ".join(unit for unit, _, _ in r.slips) or "-"
+        assert f"| `{name}` | {getattr(Params(), name):g} | {r.span} | {slips} |" in text, name
