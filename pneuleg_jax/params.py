@@ -225,7 +225,11 @@ def check_scenario(sc: Scenario, p: Params) -> Scenario:
         _require(value > -P_ATM, name, value, f"> {-P_ATM:g} Pa gauge (absolute > 0)")
     for name in ("p1d", "p2d"):
         value = getattr(sc, name)
-        _require(value <= p.ps, name, value, f"<= the supply pressure ps = {p.ps:g} Pa gauge")
+        if value > p.ps:
+            raise ValueError(
+                f"{name} = {value:g} Pa: above the supply pressure ps = {p.ps:g} Pa gauge; no"
+                " valve opening reaches it"
+            )
     return sc
 
 
