@@ -508,3 +508,23 @@ def test_readme_documents_every_plausible_range():
     for name, r in PLAUSIBLE.items():
         slips = ", ".join(unit for unit, _, _ in r.slips) or "-"
         assert f"| `{name}` | {getattr(Params(), name):g} | {r.span} | {slips} |" in text, name
+
+
+@pytest.mark.parametrize("command", list(cli.COMMANDS))
+def test_every_command_interrupted_mid_write_leaves_nothing(tmp_path, monkeypatch, capsys, command):
+    import importlib
+
+    module = importlib.import_module(cli.COMMANDS[command])
+
+    def interrupted(args):
+        (Path(args.out) / "half.json").write_text("{")  # a partial file in the staging folder
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(module, "run", interrupted)
+    out = tmp_path / "o"
+    argv = {"identify": [str(LOGS / "step_down.csv")], "export": ["g.json"]}.get(command, [])
+    argv += {"montecarlo": ["--samples", "2", "--spread", "0.1"]}.get(command, [])
+    assert main([command, *argv, "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert err == f"pneuleg {command}: interrupted; nothing written to {out}\n"
+    assert list(tmp_path.iterdir()) == []
