@@ -153,6 +153,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     jax.config.update("jax_enable_x64", True)
     args = build_parser().parse_args(argv)
     prefix = f"pneuleg {args.command}"
+    if not hasattr(args, "out"):
+        raise TypeError(f"command {args.command}: has no --out (CONTRACT.md: every command has)")
     shown = str(Path(args.out)) if args.out else args.out
     staged: _Staging | None = None
     try:

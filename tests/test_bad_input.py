@@ -192,7 +192,7 @@ CASES = [
     ([*MC, "--seed", "one"], 2, "'one' is not an integer", None),
     (["montecarlo", "--samples", "0", "--spread", "0.1"], 2, "--samples 0: must be >= 1", None),
     (["montecarlo", "--samples", "1000000000000", "--spread", "0.1"], 2, "needs about 1 PB", None),
-    (["montecarlo", "--samples", "1000000", "--spread", "0.1", "--t-final", "100000"], 2,
+    (["montecarlo", "--samples", "100000", "--spread", "0.1", "--t-final", "1e6"], 2,
      "would take at least", None),
     (["montecarlo", "--samples", "4", "--spread", "-1"], 2, "--spread -1: must be", None),
     (["montecarlo", "--samples", "4", "--spread", "1.5", "--vary", "m"], 2, "not physical", None),

@@ -130,18 +130,25 @@ def seed(text: str) -> int:
 
 def available_memory() -> int | None:
     """Bytes of memory this machine can give a new allocation now (``MemAvailable``; the free
-    physical pages where ``/proc/meminfo`` is missing), or None if unknown."""
+    physical pages where ``/proc/meminfo`` is missing), or less where a control group limits this
+    process (``memory.max``); None if unknown."""
+    found = []
     try:
         with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+            found += [int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("MemAvailable:")]
     except (OSError, ValueError, IndexError):
         pass
+    if not found:
+        try:
+            found.append(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (ValueError, OSError, AttributeError):
+            pass
     try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
+        with open("/sys/fs/cgroup/memory.max") as fh:
+            found.append(int(fh.read()))  # "max" (no limit) is not a number
+    except (OSError, ValueError):
+        pass
+    return min(found) if found else None
 
 
 def check_memory(request: str, need: float, available: int | None = None) -> None:
