@@ -86,11 +86,11 @@ def to_iq(value: float, q: int, name: str) -> int:
 
 
 # --- the gains file, strictly -----------------------------------------------------------------
-def read_gains_strict(path: str | Path) -> Gains:
+def read_gains_strict(path: str | Path, allow_unusual: bool = False) -> Gains:
     """Read ``gains.json`` (CONTRACT.md) as every command does (``params.load_gains``): every
     gain and ``Tc`` present (firmware must not run a default it was not given), numbers, finite,
-    gains >= 0, ``Tc > 0``; other keys ignored."""
-    return load_gains(path)
+    gains >= 0, ``Tc > 0`` (and plausible unless ``allow_unusual``); other keys ignored."""
+    return load_gains(path, allow_unusual)
 
 
 def file_sha256(path: str | Path) -> str:

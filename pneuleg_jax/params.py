@@ -104,6 +104,12 @@ class Gains(NamedTuple):
     Tc: float = 1e-3  # controller period, zero-order hold [s]
 
 
+GAINS_PLAUSIBLE: dict[str, Range] = {
+    # A DSP's control period; the gains themselves have no rig-given range (tuning picks them).
+    "Tc": Range(1e-5, 0.1, "10 us .. 100 ms", "s", (("ms", 1e-3, 0.0), ("us", 1e-6, 0.0))),
+}
+
+
 class Scenario(NamedTuple):
     """Initial state and set points. Pressures are gauge [Pa], positions [m]."""
 
@@ -158,20 +164,25 @@ def check_params(p: Params) -> Params:
     return p
 
 
-def unusual(p: Params) -> list[str]:
-    """What is implausible in ``p`` (:data:`PLAUSIBLE`), one message per field, each naming the
-    field, its value, the range and the unit it was most likely written in."""
-    return [_unusual(name, float(getattr(p, name))) for name in p._fields if _outside(p, name)]
+def unusual(tree: Params | Gains) -> list[str]:
+    """What is implausible in ``tree`` (:data:`PLAUSIBLE`, :data:`GAINS_PLAUSIBLE`), one message
+    per field, each naming the field, its value, the range and the unit it was most likely
+    written in."""
+    return [_unusual(tree, name) for name in _ranges(tree) if _outside(tree, name)]
 
 
-def _outside(p: Params, name: str) -> bool:
-    r = PLAUSIBLE[name]
-    return not r.lo <= float(getattr(p, name)) <= r.hi
+def _ranges(tree: Params | Gains) -> Mapping[str, Range]:
+    return GAINS_PLAUSIBLE if isinstance(tree, Gains) else PLAUSIBLE
 
 
-def _unusual(name: str, value: float) -> str:
-    r = PLAUSIBLE[name]
-    default = float(getattr(Params(), name))
+def _outside(tree: Params | Gains, name: str) -> bool:
+    r = _ranges(tree)[name]
+    return not r.lo <= float(getattr(tree, name)) <= r.hi
+
+
+def _unusual(tree: Params | Gains, name: str) -> str:
+    r, value = _ranges(tree)[name], float(getattr(tree, name))
+    default = float(getattr(type(tree)(), name))
     fits = [
         (abs(math.log(si / default)) if si > 0 and default > 0 else 0.0, unit)
         for unit, scale, offset in r.slips
@@ -182,16 +193,16 @@ def _unusual(name: str, value: float) -> str:
     return f"{name} = {shown}{hint} (plausible on a pneumatic rig: {r.span})"
 
 
-def _slipped(p: Params, name: str) -> bool:
-    """Whether ``p.name`` is outside its plausible range and one of its slips explains it."""
-    r, value = PLAUSIBLE[name], float(getattr(p, name))
-    return _outside(p, name) and any(r.lo <= value * a + b <= r.hi for _, a, b in r.slips)
+def _slipped(tree: Params | Gains, name: str) -> bool:
+    """Whether ``tree.name`` is outside its plausible range and one of its slips explains it."""
+    r, value = _ranges(tree)[name], float(getattr(tree, name))
+    return _outside(tree, name) and any(r.lo <= value * a + b <= r.hi for _, a, b in r.slips)
 
 
-def check_plausible(p: Params) -> Params:
-    """Refuse a parameter outside :data:`PLAUSIBLE` (concrete values only); returns ``p``."""
-    _refuse(unusual(p))
-    return p
+def check_plausible(tree: T) -> T:
+    """Refuse a value outside its plausible range (concrete values only); returns ``tree``."""
+    _refuse(unusual(tree))
+    return tree
 
 
 def _refuse(found: list[str]) -> None:
@@ -238,20 +249,22 @@ def params_from_dict(values: Mapping[str, Any], allow_unusual: bool = True) -> P
     ``allow_unusual=False`` also refuses values outside :data:`PLAUSIBLE`."""
     p = _build(Params, values, "params")
     if not allow_unusual:  # a unit slip explains a value better than the physics it breaks
-        _refuse(
-            [_unusual(name, float(getattr(p, name))) for name in p._fields if _slipped(p, name)]
-        )
+        _refuse([_unusual(p, name) for name in p._fields if _slipped(p, name)])
     check_params(p)
     return p if allow_unusual else check_plausible(p)
 
 
-def gains_from_dict(values: Mapping[str, Any], partial: bool = True) -> Gains:
+def gains_from_dict(
+    values: Mapping[str, Any], partial: bool = True, allow_unusual: bool = True
+) -> Gains:
     """Gains from a mapping; with ``partial`` missing keys take the paper's values, else every
-    key of :data:`GAINS_REQUIRED` must be there. Keys that are not gains are ignored."""
+    key of :data:`GAINS_REQUIRED` must be there. Keys that are not gains are ignored.
+    ``allow_unusual=False`` also refuses values outside :data:`GAINS_PLAUSIBLE`."""
     missing = [name for name in GAINS_REQUIRED if name not in values]
     if missing and not partial:
         raise ValueError(f"missing field {', '.join(missing)} (needs {' '.join(GAINS_REQUIRED)})")
-    return check_gains(_build(Gains, {k: v for k, v in values.items() if k in Gains._fields}, ""))
+    g = check_gains(_build(Gains, {k: v for k, v in values.items() if k in Gains._fields}, ""))
+    return g if allow_unusual else check_plausible(g)
 
 
 def scenario_from_dict(values: Mapping[str, Any], params: Params) -> Scenario:
@@ -293,9 +306,10 @@ def load_params(path: str | Path, allow_unusual: bool = False) -> Params:
     return _from_file(path, "params", lambda d: params_from_dict(d, allow_unusual))
 
 
-def load_gains(path: str | Path) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys ignored."""
-    return _from_file(path, "gains", lambda d: gains_from_dict(d, partial=False))
+def load_gains(path: str | Path, allow_unusual: bool = False) -> Gains:
+    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys ignored; a
+    ``Tc`` outside :data:`GAINS_PLAUSIBLE` refused unless ``allow_unusual``."""
+    return _from_file(path, "gains", lambda d: gains_from_dict(d, False, allow_unusual))
 
 
 def load_scenario(path: str | Path, params: Params) -> Scenario:

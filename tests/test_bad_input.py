@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuleg_jax import PAPER_GAINS, Params, cli
+from pneuleg_jax import PAPER_GAINS, Gains, Params, cli
 from pneuleg_jax.cli import main
-from pneuleg_jax.params import PLAUSIBLE, unusual
+from pneuleg_jax.params import GAINS_PLAUSIBLE, PLAUSIBLE, unusual
 
 ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "data" / "logs"
@@ -84,6 +84,8 @@ FILES = {
     "gains_partial": '{"Kp1": 0.05}',
     "gains_negative": json.dumps({**PAPER_GAINS._asdict(), "Kp1": -0.01}),
     "gains_zero_tc": json.dumps({**PAPER_GAINS._asdict(), "Tc": 0.0}),
+    "gains_tc_ms": json.dumps({**PAPER_GAINS._asdict(), "Tc": 1}),
+    "gains_tc_tiny": json.dumps({**PAPER_GAINS._asdict(), "Tc": 5e-6}),
     "gains_text": json.dumps({**PAPER_GAINS._asdict(), "Kd2": "0.0001"}),
     "gains_extra": json.dumps({**PAPER_GAINS._asdict(), "plant": {"Fc": 10.0}, "deadband_J": 0.1}),
     "scenario_p2d_above": '{"p2d": 0.6e6, "p1d": 0.59e6}',
@@ -146,6 +148,8 @@ CASES = [
     # a diverging simulation let through by --allow-unusual: said so, not blamed on a file
     ([*SIM[:1], "--t-final", "0.05", "--params", "{params_tau_tiny}", "--allow-unusual"], 3,
      "the simulation diverged", "trajectory.csv"),
+    ([*SIM[:1], "--t-final", "2", "--gains", "{gains_tc_ms}", "--allow-unusual"], 3,
+     "the simulation diverged: p1 = -3.67", "trajectory.csv"),
     # gains.json: one validation everywhere
     ([*SIM, "--gains", "{gains_partial}"], 2, "missing field Kp2", None),
     ([*MC, "--gains", "{gains_partial}"], 2, "missing field Kp2", None),
@@ -156,6 +160,9 @@ CASES = [
     (["export", "{gains_negative}"], 2, "Kp1 = -0.01: must be >= 0", None),
     ([*SIM, "--gains", "{gains_zero_tc}"], 2, "Tc = 0: must be > 0 s", None),
     ([*SIM, "--gains", "{gains_text}"], 2, "Kd2: expected a number", None),
+    ([*SIM, "--gains", "{gains_tc_ms}"], 2, "Tc = 1 s: did you mean 1 ms?", None),
+    ([*MC, "--gains", "{gains_tc_ms}"], 2, "Tc = 1 s: did you mean 1 ms?", None),
+    (["export", "{gains_tc_ms}"], 2, "Tc = 1 s: did you mean 1 ms?", None),
     ([*SIM, "--gains", "{nowhere}"], 2, "cannot read", None),
     # scenario: one validation everywhere; a misfit names the file at fault
     ([*SIM, "--scenario", "{scenario_p2d_above}"], 2, "p1d = 590000 Pa: above the supply", None),
@@ -278,6 +285,13 @@ def test_unusual_values_run_when_allowed(tmp_path, files):
     argv = [*SIM, "--params", files["params_Fc_huge"], "--allow-unusual", "--out", str(out)]
     assert main(argv) == 0
     assert json.loads((out / "summary.json").read_text())["params"]["Fc"] == 6000
+
+
+def test_unusual_period_runs_when_allowed(tmp_path, files):
+    argv = ["simulate", "--t-final", "0.001", "--gains", files["gains_tc_tiny"]]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    assert main([*argv, "--allow-unusual", "--out", str(tmp_path / "o")]) == 0
+    assert json.loads((tmp_path / "o" / "summary.json").read_text())["n_periods"] == 200
 
 
 def test_gains_with_extra_keys_are_accepted(tmp_path, files):
@@ -503,11 +517,15 @@ def test_interrupted_identify_prints_one_line_exits_130_and_writes_nothing(tmp_p
     assert _listing(out) == {"params.json": "earlier run", "mine.txt": "earlier run"}
 
 
-def test_readme_documents_every_plausible_range():
+@pytest.mark.parametrize(
+    ("ranges", "defaults"), [(PLAUSIBLE, Params()), (GAINS_PLAUSIBLE, Gains())]
+)
+def test_readme_documents_every_plausible_range(ranges, defaults):
     text = (ROOT / "README.md").read_text()
-    for name, r in PLAUSIBLE.items():
+    label = " (gains.json)" if ranges is GAINS_PLAUSIBLE else ""
+    for name, r in ranges.items():
         slips = ", ".join(unit for unit, _, _ in r.slips) or "-"
-        assert f"| `{name}` | {getattr(Params(), name):g} | {r.span} | {slips} |" in text, name
+        assert f"| `{name}`{label} | {getattr(defaults, name):g} | {r.span} | {slips} |" in text
 
 
 @pytest.mark.parametrize("command", list(cli.COMMANDS))

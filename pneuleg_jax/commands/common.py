@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..constants import P_ATM
 from ..params import (
     PAPER_GAINS,
     Gains,
@@ -67,7 +68,7 @@ def add_params(parser: argparse.ArgumentParser, help: str = "params.json (partia
     parser.add_argument(
         "--allow-unusual",
         action="store_true",
-        help="accept --params values outside the plausible ranges of a pneumatic rig (README)",
+        help="accept params (and gains Tc) values outside the plausible ranges of a rig (README)",
     )
 
 
@@ -94,7 +95,9 @@ def load_model(
     """The plant, gains, scenario and settings the options name (defaults: MODEL.md, the paper);
     ``scenario=False`` for a run that uses none (the paper's is returned unchecked)."""
     params = load_plant(args)
-    gains = load_gains(args.gains) if getattr(args, "gains", None) else PAPER_GAINS
+    gains = (
+        load_gains(args.gains, args.allow_unusual) if getattr(args, "gains", None) else PAPER_GAINS
+    )
     sc = load_scenario_for(args, params) if scenario else Scenario()
     if args.n_sub < 1:
         raise ValueError(f"--n-sub {args.n_sub}: must be >= 1")
@@ -170,29 +173,30 @@ def _bytes(n: float) -> str:
     raise AssertionError  # unreachable
 
 
-def check_finite(traj: Any, params: Params, settings: Settings) -> None:
-    """Refuse to report a simulation that produced NaN or infinity (``CommandError``, exit 3),
-    naming where it diverged and its likely cause: an implausible parameter let through by
-    ``--allow-unusual``, or a step too coarse for the plant."""
+def check_finite(traj: Any, params: Params, settings: Settings, gains: Gains | None = None) -> None:
+    """Refuse to report a simulation that diverged: NaN or infinity, or a chamber below vacuum
+    (``CommandError``, exit 3), naming where and its likely cause: an implausible value let
+    through by ``--allow-unusual``, or a step too coarse for the plant."""
     from ..cli import CommandError
 
     first = {}
     for name in ("z", "v", "p1", "p2"):
-        bad = np.flatnonzero(~np.isfinite(np.asarray(getattr(traj, name))))
-        if bad.size:
-            first[name] = int(bad[0])
+        a = np.asarray(getattr(traj, name))
+        broken = ~np.isfinite(a) | ((a < -P_ATM) if name in ("p1", "p2") else False)
+        if broken.any():
+            first[name] = int(np.argmax(broken))
     if not first:
         return
     name = min(first, key=first.__getitem__)
     k = first[name]
     value = np.asarray(getattr(traj, name))[k]
-    odd = unusual(params)
+    odd = unusual(params) + unusual(gains) if gains is not None else unusual(params)
     cause = (
         "; ".join(odd)
         if odd
         else f"an integration step too coarse for this plant (--n-sub {settings.n_sub})"
     )
     raise CommandError(
-        f"the simulation diverged: {name} is {value} from t = {float(traj.t[k]):g} s (period"
-        f" {k}) on; likely cause: {cause}; nothing written"
+        f"the simulation diverged: {name} = {value:g} at t = {float(traj.t[k]):g} s (period"
+        f" {k}); likely cause: {cause}; nothing written"
     )

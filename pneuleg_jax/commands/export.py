@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    gains = export.read_gains_strict(args.gains)
+    gains = export.read_gains_strict(args.gains, args.allow_unusual)
     params = load_plant(args)
     scenario = load_scenario_for(args, params)
     prov = export.provenance(

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     traj = closed_loop(params, gains, scenario, n, settings)
     traj.z.block_until_ready()
     wall = time.perf_counter() - start
-    check_finite(traj, params, settings)
+    check_finite(traj, params, settings, gains)
     m = {k: float(v) for k, v in summarize(traj, scenario).items()}
     summary: dict[str, object] = dict(m)
     summary.update(
