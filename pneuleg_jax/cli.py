@@ -199,45 +199,39 @@ def _one_line(exc: BaseException, staged: _Staging | None = None, shown: str = "
 
 
 class _Staging:
-    """A fresh folder a command writes its outputs into, on the file system of ``--out``:
-    inside ``out`` (hidden) when that exists, else beside it (its missing parents are made, and
-    removed again if nothing is moved in)."""
+    """A fresh hidden folder inside ``--out`` that a command writes its outputs into (so it
+    writes only there, on the same file system); ``--out`` and its missing parents are made for
+    it, and removed again if nothing is moved in."""
 
     def __init__(self, out: str, command: str) -> None:
         if not out:
             raise ValueError("--out '': give an output folder (use --out . for this one)")
         self.real = Path(os.path.abspath(out))
         self.patterns = OUTPUTS.get(command, ())
-        self.made: list[Path] = []  # parents this run created, outermost first
-        if self.real.exists():
-            if not self.real.is_dir():
-                raise ValueError(f"--out {out}: exists and is not a folder")
-            if not os.access(self.real, os.W_OK | os.X_OK):
-                raise ValueError(f"--out {out}: folder is not writable")
-            where = self.real
-        else:
-            missing = []
-            parent = self.real.parent
-            while not parent.exists():
-                missing.append(parent)
-                parent = parent.parent
-            if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-                raise ValueError(f"--out {out}: cannot create the folder ({parent}: not writable)")
-            for folder in reversed(missing):
-                try:
-                    folder.mkdir()
-                except OSError as exc:
-                    self._remove_made()
-                    raise ValueError(
-                        f"--out {out}: cannot create the folder ({exc.strerror})"
-                    ) from None
-                self.made.append(folder)
-            where = self.real.parent
-        self.path = Path(tempfile.mkdtemp(prefix=f".pneuleg-{command}-", dir=where))
-        os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp's 0700 would become --out's mode
+        self.made: list[Path] = []  # folders this run created, outermost first
+        missing = []
+        folder = self.real
+        while not folder.exists() and not folder.is_symlink():
+            missing.append(folder)
+            folder = folder.parent
+        if not folder.is_dir():
+            raise ValueError(f"--out {out}: {folder} exists and is not a folder")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            what = "folder is not writable" if folder == self.real else f"{folder} is not writable"
+            raise ValueError(f"--out {out}: {what}")
+        for folder in reversed(missing):
+            try:
+                folder.mkdir()
+            except OSError as exc:
+                self._remove_made()
+                raise ValueError(
+                    f"--out {out}: cannot create the folder ({exc.strerror})"
+                ) from None
+            self.made.append(folder)
+        self.path = Path(tempfile.mkdtemp(prefix=f".pneuleg-{command}-", dir=self.real))
 
     def discard(self) -> None:
-        """Forget the run: remove the staging folder and the parents made for it."""
+        """Forget the run: remove the staging folder and the folders made for it."""
         shutil.rmtree(self.path, ignore_errors=True)
         self._remove_made()
 
@@ -249,9 +243,6 @@ class _Staging:
             self.discard()
             return
         with _no_interrupt():
-            if not self.real.exists():
-                os.rename(self.path, self.real)
-                return
             old = {p.name for pattern in self.patterns for p in self.real.glob(pattern)}
             for name in sorted(old | set(new)):
                 target = self.real / name
@@ -262,6 +253,7 @@ class _Staging:
             for name in new:
                 os.replace(self.path / name, self.real / name)
             os.rmdir(self.path)
+        self.made = []
 
     def _remove_made(self) -> None:
         for folder in reversed(self.made):
@@ -306,13 +298,3 @@ def _renamed_output(old: str, new: str) -> Iterator[None]:
         yield
     finally:
         sys.stdout, sys.stderr = out, err
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-if __name__ == "__main__":
-    raise SystemExit(entry())

@@ -193,6 +193,7 @@ CASES = [
     # --out
     ([*SIM, "--out", ""], 2, "--out '': give an output folder", None),
     ([*SIM, "--out", "{a_file}"], 2, "exists and is not a folder", None),
+    ([*SIM, "--out", "{a_file}/sub"], 2, "{a_file} exists and is not a folder", None),
     # montecarlo's options
     ([*MC, "--seed", "1180591620717411303424"], 2, "outside the valid seeds 0..", None),
     ([*MC, "--seed", "-1"], 2, "outside the valid seeds 0..", None),
@@ -464,10 +465,9 @@ def test_demo_outputs_are_replaced_as_a_set(tmp_path):
     assert _listing(out) == {"report.md": "new", "mine.txt": "earlier run"}
 
 
-def test_staging_folder_takes_the_usual_mode_and_parents_are_removed(tmp_path):
+def test_staging_is_inside_out_and_what_it_made_is_removed(tmp_path):
     staged = cli._Staging(str(tmp_path / "a" / "b" / "out"), "simulate")
-    assert staged.path.parent == tmp_path / "a" / "b"
-    assert staged.path.stat().st_mode & 0o777 == 0o777 & ~cli._umask()
+    assert staged.path.parent == tmp_path / "a" / "b" / "out"
     staged.discard()
     assert list(tmp_path.iterdir()) == []
 
