@@ -42,7 +42,15 @@ import data.sensors as sensors
 from . import plant
 from .constants import U_MAX, U_MIN
 from .flow import flow_law
-from .params import Gains, Params, Scenario, as_dict, check_gains, read_json_object
+from .params import (
+    GAINS_EXTRA_KEYS,
+    Gains,
+    Params,
+    Scenario,
+    as_dict,
+    check_gains,
+    read_json_object,
+)
 from .rollout import Trajectory
 from .settings import DEFAULT_SETTINGS, Settings
 
@@ -97,7 +105,7 @@ def read_gains_strict(path: str | Path) -> Gains:
             raise ValueError(
                 f"missing field {', '.join(missing)} (needs {' '.join(Gains._fields)})"
             )
-        unknown = sorted(set(obj) - set(Gains._fields))
+        unknown = sorted(set(obj) - set(Gains._fields) - set(GAINS_EXTRA_KEYS))
         if unknown:
             raise ValueError(
                 f"unknown field {', '.join(unknown)}; known: {' '.join(Gains._fields)}"

@@ -175,9 +175,18 @@ def load_params(path: str | Path) -> Params:
     return _from_file(path, "params", params_from_dict)
 
 
+GAINS_EXTRA_KEYS = ("plant", "dead_band_J")
+"""Keys of ``gains.json`` beside the gains (CONTRACT.md allows extra keys): the plant the gains
+were tuned on, and the firmware's energy-error dead band. Readers of the gains skip them."""
+
+
 def load_gains(path: str | Path) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md)."""
-    return _from_file(path, "gains", gains_from_dict)
+    """Read ``gains.json`` (CONTRACT.md); the extra keys of :data:`GAINS_EXTRA_KEYS` are skipped."""
+    return _from_file(
+        path,
+        "gains",
+        lambda d: gains_from_dict({k: v for k, v in d.items() if k not in GAINS_EXTRA_KEYS}),
+    )
 
 
 def load_scenario(path: str | Path, params: Params) -> Scenario:

@@ -29,7 +29,13 @@ from pneuleg_jax import (
     summarize,
 )
 from pneuleg_jax.cli import add_cache_dir, use_compilation_cache
-from pneuleg_jax.commands.common import add_model, add_out, load_model, n_periods
+from pneuleg_jax.commands.common import (
+    add_model,
+    add_out,
+    gains_with_plant,
+    load_model,
+    n_periods,
+)
 
 from . import bound, optimize, tuner
 from .objective import MARGIN_MM, Weights
@@ -162,6 +168,23 @@ def tune_nominal(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150)
     return tuner.tune(fc, g0, shared, log=log, **exact_options(rounds, max_evals))
 
 
+def tune_robust(
+    p, g0, sc, n, st, w, shared, N, spread, seed=0, alpha=0.9, corners=True, rounds=6,
+    max_evals=150, log=_log,
+):  # fmt: skip
+    """Robust tuning on ``N`` plants with ``Fc Fs Bv ps`` within ``+-spread`` (the box's corners
+    among them with ``corners``): minimises the tail mean of their objectives under no overshoot
+    in any. Returns ``(gains, result, samples, key for fresh samples)``."""
+    k_tune, k_fresh = jax.random.split(jax.random.PRNGKey(seed))
+    samples = tuner.sample_params(p, N, spread, k_tune, corners=corners)
+    x_ref = optimize.from_gains(g0, shared)
+    fc = optimize.regularized(
+        tuner.robust_problem(samples, sc, n, st, w, shared, float(g0.Tc), alpha), x_ref
+    )
+    g, res = tuner.tune(fc, g0, shared, log=log, **exact_options(rounds, max_evals))
+    return g, res, samples, k_fresh
+
+
 def exact_options(rounds: int, max_evals: int = 150) -> dict:
     """Solver options for the exact (stick-slip) model: its objective is continuous but has
     kinks at the 1e-7 level (events), so the inner loops stop at a looser tolerance."""
@@ -195,19 +218,15 @@ def run(args: argparse.Namespace) -> int:
     }
     t0 = time.perf_counter()
     if args.robust:
-        key = jax.random.PRNGKey(args.seed)
-        k_tune, k_fresh = jax.random.split(key)
         corners = not args.no_corners
-        samples = tuner.sample_params(p, args.robust, args.spread, k_tune, corners=corners)
         _log(
             f"tune: robust, {args.robust} samples of Fc Fs Bv ps +-{args.spread:g}"
             f"{' (16 corners among them)' if corners else ''}, {n} periods"
         )
-        x_ref = optimize.from_gains(g0, shared)
-        fc = optimize.regularized(
-            tuner.robust_problem(samples, sc, n, st, w, shared, float(g0.Tc), args.alpha), x_ref
-        )
-        g, res = tuner.tune(fc, g0, shared, log=_log, **exact_options(args.rounds, args.max_evals))
+        g, res, samples, k_fresh = tune_robust(
+            p, g0, sc, n, st, w, shared, args.robust, args.spread, args.seed, args.alpha,
+            corners, args.rounds, args.max_evals,
+        )  # fmt: skip
         seen = robust_check(p, g, sc, n, st, samples)
         if not res.feasible or seen["n_any_excursion"] > 0:
             raise CommandError(
@@ -252,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
         # what the check is for (the solvers' agreement on one problem); the robust search
         # differs from the nominal one only in its objective (a tail mean over the samples).
         report["crosscheck"] = {"problem": "nominal, smoothed plant", **xc}
-    io.write_json(out / "gains.json", tuner.gains_dict(g))
+    io.write_json(out / "gains.json", gains_with_plant(g, p, args.params))
     figure(
         out / "response.png",
         p,

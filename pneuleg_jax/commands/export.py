@@ -32,7 +32,7 @@ from ..params import (
 from ..rollout import closed_loop
 from ..settings import Settings
 from ..summary import summarize
-from .common import add_out
+from .common import add_out, warn_if_other_plant
 
 FORMATS = ("c-header", "json")
 
@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else Params()
     scenario = load_scenario(args.scenario, params) if args.scenario else PAPER_SCENARIO
     check_scenario(scenario, params)
+    warn_if_other_plant("export", args.gains, params, args.params)
     prov = export.provenance(
         params,
         gains,

@@ -33,7 +33,7 @@ from ..params import PAPER_GAINS, PAPER_SCENARIO, Gains, Params, Scenario, as_di
 from ..rollout import Trajectory, closed_loop
 from ..settings import DEFAULT_SETTINGS, Settings
 from ..summary import summarize
-from .common import add_model, add_out, load_model, n_periods
+from .common import add_model, add_out, load_model, n_periods, warn_if_other_plant
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,6 +98,7 @@ class _ProgressLine:
 
 def run(args: argparse.Namespace) -> int:
     params, gains, scenario, settings = load_model(args)
+    warn_if_other_plant("montecarlo", args.gains, params, args.params)
     vary = montecarlo.parse_vary(args.vary)
     montecarlo.validate(params, args.samples, args.spread, vary, args.chunk)
     if args.worst < 0:

@@ -15,7 +15,7 @@ from .. import io, plots
 from ..params import as_dict
 from ..rollout import Trajectory, closed_loop, open_loop
 from ..summary import nrmse, summarize
-from .common import add_model, add_out, load_model, n_periods
+from .common import add_model, add_out, load_model, n_periods, warn_if_other_plant
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     params, gains, scenario, settings = load_model(args)
+    warn_if_other_plant("simulate", args.gains, params, args.params)
     if args.open_loop:
         return _open_loop(args, params, settings)
     n = n_periods(args.t_final, gains.Tc)
