@@ -40,12 +40,22 @@ void pneuleg_ctrl_init(pneuleg_ctrl_t *c)
     c->started = 0;
 }
 
+/* The dead band on an energy error: zero within +-b, unchanged outside. Below the sensors'
+ * resolution the error is quantisation, not a state to correct; without the band the valves
+ * chatter between neighbouring converter codes at rest. (Unchanged outside, not shrunk by b:
+ * shrinking weakens the approach and the piston sticks further short, measured in the
+ * co-simulation.) */
+static pneuleg_real_t band_real(pneuleg_real_t e, pneuleg_real_t b)
+{
+    return (e > b || e < -b) ? e : (pneuleg_real_t)0;
+}
+
 static void step_real(pneuleg_ctrl_t *c, pneuleg_real_t z, pneuleg_real_t p1, pneuleg_real_t p2,
                       pneuleg_real_t *u1, pneuleg_real_t *u2)
 {
     const pneuleg_real_t Tc = (pneuleg_real_t)PNEULEG_TC;
-    pneuleg_real_t e1 = c->E1d - energy1(z, p1);
-    pneuleg_real_t e2 = c->E2d - energy2(z, p2);
+    pneuleg_real_t e1 = band_real(c->E1d - energy1(z, p1), (pneuleg_real_t)PNEULEG_DB1);
+    pneuleg_real_t e2 = band_real(c->E2d - energy2(z, p2), (pneuleg_real_t)PNEULEG_DB2);
     pneuleg_real_t de1 = c->started ? (e1 - c->e1) / Tc : (pneuleg_real_t)0;
     pneuleg_real_t de2 = c->started ? (e2 - c->e2) / Tc : (pneuleg_real_t)0;
     *u1 = clip_u((pneuleg_real_t)PNEULEG_U0 + (pneuleg_real_t)PNEULEG_KP1 * e1
@@ -103,6 +113,11 @@ static int32_t energy_error_q(int32_t ph_d, int32_t p_q, int32_t h_q, int32_t de
     return pneuleg_iq_mpy(PNEULEG_CE_IQ, ph_d - ph, SH_E) + de_q;
 }
 
+static int32_t band_q(int32_t e, int32_t b)
+{
+    return (e > b || e < -b) ? e : 0;
+}
+
 static int32_t clip_u_q(int32_t u)
 {
     if (u < PNEULEG_U_MIN_IQ) return PNEULEG_U_MIN_IQ;
@@ -122,8 +137,10 @@ void pneuleg_ctrl_q_init(pneuleg_ctrl_q_t *c)
 void pneuleg_ctrl_q_step(pneuleg_ctrl_q_t *c, int32_t z_q, int32_t p1_q, int32_t p2_q,
                          int32_t *u1_q, int32_t *u2_q)
 {
-    int32_t e1 = energy_error_q(c->ph1d, p1_q, PNEULEG_L1_IQ - z_q, PNEULEG_DE1_IQ);
-    int32_t e2 = energy_error_q(c->ph2d, p2_q, z_q + PNEULEG_Z20_IQ, PNEULEG_DE2_IQ);
+    int32_t e1 = band_q(energy_error_q(c->ph1d, p1_q, PNEULEG_L1_IQ - z_q, PNEULEG_DE1_IQ),
+                        PNEULEG_DB1_IQ);
+    int32_t e2 = band_q(energy_error_q(c->ph2d, p2_q, z_q + PNEULEG_Z20_IQ, PNEULEG_DE2_IQ),
+                        PNEULEG_DB2_IQ);
     int32_t d1 = c->started ? e1 - c->e1 : 0;
     int32_t d2 = c->started ? e2 - c->e2 : 0;
     *u1_q = clip_u_q(PNEULEG_U0_IQ + pneuleg_iq_mpy(PNEULEG_KP1_IQ, e1, SH_KP1)

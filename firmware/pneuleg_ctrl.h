@@ -4,6 +4,7 @@
  * Per period Tc, from the measured position z [m] and GAUGE pressures p1 p2 [Pa]:
  *     E1 = p1 A (s - z + z10) / (k - 1)          E2 = p2 A (z + z20) / (k - 1)
  *     dEi = Eid - Ei   (Eid: the same at zd, pid, plus the offset DEi, eq. 16)
+ *     dEi = 0 if |dEi| <= DBi   (DBi: a dead band below the sensors' resolution; 0: none)
  *     ui = u0 + Kpi dEi + Kdi (dEi - dEi_prev) / Tc,   clipped to 0..10 V
  * the derivative being 0 at the first sample. The constants come from the generated header
  * pneuleg_gains.h (`pneuleg export GAINS.json --format c-header`).

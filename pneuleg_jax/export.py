@@ -41,6 +41,7 @@ import data.sensors as sensors
 
 from . import plant
 from .constants import U_MAX, U_MIN
+from .controller import chamber_energies
 from .flow import flow_law
 from .params import (
     GAINS_EXTRA_KEYS,
@@ -232,10 +233,15 @@ def firmware_spec(
     sc: Scenario,
     q: int | None = None,
     provenance: Mapping[str, Any] | None = None,
+    dead_band: tuple[float, float] = (0.0, 0.0),
 ) -> FirmwareSpec:
     """The header's constants and Q formats for plant ``p``, gains ``g`` and set points ``sc``;
     ``q`` forces one format for everything (refusing what does not fit), ``None`` chooses per
-    quantity and constant (module docstring)."""
+    quantity and constant (module docstring). ``dead_band``: the half-widths [J] of the dead
+    band on each chamber's energy error (:func:`sensor_dead_band`; 0: none)."""
+    for i, b in enumerate(dead_band, 1):
+        if not (math.isfinite(b) and b >= 0.0):
+            raise ValueError(f"dead band {i} = {b!r} J: must be a finite number >= 0")
     if q is not None and not (isinstance(q, int) and Q_MIN <= q <= Q_MAX):
         raise ValueError(f"--q {q}: IQmath formats are Q{Q_MIN} .. Q{Q_MAX}")
     check_gains(g)
@@ -249,7 +255,11 @@ def firmware_spec(
             to_iq(bound, q, what)  # refuses
             formats[name] = q
     constants = {}
-    for name, fn, unit, fmt, doc in _CONSTANTS:
+    rows = [*_CONSTANTS, *(
+        (f"DB{i}", lambda p, g, sc, b=b: b, "J", "e", f"dead band on energy error {i}")
+        for i, b in enumerate(dead_band, 1)
+    )]  # fmt: skip
+    for name, fn, unit, fmt, doc in rows:
         value = float(fn(p, g, sc))
         if q is not None:
             cq = q
@@ -467,10 +477,14 @@ def fixed_controller(spec: FirmwareSpec):
         u = c["U0"] + _mpy(c[f"KP{i}"], e, sh[f"kp{i}"]) + _mpy(c[f"KDT{i}"], de, sh[f"kdt{i}"])
         return jnp.clip(u, c["U_MIN"], c["U_MAX"])
 
+    def band(e, b):  # the dead band: zero within +-b (pneuleg_ctrl.c, band_q)
+        return jnp.where(jnp.abs(e) > b, e, 0)
+
     def step(state: FixedState, z_q, p1_q, p2_q):
         z_q, p1_q, p2_q = (jnp.asarray(v, i64) for v in (z_q, p1_q, p2_q))
         e1 = energy_error(ph1d, p1_q, c["L1"] - z_q, c["CE"], c["DE1"], sh["ph"])
         e2 = energy_error(ph2d, p2_q, z_q + c["Z20"], c["CE"], c["DE2"], sh["ph"])
+        e1, e2 = band(e1, c["DB1"]), band(e2, c["DB2"])
         u1 = command(e1, state.e1, state.started, "1")
         u2 = command(e2, state.e2, state.started, "2")
         return (u1, u2), FixedState(e1, e2, jnp.ones((), bool))
@@ -507,6 +521,46 @@ def measure(z, p1, p2):
         return sensors.PSE520_RATED_MIN_PA + code * lsb
 
     return jnp.round(z / res) * res, adc(p1), adc(p2)
+
+
+DEAD_BAND_FACTOR = 1.0
+"""The default dead band's half-width in units of the sensors' energy resolution
+(:func:`energy_resolution`). At rest the quantised loop limit-cycles between neighbouring
+converter codes; measured in the co-simulation (paper's scenario, 2 s, switchings counted from
+1 s on): without a band the paper's gains switch u1/u2 527/681 times a second, nominally tuned
+ones 18/601, robust ones 111/408; a band of 0.5 resolution steps silences all three, and the
+nominally tuned gains' 1.7 um overshoot falls to 0.16 um. The default doubles the smallest
+width that worked; the demo scans the width in the loop for its own gains (firmware section)."""
+
+
+def energy_resolution(p: Params, sc: Scenario) -> tuple[float, float]:
+    """The step [J] of each chamber's energy error as the DSP sees it near the set point: one
+    converter code (``data.sensors.PRESSURE_LSB_PA``) plus one encoder count, each through the
+    energy of eq. 9 at ``z_d`` and the set pressures."""
+    zd, lsb, res = sc.zd, sensors.PRESSURE_LSB_PA, sensors.ENCODER_RESOLUTION_M
+    E = chamber_energies(zd, sc.p1d, sc.p2d, p)
+    dp = chamber_energies(zd, sc.p1d + lsb, sc.p2d + lsb, p)
+    dz = chamber_energies(zd + res, sc.p1d, sc.p2d, p)
+    return tuple(  # type: ignore[return-value]
+        abs(float(a) - float(e)) + abs(float(b) - float(e))
+        for e, a, b in zip(E, dp, dz, strict=True)
+    )
+
+
+def sensor_dead_band(
+    p: Params, sc: Scenario, factor: float = DEAD_BAND_FACTOR
+) -> tuple[float, float]:
+    """Dead band half-widths [J]: ``factor`` times :func:`energy_resolution`. Inside the band the
+    energy error counts as zero (both PD terms: the command stays at ``u_0``), outside it is
+    used unchanged. The energies may rest anywhere inside the band: a pressure error of about
+    ``factor`` converter codes, and the piston may stick a little shorter of ``z_d``."""
+    return tuple(factor * r for r in energy_resolution(p, sc))  # type: ignore[return-value]
+
+
+def switchings_per_s(u: jnp.ndarray, Tc: float, t_from: float) -> float:
+    """How often a command changes [1/s] from ``t_from`` on (a valve chattering at rest)."""
+    u = np.asarray(u)[round(t_from / Tc) :]
+    return float(np.count_nonzero(u[1:] != u[:-1]) / max((u.size - 1) * Tc, Tc))
 
 
 class CoSimulation(NamedTuple):
@@ -581,6 +635,9 @@ __all__ = [
     "JSON_NAME",
     "c_header",
     "cosimulate",
+    "energy_resolution",
+    "sensor_dead_band",
+    "switchings_per_s",
     "export_json",
     "firmware_spec",
     "fixed_controller",

@@ -37,6 +37,8 @@ P = Params()
 SC = PAPER_SCENARIO
 # Gains unlike the paper's (larger, unequal, with offsets): catches a swapped or dropped term.
 OTHER_GAINS = Gains(Kp1=0.12, Kp2=0.031, Kd1=4e-4, Kd2=2.5e-5, dE1=-3.5, dE2=1.25, Tc=2e-3)
+# A dead band wide enough for the random trace to fall inside and outside it [J].
+BAND = (40.0, 25.0)
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -103,6 +105,7 @@ def specs():
         "paper": ex.firmware_spec(P, PAPER_GAINS, SC),
         "other": ex.firmware_spec(P, OTHER_GAINS, SC),
         "q11": ex.firmware_spec(P, OTHER_GAINS, SC, q=11),
+        "band": ex.firmware_spec(P, OTHER_GAINS, SC, dead_band=BAND),
     }
 
 
@@ -180,7 +183,7 @@ def test_float32_build_matches_jax_on_the_paper_trace(libs, traces):
 
 # --- fixed-point version: bit-exact with the Python emulation, within a derived bound of JAX ----
 @pytest.mark.parametrize("trace", ["paper", "random"])
-@pytest.mark.parametrize("which", ["paper", "other", "q11"])
+@pytest.mark.parametrize("which", ["paper", "other", "q11", "band"])
 def test_fixed_controller_c_equals_python_emulation(libs, specs, traces, trace, which):
     spec = specs[which]
     (zq, p1q, p2q), _ = on_grid(spec, *traces[trace])
@@ -501,3 +504,64 @@ def test_warns_about_constants_a_coarse_q_spoils(tmp_path, capsys):
     assert "warning: KD1 = 0.0001 is stored as 0 in Q11 (relative error 100.0%)" in err
     assert main(["export", str(gf), "--out", str(tmp_path / "o")]) == 0
     assert "warning" not in capsys.readouterr().err  # auto formats: all within 0.1 %
+
+
+# --- the dead band on the energy errors -------------------------------------------------------
+def test_dead_band_zeroes_the_error_inside_and_keeps_it_outside(libs, specs, traces):
+    (zq, p1q, p2q), _ = on_grid(specs["band"], *traces["random"])
+    u0 = specs["band"].iq("U0")
+    for banded, plain in zip(libs["band"].fixed(zq, p1q, p2q), libs["other"].fixed(zq, p1q, p2q),
+                             strict=True):  # fmt: skip
+        assert np.any((banded == u0) & (plain != u0))  # inside: the command stays at null
+        assert np.mean(banded == plain) > 0.3  # outside (and after a sample outside): unchanged
+
+
+def test_float_controller_with_dead_band_matches_its_definition(libs, traces):
+    """The float step with ``PNEULEG_DB1/2``: eq. 9's energy errors, zero within the band, then
+    the PD law, computed here in NumPy from the model's energies."""
+    z, p1, p2 = traces["random"]
+    g = OTHER_GAINS
+    E1d, E2d = (float(v) for v in setpoint_energies(P, g, SC))
+    E1, E2 = (np.asarray(v) for v in chamber_energies(z, p1, p2, P))
+    for i, (e, kp, kd, b) in enumerate(
+        ((E1d - E1, g.Kp1, g.Kd1, BAND[0]), (E2d - E2, g.Kp2, g.Kd2, BAND[1]))
+    ):
+        e = np.where(np.abs(e) > b, e, 0.0)
+        de = np.concatenate([[0.0], np.diff(e)]) / g.Tc
+        ref = np.clip(P.u0 + kp * e + kd * de, 0.0, 10.0)
+        c = libs["band"].float_d(z, p1, p2)[i]
+        assert np.max(np.abs(c - ref)) <= 1e-5
+        assert np.any(e == 0.0) and np.any(e != 0.0)
+
+
+def test_export_dead_band_option_and_gains_file(tmp_path, capsys):
+    def band(*extra, **gains):
+        out = tmp_path / "o"
+        gf = gains_file(tmp_path, **gains)
+        assert main(["export", str(gf), "--format", "json", *extra, "--out", str(out)]) == 0
+        c = json.loads((out / ex.JSON_NAME).read_text())["constants"]
+        return c["DB1"]["value"], c["DB2"]["value"]
+
+    assert band() == pytest.approx(ex.sensor_dead_band(P, SC))  # default: auto
+    assert band("--dead-band", "0") == (0.0, 0.0)
+    assert band("--dead-band", "0.3,0.2") == (0.3, 0.2)
+    assert band(dead_band_J=[0.25, 0.125]) == (0.25, 0.125)
+    assert band("--dead-band", "0", dead_band_J=[0.25, 0.125]) == (0.0, 0.0)
+    assert main(["export", str(gains_file(tmp_path)), "--dead-band", "-1",
+                 "--out", str(tmp_path / "o")]) == 2  # fmt: skip
+    assert "--dead-band" in capsys.readouterr().err
+
+
+def test_dead_band_silences_the_valves_at_rest():
+    """The paper's gains with the encoder and the 12-bit converter in the loop chatter at rest
+    (the commands switch between neighbouring codes' values); the default band stops that."""
+    n, rest = 1200, 0.8
+    plain = ex.cosimulate(P, SC, ex.firmware_spec(P, PAPER_GAINS, SC), n).traj
+    band = ex.firmware_spec(P, PAPER_GAINS, SC, dead_band=ex.sensor_dead_band(P, SC))
+    banded = ex.cosimulate(P, SC, band, n).traj
+    Tc = PAPER_GAINS.Tc
+    assert ex.switchings_per_s(plain.u1, Tc, rest) > 100
+    assert ex.switchings_per_s(plain.u2, Tc, rest) > 100
+    assert ex.switchings_per_s(banded.u1, Tc, rest) == 0.0
+    assert ex.switchings_per_s(banded.u2, Tc, rest) == 0.0
+    assert float(np.max(banded.z)) - SC.zd <= 1e-6  # no overshoot beyond 1 um

@@ -9,6 +9,7 @@ Set points come from the scenario (the paper's by default); the Q formats follow
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from ..params import (
     check_scenario,
     load_params,
     load_scenario,
+    read_json_object,
 )
 from ..rollout import closed_loop
 from ..settings import Settings
@@ -54,7 +56,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--params", metavar="F", help="params.json (partial is fine; SI)")
     parser.add_argument("--scenario", metavar="F", help="scenario JSON (default: the paper's)")
+    parser.add_argument(
+        "--dead-band",
+        metavar="J",
+        help="dead band on the energy errors [J]: 'auto' (the sensors' resolution), one number"
+        " or 'J1,J2'; 0 for none (default: the gains file's dead_band_J, else auto)",
+    )
     add_out(parser, "out/export")
+
+
+def dead_band(arg: str | None, gains_obj: dict, p: Params, sc: Scenario) -> tuple[float, float]:
+    """The dead band [J] for chambers 1 and 2 that ``--dead-band`` (or the gains file's
+    ``dead_band_J``, or the default) asks for."""
+    if arg is None:
+        arg = gains_obj.get("dead_band_J", "auto")
+        what = "gains file's dead_band_J"
+    else:
+        what = "--dead-band"
+    if arg == "auto":
+        return export.sensor_dead_band(p, sc)
+    try:
+        items = arg if isinstance(arg, list) else [float(v) for v in str(arg).split(",")]
+        values = [float(v) for v in items]
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} {arg!r}: expected 'auto', a number or two numbers") from None
+    if len(values) == 1:
+        values *= 2
+    if len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise ValueError(f"{what} {arg!r}: expected one or two finite numbers >= 0 [J]")
+    return values[0], values[1]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,7 +101,9 @@ def run(args: argparse.Namespace) -> int:
         params_file=args.params,
         scenario_file=args.scenario,
     )
-    spec = export.firmware_spec(params, gains, scenario, args.q, prov)
+    band = dead_band(args.dead_band, read_json_object(args.gains, "gains"), params, scenario)
+    prov["dead_band_J"] = list(band)
+    spec = export.firmware_spec(params, gains, scenario, args.q, prov, band)
     out = io.prepare_out(args.out)
     if args.format == "c-header":
         path = out / export.HEADER_NAME
