@@ -295,56 +295,124 @@ def figure(path: Path, p: Params, runs: dict, sc: Scenario, st: Settings, n: int
     )
 
 
+DEMO_ROBUST_N = 32
+"""Plants the demo's robust tuning runs on (the box's 16 corners and 16 random ones).
+Measured on the 2-core machine, default plant, ``tune --robust 32 --spread 0.2 --shared``:
+65 s for the whole command with a cold compile cache (the tuning 52 s), 0 of 1000 fresh
+samples past z_d at 0.4 s and 0 of 1024 in ``montecarlo`` at 1 s; N = 64 (the README's) takes
+about twice as long for the same verdict."""
+
+DEMO_SPREAD = 0.2
+
+
 def demo_section(out: Path, context: dict) -> str:
-    """Tune (nominal, shared gains: the fastest mode) from the identified plant
-    (``context["params"]``, set by the identification section; MODEL.md's defaults when absent)
-    and compare with the paper's gains; sets ``context["gains"]``."""
+    """Tune the identified plant (``context["params"]``, set by the identification section;
+    MODEL.md's defaults when absent) twice, shared gains: nominally, and robustly over
+    ``+-DEMO_SPREAD`` of ``Fc Fs Bv ps`` (``DEMO_ROBUST_N`` plants). The robust gains are the
+    recommended ones (``context["gains"]``, ``gains.json``), the nominal ones stay beside them
+    (``context["nominal_gains"]``, ``nominal_gains.json``); both files record the plant."""
     identified = context.get("params") is not None
     p = context["params"] if identified else Params()
     source = "the identified plant" if identified else "MODEL.md's default plant (not identified)"
+    params_file = Path(out) / "identify" / "params.json"
+    params_file = params_file if identified and params_file.exists() else None
     sc = Scenario()
     st = Settings()
     check_request(p, sc)
     w = Weights()
     n = round(T_FINAL / PAPER_GAINS.Tc)
     t0 = time.perf_counter()
-    g, res = tune_nominal(p, PAPER_GAINS, sc, n, st, w, shared=True, rounds=6, log=_log)
-    wall = time.perf_counter() - t0
-    paper = _evaluate(p, PAPER_GAINS, sc, n, st, w)
-    tuned = _evaluate(p, g, sc, n, st, w)
-    if not (res.feasible and tuned["feasible"]):
-        return "## Tuning\n\nThe tuner did not reach a feasible point; the paper's gains stay.\n"
-    context["gains"] = g
+    g_nom, res_nom = tune_nominal(p, PAPER_GAINS, sc, n, st, w, shared=True, rounds=6, log=_log)
+    wall_nom = time.perf_counter() - t0
+    _log(
+        f"tune: robust, {DEMO_ROBUST_N} plants, +-{DEMO_SPREAD:g} of"
+        f" {' '.join(tuner.ROBUST_FIELDS)}"
+    )
+    t0 = time.perf_counter()
+    g_rob, res_rob, samples, _ = tune_robust(
+        p, PAPER_GAINS, sc, n, st, w, True, DEMO_ROBUST_N, DEMO_SPREAD
+    )
+    wall_rob = time.perf_counter() - t0
+    evals = {name: _evaluate(p, g, sc, n, st, w) for name, g in
+             (("paper", PAPER_GAINS), ("nominal", g_nom), ("robust", g_rob))}  # fmt: skip
+    on_samples = {name: robust_check(p, g, sc, n, st, samples) for name, g in
+                  (("paper", PAPER_GAINS), ("nominal", g_nom), ("robust", g_rob))}  # fmt: skip
+    nominal_ok = res_nom.feasible and evals["nominal"]["feasible"]
+    robust_ok = res_rob.feasible and on_samples["robust"]["n_any_excursion"] == 0
+    if not (nominal_ok or robust_ok):
+        return "## Tuning\n\nNeither tuning reached a feasible point; the paper's gains stay.\n"
+    recommended = "robust" if robust_ok else "nominal"
+    gains = {"paper": PAPER_GAINS, "nominal": g_nom, "robust": g_rob}
+    context["gains"] = gains[recommended]
+    context["nominal_gains"] = g_nom
+    context["recommended"] = recommended
     out = Path(out)
-    io.write_json(out / "tuned_gains.json", tuner.gains_dict(g))
-    figure(out / "tune_response.png", p, {"paper gains": PAPER_GAINS, "tuned": g}, sc, st, 1000)
+    io.write_json(out / "gains.json", gains_with_plant(gains[recommended], p, params_file))
+    io.write_json(out / "nominal_gains.json", gains_with_plant(g_nom, p, params_file))
+    report = {
+        "plant": source,
+        "recommended": recommended,
+        "robust": {"N": DEMO_ROBUST_N, "spread": DEMO_SPREAD, "fields": list(tuner.ROBUST_FIELDS),
+                   "corners_in_samples": True, "wall_s": wall_rob, "feasible": robust_ok},
+        "nominal": {"wall_s": wall_nom, "feasible": nominal_ok},
+        "gains": {k: tuner.gains_dict(g) for k, g in gains.items()},
+        "evaluation": evals,
+        "on_tuning_samples": on_samples,
+    }  # fmt: skip
+    io.write_json(out / "demo_tuning.json", report)
+    figure(out / "tune_response.png", p, {"paper gains": PAPER_GAINS, "nominal": g_nom,
+                                          "robust (recommended)": g_rob}, sc, st, 1000)  # fmt: skip
+    return demo_markdown(report, n * PAPER_GAINS.Tc)
 
-    def row(name, key, scale=1.0, fmt="{:.4g}"):
-        a, b = paper["summary"][key] * scale, tuned["summary"][key] * scale
-        return f"| {name} | {fmt.format(a)} | {fmt.format(b)} |"
 
+def demo_markdown(report: dict, horizon_s: float) -> str:
+    """The tuning section's Markdown, every number from ``report`` (``demo_tuning.json``)."""
+    cols = ("paper", "nominal", "robust")
+    ev, gs, rs = report["evaluation"], report["gains"], report["on_tuning_samples"]
+    rec = report["recommended"]
+    names = {"paper": "paper", "nominal": "tuned, nominal", "robust": "tuned, robust"}
+    head = " | ".join(names[c] + (" (**recommended**)" if c == rec else "") for c in cols)
+
+    def row(label, fn):
+        return f"| {label} | " + " | ".join(fn(c) for c in cols) + " |"
+
+    def summ(key, scale=1.0, fmt="{:.4g}"):
+        return lambda c: fmt.format(ev[c]["summary"][key] * scale)
+
+    rob = report["robust"]
+    N = rob["N"]
     return "\n".join(
         [
-            "## Tuned gains (`pneuleg tune`, nominal, shared Kp/Kd)",
+            "## Tuned gains (`pneuleg tune`, shared Kp/Kd)",
             "",
-            f"Tuned on {source}. Objective over {n * PAPER_GAINS.Tc:g} s of the paper's"
-            " scenario, exact stick-slip model; no overshoot as a hard constraint; both gain"
-            f" sets evaluated on the same plant. Tuned in {wall:.0f} s"
-            f" ({res.iterations} L-BFGS iterations, {res.outer}"
-            " augmented-Lagrangian rounds).",
+            f"Tuned on {report['plant']}, over {horizon_s:g} s of the paper's scenario, exact"
+            " stick-slip model, no overshoot as a hard constraint: nominally (that plant only,"
+            f" {report['nominal']['wall_s']:.0f} s) and robustly (`--robust {N} --spread"
+            f" {rob['spread']:g}`: {N} plants with {' '.join(rob['fields'])} within"
+            f" +-{rob['spread'] * 100:g} %, the box's 16 corners among them;"
+            f" {rob['wall_s']:.0f} s). The recommended gains, `gains.json`, are the {rec} ones;"
+            " the other set is `nominal_gains.json`. Both files record the plant they were"
+            " tuned on.",
             "",
-            "| | paper | tuned |",
-            "| --- | --- | --- |",
-            f"| Kp [V/J] | {PAPER_GAINS.Kp1:.4g} | {g.Kp1:.4g} |",
-            f"| Kd [V s/J] | {PAPER_GAINS.Kd1:.4g} | {g.Kd1:.4g} |",
-            f"| dE1, dE2 [J] | 0, 0 | {g.dE1:.3g}, {g.dE2:.3g} |",
-            f"| objective | {paper['objective']:.4g} | {tuned['objective']:.4g} |",
-            row("overshoot [mm]", "overshoot_mm"),
-            row("final error [mm]", "final_error_mm"),
-            row("final p1 error [kPa]", "final_p1_error_MPa", 1e3),
-            row("final p2 error [kPa]", "final_p2_error_MPa", 1e3),
-            row("settling time [s]", "settling_time_s"),
+            f"| | {head} |",
+            "| --- | --- | --- | --- |",
+            row("Kp [V/J]", lambda c: f"{gs[c]['Kp1']:.4g}"),
+            row("Kd [V s/J]", lambda c: f"{gs[c]['Kd1']:.4g}"),
+            row("dE1, dE2 [J]", lambda c: f"{gs[c]['dE1']:.3g}, {gs[c]['dE2']:.3g}"),
+            row("objective (nominal plant)", lambda c: f"{ev[c]['objective']:.4g}"),
+            row("overshoot [mm] (nominal plant)", summ("overshoot_mm")),
+            row("final error [mm] (nominal plant)", summ("final_error_mm")),
+            row("final p1 error [kPa] (nominal plant)", summ("final_p1_error_MPa", 1e3)),
+            row("final p2 error [kPa] (nominal plant)", summ("final_p2_error_MPa", 1e3)),
+            row("settling time [s] (nominal plant)", summ("settling_time_s")),
+            row(f"tuning plants past z_d (of {N})", lambda c: f"{rs[c]['n_any_excursion']}"),
+            row(f"worst overshoot on the {N} [mm]", lambda c: f"{rs[c]['max_overshoot_mm']:.4g}"),
+            row(f"worst abs final error on the {N} [mm]",
+                lambda c: f"{rs[c]['worst_abs_final_error_mm']:.4g}"),
             "",
             "![tuned response](tune_response.png)",
+            "",
+            "Numbers: [demo_tuning.json](demo_tuning.json). How each set fares over fresh"
+            " +-20 % plants: the Monte Carlo section below.",
         ]
-    )
+    )  # fmt: skip

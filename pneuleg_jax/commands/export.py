@@ -130,14 +130,21 @@ def _rel_error(c: export.Constant) -> float:
 
 
 def cosimulation_report(
-    p: Params, g: Gains, sc: Scenario, t_final: float = 2.0, st: Settings | None = None
+    p: Params,
+    g: Gains,
+    sc: Scenario,
+    t_final: float = 2.0,
+    st: Settings | None = None,
+    dead_band: tuple[float, float] = (0.0, 0.0),
 ) -> dict:
     """The paper's loop three ways: the float64 model; the firmware's fixed-point controller
-    (auto Q formats) on the exact state; and the firmware reading the encoder and the 12-bit
-    converter. Trajectories, summaries, and whether the last meets the paper's rig results."""
+    (auto Q formats, ``dead_band``) on the exact state; and the firmware reading the encoder and
+    the 12-bit converter. Trajectories, summaries (with the valve commands' switchings per
+    second at rest, from ``REST_FROM_S`` on), and whether the last meets the paper's rig
+    results."""
     st = st or Settings()
     n = round(t_final / g.Tc)
-    spec = export.firmware_spec(p, g, sc, None, export.provenance(p, g, sc))
+    spec = export.firmware_spec(p, g, sc, None, export.provenance(p, g, sc), dead_band)
     runs = {
         "ideal": closed_loop(p, g, sc, n, st),
         "fixed": export.cosimulate(p, sc, spec, n, st, quantise_sensors=False).traj,
@@ -150,9 +157,14 @@ def cosimulation_report(
     for name, tr in runs.items():
         tail = np.asarray(tr.z[-round(0.2 / g.Tc) :]) - sc.zd
         summaries[name]["last_0.2s_band_mm"] = [float(tail.min()) * 1e3, float(tail.max()) * 1e3]
+        for u in ("u1", "u2"):
+            summaries[name][f"{u}_switchings_per_s"] = export.switchings_per_s(
+                getattr(tr, u), g.Tc, REST_FROM_S
+            )
     s = summaries["firmware"]
     ok = {
         "no_overshoot": s["overshoot_mm"] <= OVERSHOOT_MM,
+        "no_chatter": s["u1_switchings_per_s"] == 0.0 and s["u2_switchings_per_s"] == 0.0,
         "position": abs(s["final_error_mm"]) <= PAPER_Z_ERROR_MM,
         "pressure": max(abs(s["final_p1_error_MPa"]), abs(s["final_p2_error_MPa"]))
         <= PAPER_P_ERROR_MPA,
@@ -160,20 +172,75 @@ def cosimulation_report(
     return {"spec": spec, "runs": runs, "summaries": summaries, "n": n, "meets_paper": ok}
 
 
+REST_FROM_S = 1.0
+"""Switchings are counted from here on (the paper's move settles in ~0.12 s)."""
+
+DEAD_BAND_SCAN = (0.0, 0.25, 0.5, 1.0, 2.0)
+"""Dead band widths the demo tries, in units of the sensors' energy resolution."""
+
+
+def dead_band_scan(p: Params, g: Gains, sc: Scenario, t_final: float = 2.0) -> list[dict]:
+    """The firmware loop (encoder and 12-bit converter) with each width of ``DEAD_BAND_SCAN``:
+    overshoot, final errors and the commands' switchings per second at rest."""
+    rows = []
+    for factor in DEAD_BAND_SCAN:
+        band = export.sensor_dead_band(p, sc, factor)
+        spec = export.firmware_spec(p, g, sc, None, None, band)
+        tr = export.cosimulate(p, sc, spec, round(t_final / g.Tc)).traj
+        s = {m: float(v) for m, v in summarize(tr, sc).items()}
+        rows.append({
+            "factor": factor,
+            "dead_band_J": list(band),
+            **s,
+            "u1_switchings_per_s": export.switchings_per_s(tr.u1, g.Tc, REST_FROM_S),
+            "u2_switchings_per_s": export.switchings_per_s(tr.u2, g.Tc, REST_FROM_S),
+        })  # fmt: skip
+    return rows
+
+
+def choose_dead_band(rows: list[dict]) -> dict | None:
+    """The narrowest band of a :func:`dead_band_scan` with no switching at rest and no overshoot
+    beyond ``OVERSHOOT_MM``; ``None`` when none passes."""
+    ok = [
+        r
+        for r in rows
+        if r["u1_switchings_per_s"] == 0.0
+        and r["u2_switchings_per_s"] == 0.0
+        and r["overshoot_mm"] <= OVERSHOOT_MM
+    ]
+    return min(ok, key=lambda r: r["factor"]) if ok else None
+
+
 def demo_section(out: Path, context: dict) -> str:
-    """Demo report section: the header for ``context["gains"]`` (the paper's by default) and the
-    closed loop with the firmware's arithmetic and the sensors' quantisation."""
+    """Demo report section: the dead band chosen in the firmware loop for ``context["gains"]``
+    (the recommended gains; the paper's by default), with the nominal ones
+    (``context["nominal_gains"]``) checked too; the header with that band; the closed loop with
+    the firmware's arithmetic and the sensors' quantisation."""
     p = context.get("params", Params())
     g = context.get("gains", PAPER_GAINS)
     sc = PAPER_SCENARIO
-    rep = cosimulation_report(p, g, sc)
+    scan = {"recommended": dead_band_scan(p, g, sc)}
+    if context.get("nominal_gains") is not None:
+        scan["nominal"] = dead_band_scan(p, context["nominal_gains"], sc)
+    chosen = choose_dead_band(scan["recommended"])
+    band = tuple(chosen["dead_band_J"]) if chosen else export.sensor_dead_band(p, sc)
+    rep = cosimulation_report(p, g, sc, dead_band=band)  # type: ignore[arg-type]
     spec, sm, ok = rep["spec"], rep["summaries"], rep["meets_paper"]
     io.atomic_write_text(out / export.HEADER_NAME, export.c_header(spec))
-    t_final = rep["n"] * g.Tc
-    io.write_json(
-        out / "firmware_cosim.json",
-        {"summaries": sm, "meets_paper": ok, "q": spec.q, "t_final_s": t_final},
-    )
+    gains_file = out / "gains.json"
+    if "gains" in context and gains_file.exists():  # the tuning section's recommended gains
+        io.write_json(gains_file, {**read_json_object(gains_file, "gains"),
+                                   "dead_band_J": list(band)})  # fmt: skip
+    record = {
+        "summaries": sm,
+        "meets_paper": ok,
+        "q": spec.q,
+        "t_final_s": rep["n"] * g.Tc,
+        "dead_band_J": list(band),
+        "dead_band_scan": scan,
+        "rest_from_s": REST_FROM_S,
+    }
+    io.write_json(out / "firmware_cosim.json", record)  # fmt: skip
     runs = rep["runs"]
     plots.response_figure(
         out / "firmware_cosim.png",
@@ -181,18 +248,45 @@ def demo_section(out: Path, context: dict) -> str:
         targets={"zd": sc.zd, "p1d": sc.p1d, "p2d": sc.p2d},
         title="paper scenario with the DSP's fixed-point arithmetic and sensors in the loop",
     )
+    return firmware_markdown(
+        record, chosen is not None, "recommended" if "gains" in context else "paper"
+    )
+
+
+def firmware_markdown(rep: dict, band_found: bool, gains_from: str) -> str:
+    """The firmware section's Markdown; every number from ``rep`` (``firmware_cosim.json``)."""
+    sm, ok, q = rep["summaries"], rep["meets_paper"], rep["q"]
     yes = {True: "yes", False: "**no**"}
-    q = spec.q
+    rest = rep["rest_from_s"]
 
     def row(label, key, scale, fmt, paper, met):
         cells = " | ".join(format(sm[r][key] * scale, fmt) for r in ("ideal", "fixed", "firmware"))
         return f"| {label} | {cells} | {paper} | {met} |"
 
+    def scan_rows(name):
+        return [
+            f"| {name} | {r['factor']:g} | {r['dead_band_J'][0]:.4g}, {r['dead_band_J'][1]:.4g}"
+            f" | {r['u1_switchings_per_s']:g} | {r['u2_switchings_per_s']:g}"
+            f" | {r['overshoot_mm'] * 1e3:.3f} | {r['final_error_mm']:+.4f}"
+            f" | {r['final_p1_error_MPa'] * 1e3:+.3f} | {r['final_p2_error_MPa'] * 1e3:+.3f} |"
+            for r in rep["dead_band_scan"][name]
+        ]
+
     p_err = max(
         abs(sm["firmware"]["final_p1_error_MPa"]), abs(sm["firmware"]["final_p2_error_MPa"])
     )
     band = sm["firmware"]["last_0.2s_band_mm"]
-    gains_from = "tuned" if "gains" in context else "paper"
+    db = rep["dead_band_J"]
+    before = rep["dead_band_scan"]["recommended"][0]
+    choice = (
+        f"The narrowest width with no switching at rest and no overshoot beyond"
+        f" {OVERSHOOT_MM * 1e3:g} um is {db[0]:.4g} J, {db[1]:.4g} J; the header carries it"
+        " (`PNEULEG_DB1`, `PNEULEG_DB2`), and so does `gains.json` (`dead_band_J`), so that"
+        " `pneuleg export gains.json` makes the same header."
+        if band_found
+        else "**No width in the scan silences the valves without overshoot**; the header"
+        f" carries the default ({db[0]:.4g} J, {db[1]:.4g} J)."
+    )
     return "\n".join(
         [
             "## Firmware export: the DSP's arithmetic and sensors in the loop",
@@ -201,10 +295,29 @@ def demo_section(out: Path, context: dict) -> str:
             " `firmware/pneuleg_ctrl.c` includes. Q formats: z Q{z}, p Q{p}, p h Q{ph}, energy"
             " error Q{e}, command Q{u}, each the finest that holds its range.".format(**q),
             "",
-            f"Paper scenario, {t_final:g} s. *fixed point*: the firmware's IQmath controller"
-            " (bit-exact with the C code) on the exact state; *firmware*: the same reading z"
-            f" through the encoder ({sensors.ENCODER_RESOLUTION_M * 1e3:g} mm per count) and the"
-            f" pressures through the 12-bit converter ({sensors.PRESSURE_LSB_PA:.0f} Pa per code).",
+            f"With the encoder ({sensors.ENCODER_RESOLUTION_M * 1e3:g} mm per count) and the"
+            f" 12-bit converter ({sensors.PRESSURE_LSB_PA:.0f} Pa per code) in the loop, the"
+            " energy errors the DSP computes move in steps, and at rest the loop limit-cycles"
+            " between neighbouring codes: the valve commands switch"
+            f" {before['u1_switchings_per_s']:g} (u1) and {before['u2_switchings_per_s']:g} (u2)"
+            f" times a second from t = {rest:g} s on without a dead band, the overshoot is"
+            f" {before['overshoot_mm'] * 1e3:.3f} um. The fix: a dead band on each energy error"
+            " (zero within +-DB, unchanged outside), its width a multiple of the sensors' energy"
+            " resolution (one converter code plus one encoder count through eq. 9 at the set"
+            " point), scanned in the same loop (2 s of the paper's scenario; switchings counted"
+            f" from {rest:g} s; overshoot [um], final errors [mm, kPa]):",
+            "",
+            "| gains | width [resolution] | DB1, DB2 [J] | u1 switchings/s | u2 switchings/s"
+            " | overshoot [um] | final z - z_d | final p1 error | final p2 error |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            *scan_rows("recommended"),
+            *(scan_rows("nominal") if "nominal" in rep["dead_band_scan"] else []),
+            "",
+            choice,
+            "",
+            f"Paper scenario, {rep['t_final_s']:g} s, with that band. *fixed point*: the"
+            " firmware's IQmath controller (bit-exact with the C code) on the exact state;"
+            " *firmware*: the same reading the encoder and the converter.",
             "",
             "![firmware co-simulation](firmware_cosim.png)",
             "",
@@ -219,6 +332,9 @@ def demo_section(out: Path, context: dict) -> str:
             row("final p2 - p2d [kPa]", "final_p2_error_MPa", 1e3, "+.3f",
                 f"<= {PAPER_P_ERROR_MPA * 1e3:g}", ""),
             row("settling time [s]", "settling_time_s", 1, ".3f", "-", ""),
+            row(f"u1 switchings/s from {rest:g} s", "u1_switchings_per_s", 1, "g", "-",
+                yes[ok["no_chatter"]]),
+            row(f"u2 switchings/s from {rest:g} s", "u2_switchings_per_s", 1, "g", "-", ""),
             "",
             f"Largest final pressure error with the firmware: {p_err * 1e3:.3f} kPa. Over the last"
             f" 0.2 s its z - z_d stays in [{band[0]:+.4f}, {band[1]:+.4f}] mm. Numbers:"

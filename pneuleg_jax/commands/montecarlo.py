@@ -293,13 +293,6 @@ def worst_figure(
 
 FRICTION = ("Fc", "Fs", "Bv")
 
-# MODEL.md's results table (the paper's simulations, section 3).
-PAPER_ROWS = {
-    "friction": ("<= 0.18 mm", "< 0.001 MPa"),
-    "supply": ("< 0.02 mm", "negligible above 0.43 MPa"),
-    "both": ("<= 0.19 mm", "< 0.001 MPa"),
-}
-
 
 def section3(
     base: Params,
@@ -407,201 +400,389 @@ def _sweep_figures(out: Path, res: dict[str, Any], base: Params, sc: Scenario) -
     plt.close(fig)
 
 
-def demo_section(out: Path, context: dict) -> str:
-    """The paper's section 3 (Figs. 3 to 7 and its results table) and a Monte Carlo study, as
-    Markdown; figures and ``montecarlo.json`` go to ``out``."""
-    base = context.get("params", Params())
-    # Section 3 is the paper's study of its own gains; the random study uses the chain's gains
-    # (the tuned ones when tuning ran before), so that the report shows how robust they are.
-    g = PAPER_GAINS
-    g_mc = context.get("gains", PAPER_GAINS)
-    mc_label = "the paper's gains" if g_mc == PAPER_GAINS else "the tuned gains"
-    sc = context.get("scenario", PAPER_SCENARIO)
-    st = Settings()
-    start = time.perf_counter()
-    res = section3(base, g, sc, st)
-    _sweep_figures(out, res, base, sc)
-    n = n_periods(1.0, g.Tc)
+# Sizes of the demo's studies (tests shrink them).
+N_FACTOR = 41  # factors per sweep
+N_GRID = 11  # the friction x supply grid is N_GRID^2
+N_MC = 1024  # Monte Carlo samples per gain set (the issue asks for at least 1000)
+SPREAD = 0.2
+ABS_LEVELS = (0.8, 1.0, 1.2)
 
-    # Corner cases (Fig. 7): the four extremes' responses.
+# Thresholds the verdicts use, from the paper's results table (MODEL.md).
+PAPER_FRICTION_MM = 0.18
+PAPER_SUPPLY_MM = 0.02
+PAPER_P_ERROR_MPA = 0.001
+AGREE_REL = 0.1  # a prediction "holds" within 10 %
+
+
+def study3_numbers(base: Params, g: Gains, sc: Scenario, st: Settings) -> dict[str, Any]:
+    """The paper's section 3 on plant ``base`` with gains ``g``: the sweeps (:func:`section3`),
+    the four corners, the absolute-energy diagnostic, and what the prose compares them with, as
+    a JSON-ready dict (errors in mm and kPa, stiffness in N/m). Trajectories of the corners are
+    returned under the private key ``_corners`` (for the figure; not written)."""
+    res = section3(base, g, sc, st, n_factor=N_FACTOR, n_grid=N_GRID, spread=SPREAD)
+    n = n_periods(1.0, g.Tc)
     corners = {}
-    for ff in (0.8, 1.2):
-        for fp in (0.8, 1.2):
+    for ff in (1.0 - SPREAD, 1.0 + SPREAD):
+        for fp in (1.0 - SPREAD, 1.0 + SPREAD):
             p = base._replace(**{k: getattr(base, k) * ff for k in FRICTION}, ps=base.ps * fp)
             corners[f"friction x{ff:g}, supply x{fp:g}"] = closed_loop(p, g, sc, n, st)
     corners["nominal"] = closed_loop(base, g, sc, n, st)
-    plots.response_figure(
-        out / "fig7_corners.png",
-        corners,
-        targets={"zd": sc.zd, "p1d": sc.p1d, "p2d": sc.p2d},
-        title="corner cases: friction and supply +-20 %",
-    )
-    corner_s = {k: {m: float(v) for m, v in summarize(t, sc).items()} for k, t in corners.items()}
-
-    # Diagnostic: the same corners with the energies computed from absolute pressures.
-    levels = (0.8, 1.0, 1.2)
-    fa, pa = (np.repeat(levels, 3), np.tile(levels, 3))
+    fa, pa = np.repeat(ABS_LEVELS, 3), np.tile(ABS_LEVELS, 3)
     corner_values = {k: jnp.asarray(getattr(base, k) * fa) for k in FRICTION}
     corner_values["ps"] = jnp.asarray(base.ps * pa)
     absolute = jax.vmap(
         lambda v, b: closed_loop_absolute_energy(b._replace(**v), g, sc, n, st), in_axes=(0, None)
     )(corner_values, base)
-    absolute = {k: np.asarray(v) for k, v in absolute.items()}
     k_gauge, k_abs = energy_stiffness(base, sc), energy_stiffness(base, sc, absolute=True)
-    dF = 0.2 * base.Fc
-
-    # A random study as the CLI runs it.
-    n_mc = 1024
-    study = montecarlo.run_study(jax.random.key(0), base, g_mc, sc, n_mc, 0.2, n, st, chunk=256)
-    stats = montecarlo.statistics(study)
-    histogram_figure(out / "montecarlo_hist.png", study, title=f"{n_mc} samples, uniform +-20 %")
-    scatter_figure(out / "montecarlo_scatter.png", study, base, title="+-20 % on Fc Fs Bv ps")
-    io.write_json(
-        out / "montecarlo.json",
-        {"N": n_mc, "seed": 0, "spread": 0.2, "varied": list(montecarlo.DEFAULT_VARY), **stats},
-    )
-    wall = time.perf_counter() - start
-
-    fr, su, bo, fs = res["friction"], res["supply"], res["both"], res["Fs only"]
+    dF = SPREAD * float(base.Fc)
     f = res["factor"]
-    ok_supply = f[_perr(su) < 1e-3]
-    sm = stats["metrics"]
+    fr = res["friction"]
+    low, high = f < 1.0, f > 1.0
 
-    def row(case: str, s: dict[str, np.ndarray]) -> str:
-        zp, pp = PAPER_ROWS[case]
+    def row(s):
+        return {
+            "max_abs_final_error_mm": _abs_max(s["final_error_mm"]),
+            "max_overshoot_mm": float(np.max(s["overshoot_mm"])),
+            "max_abs_final_p_error_kPa": float(np.max(_perr(s))) * 1e3,
+        }
+
+    su = res["supply"]
+    ok_supply = f[_perr(su) < PAPER_P_ERROR_MPA]
+    return {
+        "factor": [float(v) for v in f],
+        "grid_factor": [float(v) for v in res["grid_factor"]],
+        "rows": {case: row(res[case]) for case in ("friction", "supply", "both")},
+        "supply": {
+            "settling_time_s": [float(np.min(su["settling_time_s"])),
+                                float(np.max(su["settling_time_s"]))],
+            "lowest_ps_with_p_error_below_1kPa_MPa":
+                float(ok_supply.min() * base.ps * 1e-6) if ok_supply.size else None,
+            "lowest_ps_swept_MPa": float((1.0 - SPREAD) * base.ps * 1e-6),
+            "p2d_MPa": float(sc.p2d) * 1e-6,
+        },
+        "friction": {
+            "slope_mm_per_factor": float(np.polyfit(f, fr["final_error_mm"], 1)[0]),
+            "low_max_overshoot_mm": float(np.max(fr["overshoot_mm"][low])),
+            "low_final_error_mm": [float(np.min(fr["final_error_mm"][low])),
+                                   float(np.max(fr["final_error_mm"][low]))],
+            "high_final_error_mm": [float(np.min(fr["final_error_mm"][high])),
+                                    float(np.max(fr["final_error_mm"][high]))],
+            "Fs_only_max_abs_final_error_mm": _abs_max(res["Fs only"]["final_error_mm"]),
+        },
+        "dF_N": dF,
+        "Fc_N": float(base.Fc),
+        "stiffness_N_per_m": {"gauge": k_gauge, "absolute": k_abs},
+        "predicted_shift_mm": {"gauge": dF / k_gauge * 1e3, "absolute": dF / k_abs * 1e3},
+        "balance_Pa": {"set_points": float(sc.p2d - sc.p1d),
+                       "needed_up": float((base.m * base.g + base.Fc) / base.A)},
+        "corners": {k: {m: float(v) for m, v in summarize(t, sc).items()}
+                    for k, t in corners.items()},
+        "absolute": {"levels": list(ABS_LEVELS),
+                     "final_error_mm": [float(v) for v in absolute["final_error_mm"]],
+                     "overshoot_mm": [float(v) for v in absolute["overshoot_mm"]]},
+        "_res": res,
+        "_corners": corners,
+    }  # fmt: skip
+
+
+def _public(nums: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in nums.items() if not k.startswith("_")}
+
+
+def _span(lo_hi: list[float]) -> str:
+    return f"{lo_hi[0]:+.3f}..{lo_hi[1]:+.3f}"
+
+
+def _within(x: float, ref: float, rel: float = AGREE_REL) -> bool:
+    return abs(x - ref) <= rel * abs(ref)
+
+
+def study3_markdown(nums: dict[str, Any], title: str, files: str, full: bool = True) -> str:
+    """Markdown of one section-3 study; every claim is computed from ``nums``
+    (:func:`study3_numbers`, written to ``files``). ``full``: with the figures and the
+    absolute-energy diagnostic."""
+    rows, su, fr = nums["rows"], nums["supply"], nums["friction"]
+    kg, ka = nums["stiffness_N_per_m"]["gauge"], nums["stiffness_N_per_m"]["absolute"]
+    pred_g, pred_a = nums["predicted_shift_mm"]["gauge"], nums["predicted_shift_mm"]["absolute"]
+    dF = nums["dF_N"]
+    paper = {"friction": ("<= 0.18 mm", "< 0.001 MPa"), "supply": ("< 0.02 mm",
+             "negligible above 0.43 MPa"), "both": ("<= 0.19 mm", "< 0.001 MPa")}  # fmt: skip
+
+    def table_row(case):
+        r, (zp, pp) = rows[case], paper[case]
         return (
-            f"| {case} +-20 % | {zp} | {_abs_max(s['final_error_mm']):.3f} mm"
-            f" | {np.max(s['overshoot_mm']):.3f} mm | {pp} | {np.max(_perr(s)) * 1e3:.3f} kPa |"
+            f"| {case} +-{SPREAD * 100:g} % | {zp} | {r['max_abs_final_error_mm']:.3f} mm"
+            f" | {r['max_overshoot_mm']:.3f} mm | {pp} | {r['max_abs_final_p_error_kPa']:.3f} kPa |"
         )
 
+    bullets = []
+    p_max = max(r["max_abs_final_p_error_kPa"] for r in rows.values())
+    bullets.append(
+        "- **Pressure errors agree**: below 1 kPa (0.001 MPa) in every case (largest"
+        f" {p_max:.3f} kPa)."
+        if p_max < PAPER_P_ERROR_MPA * 1e6 / 1e3
+        else f"- **Pressure errors differ**: up to {p_max:.3f} kPa (paper: < 1 kPa)."
+    )
+    sz = rows["supply"]["max_abs_final_error_mm"]
+    low_ok = su["lowest_ps_with_p_error_below_1kPa_MPa"]
+    bullets.append(
+        f"- **Supply {'agrees' if sz < PAPER_SUPPLY_MM else 'differs'}** on the rest point: the"
+        f" final position error stays within {sz:.3f} mm over the supply sweep (paper:"
+        f" < {PAPER_SUPPLY_MM} mm); the settling time ranges over"
+        f" {su['settling_time_s'][0]:.3f}..{su['settling_time_s'][1]:.3f} s. The final pressure"
+        " errors stay below 1 kPa "
+        + (f"for p_s >= {low_ok:.3f} MPa (lowest swept {su['lowest_ps_swept_MPa']:.3f} MPa;"
+           " the paper: above 0.43 MPa)." if low_ok is not None
+           else "for no supply in the sweep.")
+        + f" A supply below p2d = {su['p2d_MPa']:.3f} MPa could not reach the set point at all."
+    )  # fmt: skip
+    fz = rows["friction"]["max_abs_final_error_mm"]
+    slope = fr["slope_mm_per_factor"]
+    slope_pred = -nums["Fc_N"] / kg * 1e3
+    slope_holds = _within(slope, slope_pred)
+    abs_is_paper = abs(pred_a - PAPER_FRICTION_MM) <= 0.01
+    bullets.append(
+        f"- **Friction: the model's error is"
+        f" {'larger than' if fz > PAPER_FRICTION_MM else 'within'} the paper's**,"
+        f" {fz:.3f} mm against <= {PAPER_FRICTION_MM} mm. At rest both energies"
+        " sit at their set points (valves at null), so the chamber pressures follow the position"
+        " as p_i = E_id (k-1)/V_i(z): a spring of stiffness A (p2d/(z_d+z20) + p1d/(s-z_d+z10))"
+        f" = {kg:.0f} N/m. +-{dF:g} N of Coulomb friction would move the rest point by"
+        f" -+{pred_g:.3f} mm, a slope of {slope_pred:.3f} mm per unit friction factor; the sweep's"
+        f" fitted slope is {slope:.3f} mm, "
+        + ("which the stiffness explains" if slope_holds else "which the stiffness does NOT"
+           " explain (the piston does not creep into that rest point)")
+        + f" (within {AGREE_REL:.0%}: {'yes' if slope_holds else 'no'}). With the energies from"
+        f" ABSOLUTE pressures the spring is {ka:.0f} N/m and the same +-{dF:g} N gives"
+        f" -+{pred_a:.3f} mm, "
+        + ("the paper's 0.18 mm: the paper's simulation may have used absolute pressures in eq. 9"
+           " (MODEL.md fixes gauge, as the DSP reads the sensors)." if abs_is_paper
+           else f"not the paper's {PAPER_FRICTION_MM} mm.")
+    )  # fmt: skip
+    fs = fr["Fs_only_max_abs_final_error_mm"]
+    bullets.append(
+        f"- F_s alone over {1 - SPREAD:g}..{1 + SPREAD:g} moves the final position by at most"
+        f" {fs * 1e3:.2f} um, "
+        + ("a small part of the friction sweep's effect: the piston ends sliding slowly into its"
+           " rest point rather than sticking short of it." if fs < 0.1 * fz
+           else "a large part of the friction sweep's effect: the piston sticks short of its"
+           " rest point.")
+    )  # fmt: skip
+    lo_over = fr["low_max_overshoot_mm"]
+    bullets.append(
+        (f"- Low friction overshoots, by up to {lo_over:.3f} mm"
+         if lo_over > montecarlo.OVERSHOOT_THRESHOLD_MM
+         else f"- Low friction does not overshoot (at most {lo_over * 1e3:.3f} um)")
+        + f"; its final errors span {_span(fr['low_final_error_mm'])} mm, high friction's"
+        f" {_span(fr['high_final_error_mm'])} mm. The paper reports no overshoot."
+    )  # fmt: skip
+    bal = nums["balance_Pa"]
+    if bal["set_points"] < bal["needed_up"]:
+        bullets.append(
+            f"- The set points carry p2d - p1d = {bal['set_points']:.0f} Pa, less than"
+            f" (m g + F_c)/A = {bal['needed_up']:.0f} Pa on this plant: they cannot hold the"
+            " piston at z_d after an upward move, whatever the fluctuation."
+        )
     corner_rows = [
         f"| {k} | {v['final_error_mm']:+.4f} | {v['overshoot_mm']:.4f}"
         f" | {v['final_p1_error_MPa'] * 1e3:+.3f} | {v['final_p2_error_MPa'] * 1e3:+.3f}"
         f" | {v['settling_time_s']:.3f} |"
-        for k, v in corner_s.items()
+        for k, v in nums["corners"].items()
     ]
-    return "\n".join(
-        [
-            "## Fluctuations of friction and supply (the paper's section 3, Figs. 3 to 7)",
-            "",
-            "Each study runs the paper's scenario for 1 s (default settings) with the paper's"
-            " gains and the plant's"
-            " friction (F_c, F_s, B_v scaled together) and/or supply pressure p_s scaled by a"
-            f" factor in 0.8..1.2 ({len(f)} factors per sweep, a {len(res['grid_factor'])}^2"
-            " grid for both together), all rollouts batched with vmap in one call. Errors are"
-            " the final values at t = 1 s.",
-            "",
-            "| case | paper: position error | model: max abs final z error | model: max overshoot"
-            " | paper: pressure error | model: max abs final p error |",
-            "| --- | --- | --- | --- | --- | --- |",
-            row("friction", fr),
-            row("supply", su),
-            row("both", bo),
-            "",
-            f"Supply sweep: the final pressure errors stay below 1 kPa (0.001 MPa) for p_s >="
-            f" {ok_supply.min() * base.ps * 1e-6:.3f} MPa"
-            if ok_supply.size
-            else "Supply sweep: no supply factor in the sweep gives pressure errors below 1 kPa.",
-            "",
+    lines = [
+        title,
+        "",
+        "Each study runs the paper's scenario for 1 s (default settings) with the paper's gains"
+        " and the plant's friction (F_c, F_s, B_v scaled together) and/or supply pressure p_s"
+        f" scaled by a factor in {1 - SPREAD:g}..{1 + SPREAD:g} ({len(nums['factor'])} factors"
+        f" per sweep, a {len(nums['grid_factor'])}^2 grid for both together), all rollouts"
+        " batched with vmap. Errors are the final values at t = 1 s.",
+        "",
+        "| case | paper: position error | model: max abs final z error | model: max overshoot"
+        " | paper: pressure error | model: max abs final p error |",
+        "| --- | --- | --- | --- | --- | --- |",
+        *(table_row(c) for c in ("friction", "supply", "both")),
+        "",
+    ]
+    if full:
+        lines += [
             "![Fig. 3](fig3_friction_position.png) ![Fig. 4](fig4_friction_pressure.png)",
             "",
             "![Fig. 5](fig5_supply_position.png) ![Fig. 6](fig6_supply_pressure.png)",
             "",
             "![Fig. 7](fig7_both.png)",
             "",
-            "Corner cases (mm, kPa, s):",
+        ]
+    lines += [
+        "Corner cases (mm, kPa, s):",
+        "",
+        "| case | final z error | overshoot | p1 error | p2 error | settling time |",
+        "| --- | --- | --- | --- | --- | --- |",
+        *corner_rows,
+        "",
+    ]
+    if full:
+        lines += ["![corners](fig7_corners.png)", ""]
+    lines += ["Where this model agrees with the paper, and where not:", "", *bullets, ""]
+    if full:
+        ab = nums["absolute"]
+        lv = ab["levels"]
+        k = len(lv)
+        hi = [ab["final_error_mm"][k * (k - 1) + j] for j in range(k)]
+        lo = [ab["final_error_mm"][j] for j in range(k)]
+        lo_over_abs = max(ab["overshoot_mm"][j] for j in range(k))
+        lands = all(_within(-v, pred_a) for v in hi)
+        lines += [
+            "Check of the absolute-pressure explanation: the controller with absolute-pressure"
+            " energies (`closed_loop_absolute_energy`, a diagnostic, not the project's model) on"
+            " the friction x supply corners (final z error / overshoot, mm):",
             "",
-            "| case | final z error | overshoot | p1 error | p2 error | settling time |",
-            "| --- | --- | --- | --- | --- | --- |",
-            *corner_rows,
-            "",
-            "![corners](fig7_corners.png)",
-            "",
-            "### Where this model agrees with the paper, and where not",
-            "",
-            (
-                "- **Pressure errors agree**: below 0.001 MPa in every case, friction, supply"
-                f" and both (largest {np.max(_perr(bo)) * 1e3:.3f} kPa)."
-                if np.max(_perr(bo)) < 1e-3
-                else "- **Pressure errors differ**: up to"
-                f" {np.max(_perr(bo)) * 1e3:.3f} kPa (paper: < 0.001 MPa)."
-            ),
-            "- **Supply agrees**: p_s changes only the transient (settling time"
-            f" {np.min(su['settling_time_s']):.3f}..{np.max(su['settling_time_s']):.3f} s over"
-            " 0.8..1.2), not the rest point: the final position error stays at"
-            f" {_abs_max(su['final_error_mm']) * 1e3:.2f} um (paper: < 0.02 mm), and the"
-            " pressure errors are negligible down to the lowest supply swept"
-            f" ({(1 - 0.2) * base.ps * 1e-6:.3f} MPa; the paper: above 0.43 MPa). A supply below"
-            f" p2d = {sc.p2d * 1e-6:.3f} MPa could not reach the set point at all.",
-            "- **Friction: the model's error is larger,"
-            f" {_abs_max(fr['final_error_mm']):.3f} mm against <= 0.18 mm, and the"
-            " reason is quantitative.** The loop comes to rest where both energies are at their"
-            " set points, i.e. with the valves at null; the chamber pressures then follow the"
-            " position as p_i = E_id (k-1)/V_i(z), which makes the energy set points a spring of"
-            f" stiffness A (p2d/(z_d+z20) + p1d/(s-z_d+z10)) = {k_gauge:.0f} N/m. The set points"
-            f" balance the nominal F_c; the piston creeps (sliding, F_f -> F_c) into the point"
-            f" where the spring balances the actual F_c, so +-{dF:g} N of Coulomb friction gives"
-            f" -+{dF / k_gauge * 1e3:.3f} mm, exactly the sweep's slope. With the energies from"
-            f" ABSOLUTE pressures (the physical internal energy) the spring is {k_abs:.0f} N/m"
-            f" and the same +-{dF:g} N gives -+{dF / k_abs * 1e3:.3f} mm: the paper's 0.18 mm."
-            " So the paper's simulation most likely used absolute pressures in eq. 9 (MODEL.md"
-            " fixes gauge, as the DSP reads the sensors).",
-            "- **F_s and sticking do not set the final error here**: F_s alone over 0.8..1.2"
-            f" moves the final position by at most {_abs_max(fs['final_error_mm']) * 1e3:.2f} um,"
-            " because the piston ends sliding slowly into its rest point rather than sticking"
-            " short of it. A model that sticks the piston whenever v crosses 0 with"
-            " |F_app| <= F_s (or a smooth friction law) would give a different, F_s-dependent"
-            " scatter; the paper does not give F_s or its sticking model.",
-            f"- Low friction overshoots (by {np.max(fr['overshoot_mm']):.3f} mm: the piston slides"
-            " past z_d and stays there), high friction undershoots without overshoot; the paper"
-            " reports no overshoot.",
-            "",
-            "Check of the explanation: the controller with absolute-pressure energies"
-            " (`closed_loop_absolute_energy`, a diagnostic, not the project's model) on the"
-            " friction x supply corners (final z error / overshoot, mm):",
-            "",
-            "| friction \\ supply | " + " | ".join(f"x{v:g}" for v in levels) + " |",
+            "| friction \\ supply | " + " | ".join(f"x{v:g}" for v in lv) + " |",
             "| --- | --- | --- | --- |",
             *[
-                f"| x{levels[i]:g} | "
+                f"| x{lv[i]:g} | "
                 + " | ".join(
-                    f"{absolute['final_error_mm'][3 * i + j]:+.3f} /"
-                    f" {absolute['overshoot_mm'][3 * i + j]:.3f}"
-                    for j in range(3)
+                    f"{ab['final_error_mm'][k * i + j]:+.3f} / {ab['overshoot_mm'][k * i + j]:.3f}"
+                    for j in range(k)
                 )
                 + " |"
-                for i in range(3)
+                for i in range(k)
             ],
             "",
-            "High friction lands at the predicted -0.176 mm for every supply, the paper's bound."
-            " Low friction with the paper's gains does not settle within 1 s with absolute"
-            " energies (the position coupling of the energy error is then stronger than the gains"
-            " were tuned for), so the paper's gauge/absolute choice cannot be settled from its"
-            " table alone.",
+            (f"High friction lands at the predicted {-pred_a:+.3f} mm for every supply"
+             f" ({min(hi):+.3f}..{max(hi):+.3f} mm, within {AGREE_REL:.0%})." if lands
+             else f"High friction lands at {min(hi):+.3f}..{max(hi):+.3f} mm, not at the"
+             f" predicted {-pred_a:+.3f} mm.")
+            + f" Low friction ends at {min(lo):+.3f}..{max(lo):+.3f} mm"
+            + (f" and overshoots by up to {lo_over_abs:.3f} mm." if lo_over_abs
+               > montecarlo.OVERSHOOT_THRESHOLD_MM else " without overshoot.")
+            + (" Absolute energies explain the paper's friction bound only if both ends match"
+               " it, so the paper's gauge/absolute choice is not settled by its table alone."),
             "",
-            f"### Monte Carlo with {mc_label}: {n_mc} samples, uniform +-20 % on F_c, F_s, B_v,"
-            " p_s independently",
-            "",
-            "| quantity | min | p50 | p99 | max |",
-            "| --- | --- | --- | --- | --- |",
-            *[
-                f"| {m} | {sm[m]['min']:.4g} | {sm[m]['p50']:.4g} | {sm[m]['p99']:.4g}"
-                f" | {sm[m]['max']:.4g} |"
-                for m in montecarlo.METRICS
-            ],
-            "",
-            f"{stats['n_overshoot']} of {n_mc} samples overshoot by more than"
-            f" {montecarlo.OVERSHOOT_THRESHOLD_MM * 1e3:g} um; {stats['n_not_settled']} end"
-            f" outside the 0.5 mm band. This section took {wall:.0f} s on {study.n_devices}"
-            " device(s), mostly compilation; throughput: `python -m bench.montecarlo_bench`.",
-            "",
-            "![histograms](montecarlo_hist.png)",
-            "",
-            "![scatter](montecarlo_scatter.png)",
-            "",
-            "Files: [montecarlo.json](montecarlo.json).",
-        ]
+        ]  # fmt: skip
+    lines.append(f"Numbers: [{files}]({files}).")
+    return "\n".join(lines)
+
+
+def mc_numbers(base: Params, g: Gains, sc: Scenario, st: Settings) -> tuple[dict, Any]:
+    """``N_MC`` uniform +-``SPREAD`` samples of ``DEFAULT_VARY`` (seed 0) with gains ``g``."""
+    n = n_periods(1.0, g.Tc)
+    study = montecarlo.run_study(jax.random.key(0), base, g, sc, N_MC, SPREAD, n, st, chunk=256)
+    stats = montecarlo.statistics(study)
+    rec = {"N": N_MC, "seed": 0, "spread": SPREAD, "varied": list(montecarlo.DEFAULT_VARY),
+           "gains": as_dict(g), "params": as_dict(base), **stats}  # fmt: skip
+    return rec, study
+
+
+def mc_markdown(rec: dict, nom: dict | None, label: str, names: tuple[str, str]) -> str:
+    """The Monte Carlo part: the recommended gains' statistics (``rec``, montecarlo.json) and the
+    other set's counts (``nom``, montecarlo_nominal.json) beside them."""
+    sm = rec["metrics"]
+    N = rec["N"]
+
+    def count(r):
+        over = r["metrics"]["overshoot_mm"]["max"]
+        return (
+            f"{r['n_overshoot']} of {r['N']} samples overshoot by more than"
+            f" {montecarlo.OVERSHOOT_THRESHOLD_MM * 1e3:g} um (max {over:.4g} mm);"
+            f" {r['n_not_settled']} end outside the 0.5 mm band"
+        )
+
+    lines = [
+        f"### Monte Carlo on {label}: {N} samples, uniform +-{rec['spread'] * 100:g} % on"
+        f" {', '.join(rec['varied'])} independently",
+        "",
+        f"The {names[0]} gains:",
+        "",
+        "| quantity | min | p50 | p99 | max |",
+        "| --- | --- | --- | --- | --- |",
+        *[
+            f"| {m} | {sm[m]['min']:.4g} | {sm[m]['p50']:.4g} | {sm[m]['p99']:.4g}"
+            f" | {sm[m]['max']:.4g} |"
+            for m in montecarlo.METRICS
+        ],
+        "",
+        f"- {names[0]} gains: {count(rec)}.",
+    ]
+    if nom is not None:
+        frac = nom["n_overshoot"] / nom["N"]
+        warn = "**Warning**: " if nom["n_overshoot"] else ""
+        lines.append(
+            f"- {warn}{names[1]} gains: {count(nom)}; {frac:.1%} of the samples overshoot."
+        )
+    lines += [
+        "",
+        "![histograms](montecarlo_hist.png)",
+        "",
+        "![scatter](montecarlo_scatter.png)",
+        "",
+        "Files: [montecarlo.json](montecarlo.json)"
+        + (", [montecarlo_nominal.json](montecarlo_nominal.json)." if nom is not None else "."),
+    ]
+    return "\n".join(lines)
+
+
+def demo_section(out: Path, context: dict) -> str:
+    """The paper's section 3 (Figs. 3 to 7 and its results table) on the paper's own plant
+    (MODEL.md's values) with the paper's gains, as the paper ran it; the same study on the
+    identified plant (``context["params"]``), labelled as such; and a Monte Carlo study of the
+    recommended gains (``context["gains"]``) beside the nominal ones
+    (``context["nominal_gains"]``) on the plant they were tuned on. Markdown; figures and JSON
+    go to ``out``."""
+    start = time.perf_counter()
+    paper_plant = Params()
+    sc = context.get("scenario", PAPER_SCENARIO)
+    st = Settings()
+    g = PAPER_GAINS
+    nums = study3_numbers(paper_plant, g, sc, st)
+    _sweep_figures(out, nums["_res"], paper_plant, sc)
+    plots.response_figure(
+        out / "fig7_corners.png",
+        nums["_corners"],
+        targets={"zd": sc.zd, "p1d": sc.p1d, "p2d": sc.p2d},
+        title="corner cases: friction and supply +-20 %",
     )
+    io.write_json(out / "section3_paper_plant.json", _public(nums))
+    parts = [
+        study3_markdown(
+            nums,
+            "## Fluctuations of friction and supply (the paper's section 3, Figs. 3 to 7),"
+            " on the paper's plant",
+            "section3_paper_plant.json",
+        )
+    ]
+    identified = context.get("params")
+    base = identified if identified is not None else paper_plant
+    if identified is not None:
+        nums_id = study3_numbers(identified, g, sc, st)
+        io.write_json(out / "section3_identified_plant.json", _public(nums_id))
+        parts.append(
+            study3_markdown(
+                nums_id,
+                "### The same study on the identified plant (not the paper's: its F_c, F_s, B_v,"
+                " tau_v, C_d are the identification's; the paper's gains and set points)",
+                "section3_identified_plant.json",
+                full=False,
+            )
+        )
+    g_rec = context.get("gains", PAPER_GAINS)
+    g_nom = context.get("nominal_gains")
+    rec, study = mc_numbers(base, g_rec, sc, st)
+    nom = mc_numbers(base, g_nom, sc, st)[0] if g_nom is not None else None
+    histogram_figure(out / "montecarlo_hist.png", study, title=f"{N_MC} samples, uniform +-20 %")
+    scatter_figure(out / "montecarlo_scatter.png", study, base, title="+-20 % on Fc Fs Bv ps")
+    io.write_json(out / "montecarlo.json", rec)
+    if nom is not None:
+        io.write_json(out / "montecarlo_nominal.json", nom)
+    which = context.get("recommended", "tuned") if "gains" in context else "paper's"
+    names = (f"recommended ({which})" if "gains" in context else "paper's", "nominal")
+    label = "the identified plant" if identified is not None else "the paper's plant"
+    parts.append(mc_markdown(rec, nom, label, names))
+    parts.append(
+        f"This section took {time.perf_counter() - start:.0f} s on {study.n_devices} device(s),"
+        " mostly compilation; throughput: `python -m bench.montecarlo_bench`."
+    )
+    return "\n\n".join(parts)
 
 
 def energy_stiffness(p: Params, sc: Scenario, absolute: bool = False) -> float:
