@@ -277,32 +277,52 @@ def test_robust_tuning_has_no_overshoot_in_any_sample(tmp_path):
 
 
 def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
-    """The demo's tuning reads ``context["params"]`` (the identification's plant), evaluates both
-    gain sets on it and reports paper beside tuned (the solves stubbed: wiring only)."""
+    """The demo's tuning reads ``context["params"]`` (the identification's plant), tunes it
+    nominally and robustly, evaluates every gain set on it, recommends the robust gains and
+    keeps the nominal ones beside them (the solves stubbed: wiring only)."""
     from tune import cli as tune_cli
 
     identified = P._replace(Fc=13.0, ps=0.5e6)
-    tuned = PAPER_GAINS._replace(Kp1=0.06, Kp2=0.06, dE1=0.03)
+    nominal = PAPER_GAINS._replace(Kp1=0.06, Kp2=0.06, dE1=0.03)
+    robust = PAPER_GAINS._replace(Kp1=0.05, Kp2=0.05, dE1=0.15)
     seen = []
+    ok = optimize.Result(np.zeros(4), 0.5, -1e-3, True, 7, 9, 2, 0.1, [])
 
     def fake_tune(p, g0, sc, n, st, w, shared, **kw):
         seen.append(("tune", p))
-        return tuned, optimize.Result(np.zeros(4), 0.5, -1e-3, True, 7, 9, 2, 0.1, [])
+        return nominal, ok
+
+    def fake_robust(p, g0, sc, n, st, w, shared, N, spread, *a, **kw):
+        seen.append(("robust", p))
+        assert N == tune_cli.DEMO_ROBUST_N and spread == 0.2
+        return robust, ok, None, None
+
+    def fake_check(p, g, sc, n, st, samples):
+        seen.append(("check", p))
+        bad = 0 if g is robust else 5
+        return {"n_any_excursion": bad, "max_overshoot_mm": 0.1 * bad,
+                "worst_abs_final_error_mm": 0.47}  # fmt: skip
 
     def fake_evaluate(p, g, sc, n, st, w):
         seen.append(("evaluate", p))
         s = {"overshoot_mm": 0.0, "final_error_mm": -1e-3, "final_p1_error_MPa": 1e-5}
-        s |= {"final_p2_error_MPa": -1e-5, "settling_time_s": 0.07 if g is tuned else 0.116}
-        return {"objective": 0.5 if g is tuned else 1.27, "feasible": True, "summary": s}
+        s |= {"final_p2_error_MPa": -1e-5, "settling_time_s": 0.07 if g is nominal else 0.116}
+        return {"objective": 0.5 if g is nominal else 1.27, "feasible": True, "summary": s}
 
     monkeypatch.setattr(tune_cli, "tune_nominal", fake_tune)
+    monkeypatch.setattr(tune_cli, "tune_robust", fake_robust)
+    monkeypatch.setattr(tune_cli, "robust_check", fake_check)
     monkeypatch.setattr(tune_cli, "_evaluate", fake_evaluate)
     monkeypatch.setattr(tune_cli, "figure", lambda *a, **k: None)
     context = {"params": identified}
     md = tune_cli.demo_section(tmp_path, context)
     assert seen and all(p is identified for _, p in seen)
-    assert context["gains"] is tuned
-    assert "identified plant" in md and "| | paper | tuned |" in md
-    assert "| Kp [V/J] | 0.0458 | 0.06 |" in md and "| settling time [s] | 0.116 | 0.07 |" in md
-    assert json.loads((tmp_path / "tuned_gains.json").read_text())["Kp1"] == 0.06
+    assert context["gains"] is robust and context["nominal_gains"] is nominal
+    assert "identified plant" in md and "tuned, robust (**recommended**)" in md
+    assert "| Kp [V/J] | 0.0458 | 0.06 | 0.05 |" in md
+    assert "| settling time [s] (nominal plant) | 0.116 | 0.07 | 0.116 |" in md
+    assert "| tuning plants past z_d (of 32) | 5 | 5 | 0 |" in md
+    rec = json.loads((tmp_path / "gains.json").read_text())
+    assert rec["Kp1"] == 0.05 and rec["plant"]["params"]["Fc"] == 13.0
+    assert json.loads((tmp_path / "nominal_gains.json").read_text())["Kp1"] == 0.06
     assert "default plant" in tune_cli.demo_section(tmp_path, {})
