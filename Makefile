@@ -14,9 +14,9 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
+# `pneuleg demo` prints the report's path as its last line.
 demo: $(STAMP)
 	$(BIN)/pneuleg demo --out $(OUT)
-	@echo "report: $(OUT)/report.md"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--flow", choices=FLOW_FORMS, default="iso6358", help="valve flow form")
     parser.add_argument("--n-sub", type=int, default=Settings().n_sub, metavar="N")
     add_cache_dir(parser)
-    parser.add_argument("--out", default="identify_out", metavar="DIR", help="output folder")
+    parser.add_argument("--out", default="out/identify", metavar="DIR", help="output folder")
 
 
 def _stem(path: str) -> str:

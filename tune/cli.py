@@ -70,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-evals", type=int, default=150, help="cap on value-and-gradient evaluations"
     )
     add_cache_dir(parser)
-    add_out(parser, "tune_out")
+    add_out(parser, "out/tune")
 
 
 def _log(msg: str) -> None:
