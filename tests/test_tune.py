@@ -288,7 +288,7 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     seen = []
     ok = optimize.Result(np.zeros(4), 0.5, -1e-3, True, 7, 9, 2, 0.1, [])
 
-    def fake_tune(p, g0, sc, n, st, w, shared, **kw):
+    def fake_tune(p, g0, sc, n, st, w, shared, *a, **kw):
         seen.append(("tune", p))
         return nominal, ok
 
@@ -316,7 +316,8 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     monkeypatch.setattr(tune_cli, "figure", lambda *a, **k: None)
     context = {"params": identified}
     md = tune_cli.demo_section(tmp_path, context)
-    assert seen and all(p is identified for _, p in seen)
+    # the continuation start tunes the paper's plant first; everything else is the identified one
+    assert seen[0] == ("tune", P) and all(p is identified for _, p in seen[1:])
     assert context["gains"] is robust and context["nominal_gains"] is nominal
     assert "identified plant" in md and "tuned, robust (**recommended**)" in md
     assert "| Kp [V/J] | 0.0458 | 0.06 | 0.05 |" in md
@@ -325,4 +326,6 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     rec = json.loads((tmp_path / "gains.json").read_text())
     assert rec["Kp1"] == 0.05 and rec["plant"]["params"]["Fc"] == 13.0
     assert json.loads((tmp_path / "nominal_gains.json").read_text())["Kp1"] == 0.06
+    starts = json.loads((tmp_path / "demo_tuning.json").read_text())["nominal"]["starts"]
+    assert [s["start"] for s in starts] == ["given gains", "continuation from the paper's plant"]
     assert "default plant" in tune_cli.demo_section(tmp_path, {})

@@ -36,6 +36,7 @@ from pneuleg_jax.commands.common import (
     load_model,
     n_periods,
 )
+from pneuleg_jax.params import as_dict
 
 from . import bound, optimize, tuner
 from .objective import MARGIN_MM, Weights
@@ -161,11 +162,66 @@ def robust_check(p, g, sc, n, st, params_samples) -> dict:
     }
 
 
-def tune_nominal(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150):
-    """Nominal tuning on the exact model; returns ``(gains, result)``."""
-    x_ref = optimize.from_gains(g0, shared)
+def tune_nominal(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150, ref=None):
+    """Nominal tuning on the exact model from ``g0``, regularised towards ``ref`` (default
+    ``g0``); returns ``(gains, result)``."""
+    x_ref = optimize.from_gains(g0 if ref is None else ref, shared)
     fc = optimize.regularized(tuner.nominal_problem(p, sc, n, st, w, shared, float(g0.Tc)), x_ref)
     return tuner.tune(fc, g0, shared, log=log, **exact_options(rounds, max_evals))
+
+
+DISTINCT_REL = 0.01
+"""Two optima whose gains differ by more than 1 % (relative, any gain) are distinct."""
+
+
+def tune_nominal_starts(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150):
+    """Nominal tuning from several starts, keeping the feasible optimum of lowest (regularised)
+    objective; every start's problem is the same (regularised towards ``g0``).
+
+    Why: the stick-slip objective has several local optima, and one start alone can land in
+    either of two of them from plants that differ by 5e-7 relative (measured: two identified
+    plants, only the logs' order differing, tuned from the paper's gains to Kp 0.0978 and
+    0.0923, objective 0.932 and 1.186). The starts: ``g0``; and a continuation: the optimum for
+    the paper's plant (MODEL.md's defaults) from ``g0``, a point that does not move with small
+    changes of ``p``; for the paper's plant itself, ``g0`` with Kp and Kd doubled instead.
+    Returns ``(gains, result, starts)``, ``starts`` a JSON-ready record of every start (its
+    gains, optimum, objective, feasibility), which was kept, and whether the feasible optima
+    are distinct (:data:`DISTINCT_REL`)."""
+    paper_plant = Params()
+    starts = [("given gains", g0)]
+    if as_dict(p) != as_dict(paper_plant):
+        log("tune: continuation start: the paper's plant's optimum from the given gains")
+        g_c, _ = tune_nominal(paper_plant, g0, sc, n, st, w, shared, rounds, log, max_evals)
+        starts.append(("continuation from the paper's plant", g_c))
+    else:
+        starts.append(("given gains, Kp and Kd doubled", g0._replace(
+            Kp1=2 * g0.Kp1, Kp2=2 * g0.Kp2, Kd1=2 * g0.Kd1, Kd2=2 * g0.Kd2)))  # fmt: skip
+    runs = []
+    for name, start in starts:
+        log(f"tune: start '{name}'")
+        g, res = tune_nominal(p, start, sc, n, st, w, shared, rounds, log, max_evals, ref=g0)
+        runs.append((name, start, g, res))
+    feasible = [r for r in runs if r[3].feasible]
+    best = min(feasible or runs, key=lambda r: r[3].J)
+    opt = [np.array(list(tuner.gains_dict(r[2]).values())) for r in feasible]
+    distinct = any(
+        np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-12)) > DISTINCT_REL
+        for i, a in enumerate(opt)
+        for b in opt[:i]
+    )
+    record = {
+        "starts": [
+            {"start": name, "start_gains": tuner.gains_dict(start), "gains": tuner.gains_dict(g),
+             "objective_regularized": res.J, "feasible": res.feasible}
+            for name, start, g, res in runs
+        ],
+        "kept": best[0],
+        "distinct_optima": distinct,
+        "distinct_rel": DISTINCT_REL,
+    }  # fmt: skip
+    if distinct:
+        log(f"tune: the starts found distinct optima; kept the best ('{best[0]}')")
+    return best[2], best[3], record
 
 
 def tune_robust(
@@ -253,7 +309,9 @@ def run(args: argparse.Namespace) -> int:
         }
     else:
         _log(f"tune: nominal, {'shared' if shared else 'separate'} gains, {n} periods")
-        g, res = tune_nominal(p, g0, sc, n, st, w, shared, args.rounds, max_evals=args.max_evals)
+        g, res, report["multistart"] = tune_nominal_starts(
+            p, g0, sc, n, st, w, shared, args.rounds, max_evals=args.max_evals
+        )
     wall = time.perf_counter() - t0
     tuned = _evaluate(p, g, sc, n, st, w)
     if not res.feasible or not tuned["feasible"]:
@@ -322,7 +380,7 @@ def demo_section(out: Path, context: dict) -> str:
     w = Weights()
     n = round(T_FINAL / PAPER_GAINS.Tc)
     t0 = time.perf_counter()
-    g_nom, res_nom = tune_nominal(p, PAPER_GAINS, sc, n, st, w, shared=True, rounds=6, log=_log)
+    g_nom, res_nom, starts = tune_nominal_starts(p, PAPER_GAINS, sc, n, st, w, True, 6, _log)
     wall_nom = time.perf_counter() - t0
     _log(
         f"tune: robust, {DEMO_ROBUST_N} plants, +-{DEMO_SPREAD:g} of"
@@ -354,7 +412,7 @@ def demo_section(out: Path, context: dict) -> str:
         "recommended": recommended,
         "robust": {"N": DEMO_ROBUST_N, "spread": DEMO_SPREAD, "fields": list(tuner.ROBUST_FIELDS),
                    "corners_in_samples": True, "wall_s": wall_rob, "feasible": robust_ok},
-        "nominal": {"wall_s": wall_nom, "feasible": nominal_ok},
+        "nominal": {"wall_s": wall_nom, "feasible": nominal_ok, **starts},
         "gains": {k: tuner.gains_dict(g) for k, g in gains.items()},
         "evaluation": evals,
         "on_tuning_samples": on_samples,
