@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Settings
+from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Scenario, Settings
 from pneuleg_jax import plant as exact_plant
 from pneuleg_jax.cli import main
 from pneuleg_jax.constants import P_ATM
@@ -329,3 +329,23 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     starts = json.loads((tmp_path / "demo_tuning.json").read_text())["nominal"]["starts"]
     assert [s["start"] for s in starts] == ["given gains", "continuation from the paper's plant"]
     assert "default plant" in tune_cli.demo_section(tmp_path, {})
+
+
+@pytest.mark.slow  # three nominal tunings per plant on the exact model: minutes on two cores
+def test_tuning_is_continuous_in_the_plant():
+    """Two plants 5e-7 apart (relative, in every identified parameter) tune to gains within
+    1 % of each other: the kept optimum does not jump between local optima."""
+    from tune import cli as tune_cli
+
+    fields = ("Fs", "Fc", "Bv", "tau_v", "Cd")
+    a = P._replace(Fs=16.0, Fc=13.0, Bv=140.0, tau_v=5.5e-3, Cd=0.52)
+    b = a._replace(**{f: getattr(a, f) * (1 + (-1) ** i * 5e-7) for i, f in enumerate(fields)})
+    tuned = [
+        tune_cli.tune_nominal_starts(p, PAPER_GAINS, Scenario(), 400, Settings(), Weights(), True)
+        for p in (a, b)
+    ]
+    (ga, _, ra), (gb, _, rb) = tuned
+    for name in ("Kp1", "Kd1", "dE1", "dE2"):
+        va, vb = getattr(ga, name), getattr(gb, name)
+        assert abs(va - vb) <= 0.01 * max(abs(va), abs(vb)), (name, va, vb)
+    assert len(ra["starts"]) == len(rb["starts"]) == 2
