@@ -155,9 +155,20 @@ def check_tuning(block: str, rep: dict) -> None:
     assert m.group(1) == rep["recommended"]
 
 
+def check_paper_scenario(block: str, s: dict) -> None:
+    (cells,) = _table(block, "final position error")
+    err = _f(cells[1].split()[0])
+    assert err == round(s["final_error_mm"] * 1e3, 3)
+    m = _one(r"The piston ends " + NUM + r" um (past|short of) z_d", block)
+    assert _f(m.group(1)) == abs(err) and (m.group(2) == "past") == (err > 0)
+
+
 def check_report(md: str, folder: Path) -> int:
     """Check every section of ``md`` whose JSON is in ``folder``; returns how many were."""
     checked = 0
+    for block in _blocks(md, "The paper's scenario"):
+        check_paper_scenario(block, json.loads((folder / "paper_scenario.json").read_text()))
+        checked += 1
     for block in _blocks(md, "section 3") + _blocks(md, "The same study"):
         files = re.findall(r"Numbers: \[(section3_[a-z_]+\.json)\]", block)
         assert len(files) == 1, "a section-3 study names its numbers"

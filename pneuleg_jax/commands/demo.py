@@ -75,10 +75,7 @@ def _paper_section(out: Path) -> str:
             f"| final p2 error | {s['final_p2_error_MPa'] * 1e6:+.2f} Pa | 0 |",
             f"| settling time (0.5 mm band) | {s['settling_time_s']:.3f} s | - |",
             "",
-            "The piston ends a fraction of a micrometre past z_d: the paper's set points carry"
-            " p2d - p1d = 13 660 Pa, slightly more than (m g + F_c)/A = 13 658 Pa, so the"
-            " equilibrium with both energy errors zero lies just above z_d. It creeps into that"
-            " equilibrium sliding (applied force = F_c, velocity decaying), never sticking.",
+            _rest_sentence(s, sc, p, traj),
             "",
             f"One 1 s rollout after compilation: median {np.median(times) * 1e3:.1f} ms"
             " (this machine, 5 runs).",
@@ -92,6 +89,25 @@ def _paper_section(out: Path) -> str:
             "Files: [trajectory](paper_scenario.csv), [summary](paper_scenario.json).",
         ]
     )
+
+
+def _rest_sentence(s: dict, sc, p: Params, traj) -> str:
+    """Where the piston ends and why, from the run's numbers: the set points' pressure
+    difference against the one that holds the piston after an upward move (eq. 14/15)."""
+    have = float(sc.p2d - sc.p1d)
+    need = float((p.m * p.g + p.Fc) / p.A)
+    err_um = s["final_error_mm"] * 1e3
+    moving = np.flatnonzero(np.asarray(traj.v) != 0.0)
+    stuck = np.asarray(traj.stuck)[moving[0] :] if moving.size else np.asarray(traj.stuck)
+    return (
+        f"The piston ends {abs(err_um):.3f} um {'past' if err_um > 0 else 'short of'} z_d: the"
+        f" set points carry p2d - p1d = {have:.0f} Pa, {'more' if have > need else 'less'} than"
+        f" (m g + F_c)/A = {need:.0f} Pa, so the equilibrium with both energy errors zero lies"
+        f" just {'above' if have > need else 'below'} z_d. "
+        + ("Once moving, the piston never sticks: it creeps into that equilibrium sliding."
+           if not np.any(stuck) else
+           f"Once moving, it is stuck in {int(np.sum(stuck))} of the run's periods.")
+    )  # fmt: skip
 
 
 # The chain, in order: each later section reads what the earlier ones put in ``context``
