@@ -559,8 +559,8 @@ def sensor_dead_band(
 
 def switchings_per_s(u: jnp.ndarray, Tc: float, t_from: float) -> float:
     """How often a command changes [1/s] from ``t_from`` on (a valve chattering at rest)."""
-    u = np.asarray(u)[round(t_from / Tc) :]
-    return float(np.count_nonzero(u[1:] != u[:-1]) / max((u.size - 1) * Tc, Tc))
+    x = np.asarray(u)[round(t_from / Tc) :]
+    return float(np.count_nonzero(x[1:] != x[:-1]) / max((x.size - 1) * Tc, Tc))
 
 
 class CoSimulation(NamedTuple):

@@ -109,9 +109,9 @@ def plant_mismatch(
     JSON object) was tuned on, or ``None`` when they agree or the file records no plant (an
     older file: nothing to compare with)."""
     rec = gains_obj.get(PLANT_KEY)
-    values = rec.get("params") if isinstance(rec, Mapping) else None
-    if not isinstance(values, Mapping):
+    if not isinstance(rec, Mapping) or not isinstance(rec.get("params"), Mapping):
         return None
+    values = rec["params"]
     here = as_dict(p)
     differ = []
     for name, v in values.items():
