@@ -76,6 +76,13 @@ def check_study3(block: str, nums: dict) -> None:
     assert (m.group(1) == "larger than") == (rows["friction"][0] > 0.18)
     m = _one(r"the sweep's fitted slope is " + NUM + " mm", block)
     assert _f(m.group(1)) == round(nums["friction"]["slope_mm_per_factor"], 3)
+    m = _one(r"F_s alone over [\d.]+\.\.[\d.]+ moves the final position over " + NUM + r" um \(max"
+             r" - min\), a (small|large) part", block)  # fmt: skip
+    fs, spread = (
+        nums["friction"]["Fs_only_final_error_spread_mm"],
+        nums["friction"]["final_error_spread_mm"],
+    )
+    assert _f(m.group(1)) == round(fs * 1e3, 2) and (m.group(2) == "small") == (fs < 0.1 * spread)
     m = _one(r"Low friction (overshoots, by up to|does not overshoot \(at most) " + NUM, block)
     lo = nums["friction"]["low_max_overshoot_mm"]
     if m.group(1).startswith("overshoots"):
@@ -217,7 +224,8 @@ def fake_study3(supply_mm=0.0004, friction_mm=0.235, low_over=0.235, hi_abs=-0.1
         "friction": {"slope_mm_per_factor": -1.174, "low_max_overshoot_mm": low_over,
                      "low_final_error_mm": [0.118, low_over],
                      "high_final_error_mm": [-0.234, -0.117],
-                     "Fs_only_max_abs_final_error_mm": 0.0003},
+                     "final_error_spread_mm": 0.469,
+                     "Fs_only_final_error_spread_mm": 0.0003},
         "dF_N": 2.0,
         "Fc_N": 10.0,
         "stiffness_N_per_m": {"gauge": 8521.0, "absolute": 11318.0},

@@ -467,7 +467,8 @@ def study3_numbers(base: Params, g: Gains, sc: Scenario, st: Settings) -> dict[s
                                    float(np.max(fr["final_error_mm"][low]))],
             "high_final_error_mm": [float(np.min(fr["final_error_mm"][high])),
                                     float(np.max(fr["final_error_mm"][high]))],
-            "Fs_only_max_abs_final_error_mm": _abs_max(res["Fs only"]["final_error_mm"]),
+            "final_error_spread_mm": float(np.ptp(fr["final_error_mm"])),
+            "Fs_only_final_error_spread_mm": float(np.ptp(res["Fs only"]["final_error_mm"])),
         },
         "dF_N": dF,
         "Fc_N": float(base.Fc),
@@ -547,26 +548,27 @@ def study3_markdown(nums: dict[str, Any], title: str, files: str, full: bool = T
         f" {fz:.3f} mm against <= {PAPER_FRICTION_MM} mm. At rest both energies"
         " sit at their set points (valves at null), so the chamber pressures follow the position"
         " as p_i = E_id (k-1)/V_i(z): a spring of stiffness A (p2d/(z_d+z20) + p1d/(s-z_d+z10))"
-        f" = {kg:.0f} N/m. +-{dF:g} N of Coulomb friction would move the rest point by"
+        f" = {kg:.0f} N/m. +-{dF:.3g} N of Coulomb friction would move the rest point by"
         f" -+{pred_g:.3f} mm, a slope of {slope_pred:.3f} mm per unit friction factor; the sweep's"
         f" fitted slope is {slope:.3f} mm, "
         + ("which the stiffness explains" if slope_holds else "which the stiffness does NOT"
            " explain (the piston does not creep into that rest point)")
         + f" (within {AGREE_REL:.0%}: {'yes' if slope_holds else 'no'}). With the energies from"
-        f" ABSOLUTE pressures the spring is {ka:.0f} N/m and the same +-{dF:g} N gives"
+        f" ABSOLUTE pressures the spring is {ka:.0f} N/m and the same +-{dF:.3g} N gives"
         f" -+{pred_a:.3f} mm, "
         + ("the paper's 0.18 mm: the paper's simulation may have used absolute pressures in eq. 9"
            " (MODEL.md fixes gauge, as the DSP reads the sensors)." if abs_is_paper
            else f"not the paper's {PAPER_FRICTION_MM} mm.")
     )  # fmt: skip
-    fs = fr["Fs_only_max_abs_final_error_mm"]
+    fs = fr["Fs_only_final_error_spread_mm"]
     bullets.append(
-        f"- F_s alone over {1 - SPREAD:g}..{1 + SPREAD:g} moves the final position by at most"
-        f" {fs * 1e3:.2f} um, "
+        f"- F_s alone over {1 - SPREAD:g}..{1 + SPREAD:g} moves the final position over"
+        f" {fs * 1e3:.2f} um (max - min), "
         + ("a small part of the friction sweep's effect: the piston ends sliding slowly into its"
-           " rest point rather than sticking short of it." if fs < 0.1 * fz
-           else "a large part of the friction sweep's effect: the piston sticks short of its"
-           " rest point.")
+           " rest point rather than sticking short of it."
+           if fs < 0.1 * fr["final_error_spread_mm"]
+           else "a large part of the friction sweep's effect: where the piston stops depends on"
+           " when it sticks, not only on the energy spring.")
     )  # fmt: skip
     lo_over = fr["low_max_overshoot_mm"]
     bullets.append(
