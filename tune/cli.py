@@ -184,6 +184,9 @@ def tune_nominal_starts(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_eva
     0.0923, objective 0.932 and 1.186). The starts: ``g0``; and a continuation: the optimum for
     the paper's plant (MODEL.md's defaults) from ``g0``, a point that does not move with small
     changes of ``p``; for the paper's plant itself, ``g0`` with Kp and Kd doubled instead.
+    Measured on two such plants (7e-7 apart): this raises both objectives' quality (1.017 ->
+    0.986, 1.083 -> 1.025) but the kept gains still differ by 2.7 % in Kp: the searches from
+    the same continuation start end in different local optima (``tests/test_tune.py``).
     Returns ``(gains, result, starts)``, ``starts`` a JSON-ready record of every start (its
     gains, optimum, objective, feasibility), which was kept, and whether the feasible optima
     are distinct (:data:`DISTINCT_REL`)."""
