@@ -176,7 +176,7 @@ def check_report(md: str, folder: Path) -> int:
     for block in _blocks(md, "The paper's scenario"):
         check_paper_scenario(block, json.loads((folder / "paper_scenario.json").read_text()))
         checked += 1
-    for block in _blocks(md, "section 3") + _blocks(md, "The same study"):
+    for block in _blocks(md, "Fluctuations") + _blocks(md, "The same study"):
         files = re.findall(r"Numbers: \[(section3_[a-z_]+\.json)\]", block)
         assert len(files) == 1, "a section-3 study names its numbers"
         check_study3(block, json.loads((folder / files[0]).read_text()))
