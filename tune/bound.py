@@ -63,11 +63,15 @@ def pneumatic_stiffness(p: Params, sc: Scenario, p1d=None, p2d=None) -> float:
     return float(p.k * p.A**2 * (p1 / V1 + p2 / V2))
 
 
-def energy_stiffness(p: Params, sc: Scenario) -> float:
-    """``K_E = A^2 (p1g/V1 + p2g/V2)`` [N/m]: the stiffness at fixed gauge energies."""
+def energy_stiffness(p: Params, sc: Scenario, absolute: bool = False) -> float:
+    """``K_E = A^2 (p1g/V1 + p2g/V2)`` [N/m]: the stiffness at fixed gauge energies (the
+    controller's; a friction change ``dF_c`` moves the rest point by ``dF_c / K_E``).
+    ``absolute=True``: the same with absolute pressures in the energies (the gas's physical
+    internal energy), the diagnostic of the demo's section-3 study."""
+    off = P_ATM if absolute else 0.0
     V1 = p.A * (p.s - sc.zd + p.z10)
     V2 = p.A * (sc.zd + p.z20)
-    return float(p.A**2 * (sc.p1d / V1 + sc.p2d / V2))
+    return float(p.A**2 * ((sc.p1d + off) / V1 + (sc.p2d + off) / V2))
 
 
 def compare(limits: dict, on_samples: dict, on_fresh: dict) -> dict:

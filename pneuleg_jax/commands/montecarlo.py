@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tune.bound import energy_stiffness  # the CLI layer sits above tuning
+
 from .. import io, montecarlo, plant, plots
 from ..constants import P_ATM
 from ..controller import energy_pd
@@ -785,17 +787,6 @@ def demo_section(out: Path, context: dict) -> str:
         " mostly compilation; throughput: `python -m bench.montecarlo_bench`."
     )
     return "\n\n".join(parts)
-
-
-def energy_stiffness(p: Params, sc: Scenario, absolute: bool = False) -> float:
-    """Stiffness [N/m] of the energy set points at rest: with both energies at their set points
-    (the valves at null), the chamber pressures are ``p_i(z) = E_id (k - 1) / V_i(z)`` and the
-    applied force changes with the position by ``-dF_app/dz = A (p2d / (z_d + z20) + p1d /
-    (s - z_d + z10))``. A friction change ``dF_c`` moves the rest point by ``dF_c / stiffness``.
-    ``absolute=True``: the same with absolute pressures in the energies (physical internal energy).
-    """
-    off = P_ATM if absolute else 0.0
-    return p.A * ((sc.p2d + off) / (sc.zd + p.z20) + (sc.p1d + off) / (p.s - sc.zd + p.z10))
 
 
 @partial(jax.jit, static_argnames=("n", "st"))
