@@ -316,8 +316,7 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     monkeypatch.setattr(tune_cli, "figure", lambda *a, **k: None)
     context = {"params": identified}
     md = tune_cli.demo_section(tmp_path, context)
-    # the continuation start tunes the paper's plant first; everything else is the identified one
-    assert seen[0] == ("tune", P) and all(p is identified for _, p in seen[1:])
+    assert seen and all(p is identified for _, p in seen)
     assert context["gains"] is robust and context["nominal_gains"] is nominal
     assert "identified plant" in md and "tuned, robust (**recommended**)" in md
     assert "| Kp [V/J] | 0.0458 | 0.06 | 0.05 |" in md
@@ -327,7 +326,7 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     assert rec["Kp1"] == 0.05 and rec["plant"]["params"]["Fc"] == 13.0
     assert json.loads((tmp_path / "nominal_gains.json").read_text())["Kp1"] == 0.06
     starts = json.loads((tmp_path / "demo_tuning.json").read_text())["nominal"]["starts"]
-    assert [s["start"] for s in starts] == ["given gains", "continuation from the paper's plant"]
+    assert [s["start"] for s in starts] == ["given gains", "given gains, Kp and Kd doubled"]
     assert "default plant" in tune_cli.demo_section(tmp_path, {})
 
 
@@ -350,17 +349,12 @@ IDENTIFIED_B = {
 }
 
 
-@pytest.mark.slow  # three nominal tunings per plant on the exact model: ~4 min on two cores
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured: the kept optima are Kp 0.09777 (J 0.98611) and 0.09514 (J 1.02482), 2.7 %"
-    " apart; J is continuous in the plant (the first gains give 0.98611 on both plants) but the"
-    " local searches from the same starts end in different local optima of the stick-slip"
-    " objective (issue 18, item 5: not solved by two starts)",
-)
+@pytest.mark.slow  # two nominal tunings per plant on the exact model: ~3 min on two cores
 def test_tuning_is_continuous_in_the_plant():
     """Two plants 7e-7 apart tune to gains within 1 % of each other (dE: within 1 % of the set
-    point energies): the kept optimum does not jump between local optima."""
+    point energies): the kept optimum does not jump between local optima. (From the paper's
+    gains alone they had tuned to Kp 0.09586 and 0.09476; measured with both starts: 0.109595
+    and 0.109599.)"""
     from pneuleg_jax.controller import setpoint_energies
     from tune import cli as tune_cli
 

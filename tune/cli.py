@@ -36,7 +36,6 @@ from pneuleg_jax.commands.common import (
     load_model,
     n_periods,
 )
-from pneuleg_jax.params import as_dict
 
 from . import bound, optimize, tuner
 from .objective import MARGIN_MM, Weights
@@ -175,30 +174,21 @@ DISTINCT_REL = 0.01
 
 
 def tune_nominal_starts(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150):
-    """Nominal tuning from several starts, keeping the feasible optimum of lowest (regularised)
-    objective; every start's problem is the same (regularised towards ``g0``).
+    """Nominal tuning from two starts, ``g0`` and ``g0`` with Kp and Kd doubled, keeping the
+    feasible optimum of lowest (regularised) objective; both starts solve the same problem
+    (regularised towards ``g0``), and neither depends on the plant.
 
-    Why: the stick-slip objective has several local optima, and one start alone can land in
-    either of two of them from plants that differ by 5e-7 relative (measured: two identified
-    plants, only the logs' order differing, tuned from the paper's gains to Kp 0.0978 and
-    0.0923, objective 0.932 and 1.186). The starts: ``g0``; and a continuation: the optimum for
-    the paper's plant (MODEL.md's defaults) from ``g0``, a point that does not move with small
-    changes of ``p``; for the paper's plant itself, ``g0`` with Kp and Kd doubled instead.
-    Measured on two such plants (7e-7 apart): this raises both objectives' quality (1.017 ->
-    0.986, 1.083 -> 1.025) but the kept gains still differ by 2.7 % in Kp: the searches from
-    the same continuation start end in different local optima (``tests/test_tune.py``).
-    Returns ``(gains, result, starts)``, ``starts`` a JSON-ready record of every start (its
-    gains, optimum, objective, feasibility), which was kept, and whether the feasible optima
-    are distinct (:data:`DISTINCT_REL`)."""
-    paper_plant = Params()
-    starts = [("given gains", g0)]
-    if as_dict(p) != as_dict(paper_plant):
-        log("tune: continuation start: the paper's plant's optimum from the given gains")
-        g_c, _ = tune_nominal(paper_plant, g0, sc, n, st, w, shared, rounds, log, max_evals)
-        starts.append(("continuation from the paper's plant", g_c))
-    else:
-        starts.append(("given gains, Kp and Kd doubled", g0._replace(
-            Kp1=2 * g0.Kp1, Kp2=2 * g0.Kp2, Kd1=2 * g0.Kd1, Kd2=2 * g0.Kd2)))  # fmt: skip
+    Why: the stick-slip objective has many local optima, and one start lands in either of two
+    from plants 7e-7 apart. Measured on two identifications of the bundled logs (the logs in
+    opposite orders; ``tests/test_tune.py``), from the paper's gains: Kp 0.09586 and 0.09476
+    (objective 1.017 and 1.083); from the doubled gains: Kp 0.109595 and 0.109599 (0.86924 on
+    both), the better optimum on both plants. A continuation start (the paper's plant's
+    optimum) gave 0.09777 and 0.09514 (0.986, 1.025) and was dropped: it cost a solve and
+    helped neither. Returns ``(gains, result, starts)``, ``starts`` a JSON-ready record of every
+    start (its gains, optimum, objective, feasibility), which was kept, and whether the feasible
+    optima are distinct (:data:`DISTINCT_REL`)."""
+    doubled = g0._replace(Kp1=2 * g0.Kp1, Kp2=2 * g0.Kp2, Kd1=2 * g0.Kd1, Kd2=2 * g0.Kd2)
+    starts = [("given gains", g0), ("given gains, Kp and Kd doubled", doubled)]
     runs = []
     for name, start in starts:
         log(f"tune: start '{name}'")
