@@ -15,7 +15,15 @@ from .. import io, plots
 from ..params import as_dict
 from ..rollout import Trajectory, closed_loop, open_loop
 from ..summary import nrmse, summarize
-from .common import add_model, add_out, check_finite, check_memory, load_model, n_periods
+from .common import (
+    add_model,
+    add_out,
+    check_finite,
+    check_memory,
+    load_model,
+    n_periods,
+    warn_if_other_plant,
+)
 
 BYTES_PER_PERIOD = 1000
 """Memory a closed-loop run needs per controller period [bytes]: the peak RSS grew by 590 B per
@@ -47,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         params, _, _, settings = load_model(args, scenario=False)
         return _open_loop(args, params, settings)
     params, gains, scenario, settings = load_model(args)
+    warn_if_other_plant("simulate", args.gains, params, args.params)
     t_final = T_FINAL if args.t_final is None else args.t_final
     n = n_periods(t_final, gains.Tc)
     check_memory(f"--t-final {t_final:g} ({n} periods)", n * BYTES_PER_PERIOD)
