@@ -520,8 +520,8 @@ def test_interrupted_identify_prints_one_line_exits_130_and_writes_nothing(tmp_p
 @pytest.mark.parametrize(
     ("ranges", "defaults"), [(PLAUSIBLE, Params()), (GAINS_PLAUSIBLE, Gains())]
 )
-def test_readme_documents_every_plausible_range(ranges, defaults):
-    text = (ROOT / "README.md").read_text()
+def test_docs_document_every_plausible_range(ranges, defaults):
+    text = (ROOT / "docs" / "model.md").read_text()
     label = " (gains.json)" if ranges is GAINS_PLAUSIBLE else ""
     for name, r in ranges.items():
         slips = ", ".join(unit for unit, _, _ in r.slips) or "-"
