@@ -303,3 +303,7 @@ def _renamed_output(old: str, new: str) -> Iterator[None]:
         yield
     finally:
         sys.stdout, sys.stderr = out, err
+
+
+if __name__ == "__main__":
+    raise SystemExit(entry())
