@@ -139,3 +139,17 @@ def test_a_cache_folder_that_cannot_be_made_is_reported_and_skipped(tmp_path, ca
     assert "no compilation cache" in capsys.readouterr().err
     use_compilation_cache("")  # none asked for
     assert jax.config.jax_compilation_cache_dir == before
+
+
+def test_python_m_runs_the_console_script(tmp_path):
+    # bench.tune_bench (and users without the console script on PATH) run it this way.
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "pneuleg_jax.cli", "export", "missing.json", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith("pneuleg export: error:") and "missing.json" in proc.stderr
