@@ -4,8 +4,10 @@
 [--heldout LOG.csv] --out DIR`` writes ``params.json`` (complete), ``identification.json`` and
 one figure per log. Everything is computed first; then each file is written atomically. A fit
 that stops on its iteration limit, ends at a bound, cannot reduce the loss or is contradicted by
-the second solver writes ``identification.json`` (status "failed", with the reasons) and the
-figures but no ``params.json``, and exits with status 3.
+the second solver, whose residuals the model does not explain (status "inadequate"), or that
+leaves a free parameter undetermined, writes ``identification.json`` (with the reasons), the
+figures and its best point as ``params_unaccepted.json``, no ``params.json``, and exits with
+status 3.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 from data.logs import read_log
 from pneuleg_jax import Params, Settings, io
 from pneuleg_jax.cli import CommandError, add_cache_dir, use_compilation_cache
-from pneuleg_jax.params import as_dict, load_params
+from pneuleg_jax.params import load_params
 from pneuleg_jax.settings import FLOW_FORMS
 
 from . import core, report
@@ -91,28 +93,11 @@ def run(args: argparse.Namespace) -> int:
         names=names,
         heldout_names=hnames,
     )
-    write_results(out, result)
+    report.write_results(out, result)
     if not result.ok:
         raise CommandError(
             "; ".join(result.problems) + f" (details: {out / 'identification.json'})"
         )
+    print("\n".join(report.value_lines(result.report)))
     print(f"params: {out / 'params.json'}")
     return 0
-
-
-def write_results(out: Path, result) -> dict[str, str]:
-    """Figures, then ``identification.json``, then (only for a fit that passed) ``params.json``;
-    each written atomically. Returns the figure file names by log."""
-    figures = {}
-    for name, trace in result.traces.items():
-        fname = f"fit_{name}.png"
-        tmp = out / f".{fname}.tmp.png"
-        report.fit_figure(tmp, name, trace)
-        tmp.replace(out / fname)
-        figures[name] = fname
-    doc = dict(result.report)
-    doc["figures"] = figures
-    io.write_json(out / "identification.json", doc)
-    if result.ok:
-        io.write_json(out / "params.json", as_dict(result.params))
-    return figures

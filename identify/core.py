@@ -6,7 +6,14 @@ simulated from its own initial state with the log's voltages held per period (th
 make the fit diverge. The states no sensor measures are estimated:
 
 - the spools, from the voltages before the segment through the valve lag (eq. 6, with the
-  free ``tau_v``; the first segment of a log starts at rest for the first voltage, CONTRACT);
+  free ``tau_v``). No log says where the spools were at its first row (CONTRACT): a step
+  recorded from its first sample starts with them at null, a log cut from a longer run wherever
+  the last commands left them. The first segment of each log therefore carries two more locals,
+  the spools' initial positions (as voltage equivalents ``K_v (u_eq - u_0)``, from rest for
+  the first voltage, held there by a weak prior of ``SIGMA_SPOOL_PRIOR``); its starting value
+  is the better by cost of "at rest for the first voltage" and "at null" (:func:`spool_starts`).
+  Later segments start ``PRE_WINDOW`` periods of voltage after it, where the initial spool has
+  decayed by ``exp(-PRE_WINDOW Tc / tau_v)``;
 - the friction mode: a segment starts at rest (``plant.initial_state``: held by static friction
   unless the applied force exceeds the break-away force) or sliding at ``v0``. The first guess
   is the encoder's (at rest where it reads the same count over the +-5 samples around the
@@ -19,8 +26,9 @@ make the fit diverge. The states no sensor measures are estimated:
 - ``z0 p10 p20`` are free variables per segment too (the measured values are noisy).
 
 Residuals are the measurement errors over every sample of every segment divided by the
-sensor's noise (``SIGMA_Z`` for the encoder's quantisation, ``SIGMA_P`` for a PSE520 reading
-through the 12-bit ADC), so the cost is a chi-square and its curvature gives the intervals.
+channel's noise (``Segments.weight``: per log and channel, estimated from the log itself by
+:mod:`identify.noise`; ``SIGMA_Z`` and ``SIGMA_P``, the assumed sensor figures, only where a
+log cannot tell), so the cost is a chi-square and its curvature gives the intervals.
 
 Free parameters live in a bounded space: ``eta = lo + (hi - lo) sigmoid(w)``, with ``eta`` the
 logarithm of a positive parameter (``Fs Fc Bv tau_v Cd``) or the value of a valve null
@@ -74,9 +82,13 @@ from pneuleg_jax.flow import flow_law
 SIGMA_Z = sensors.ENCODER_RESOLUTION_M / math.sqrt(12.0)  # m
 SIGMA_P = math.sqrt(sensors.PSE520_NOISE_PA**2 + sensors.PRESSURE_LSB_PA**2 / 12.0)  # Pa
 SIGMA_V_PRIOR = 0.05  # m/s: weak prior of a segment's v0 on the encoder's slope
-# Units of the local variables (their scale in the optimiser): z0 [m], v0 [m/s], p10 p20 [Pa].
-LOCAL_SCALE = np.array([1e-5, 1e-2, 1e3, 1e3])
-N_LOCAL = 4
+SIGMA_SPOOL_PRIOR = 3.0  # V: weak prior of a log's initial spools on rest for its first voltage
+# Units of the local variables (their scale in the optimiser): z0 [m], v0 [m/s], p10 p20 [Pa],
+# then the initial spools of a log's first segment as voltage equivalents [V] (no effect on
+# the other segments: their columns are zero and the damping keeps them at 0).
+LOCAL_SCALE = np.array([1e-5, 1e-2, 1e3, 1e3, 1.0, 1.0])
+N_LOCAL = 6
+N_SEGMENT_LOCAL = 4  # locals every segment has; the last two only on a log's first segment
 PRE_WINDOW = 100  # periods of voltage history run through the valve lag before a segment
 SLOPE_HALF = 5  # half-width [samples] of the encoder's slope window (and of the rest test)
 
@@ -122,7 +134,9 @@ class Segments(NamedTuple):
     mask: jnp.ndarray  # (S, L) 1.0 for a log row, 0.0 for padding
     v_fd: jnp.ndarray  # (S,) m/s, encoder slope (+-5 samples) at the segment's first row
     rest: jnp.ndarray  # (S,) bool: the encoder shows no motion there (the start is at rest)
-    log_index: np.ndarray  # (S,) int: which log
+    first: jnp.ndarray  # (S,) 1.0 for a log's first segment (its spools are unknowns), else 0
+    weight: jnp.ndarray  # (S, 3) 1/m, 1/Pa, 1/Pa: one over the noise of z, p1, p2 of its log
+    log_index: np.ndarray  # (S,) int: which log (-1: a padding segment)
     start: np.ndarray  # (S,) int: the segment's first row in its log
 
 
@@ -135,10 +149,20 @@ class Config:
     Tc: float = 1e-3
 
 
-def make_segments(logs: list[RigLog], L: int) -> Segments:
-    """Cut every log into segments of ``L`` rows (the last one of each log padded, masked)."""
+def make_segments(
+    logs: list[RigLog], L: int, sigmas: np.ndarray | None = None, pad_to: int = 1
+) -> Segments:
+    """Cut every log into segments of ``L`` rows (the last one of each log padded, masked).
+
+    ``sigmas`` (n_logs, 3): the noise of z [m], p1, p2 [Pa] of each log (default: the assumed
+    ``SIGMA_Z SIGMA_P``). The segment count is padded with empty (fully masked) segments to a
+    multiple of ``pad_to``, so that fits of log sets of similar length share one compilation."""
     if L < 2:
         raise ValueError(f"segment length {L} rows: must be >= 2")
+    if pad_to < 1:
+        raise ValueError(f"pad_to {pad_to}: must be >= 1")
+    if sigmas is None:
+        sigmas = np.tile([SIGMA_Z, SIGMA_P, SIGMA_P], (len(logs), 1))
     cols: dict[str, list] = {k: [] for k in Segments._fields}
     for i, log in enumerate(logs):
         n = len(log)
@@ -158,12 +182,26 @@ def make_segments(logs: list[RigLog], L: int) -> Segments:
             cols["v_fd"].append(v[k])
             win = z[max(0, k - SLOPE_HALF) : k + SLOPE_HALF + 1]
             cols["rest"].append(bool(np.all(win == win[0])))
+            cols["first"].append(1.0 if k == 0 else 0.0)
+            cols["weight"].append(1.0 / np.asarray(sigmas[i], float))
             cols["log_index"].append(i)
             cols["start"].append(k)
+    for _ in range(-len(cols["start"]) % pad_to):
+        for key in cols:
+            cols[key].append(cols[key][-1])
+        cols["mask"][-1] = np.zeros(L)
+        cols["first"][-1] = 0.0
+        cols["log_index"][-1] = -1
+        cols["start"][-1] = -1
     out = {k: np.asarray(v) for k, v in cols.items()}
     return Segments(
         **{k: (v if k in ("log_index", "start") else jnp.asarray(v)) for k, v in out.items()}
     )
+
+
+def n_real_segments(segs: Segments) -> int:
+    """Segments that hold log rows (not padding)."""
+    return int(np.sum(np.asarray(segs.log_index) >= 0))
 
 
 def _slope(z: np.ndarray, Tc: float, half: int = 5) -> np.ndarray:
@@ -295,9 +333,11 @@ def simulate_segment(w, delta, seg: Segments, base: Params, cfg: Config):
     p, du1, du2 = model_of(w, base, cfg.free)
     law = flow_law(p, cfg.st.flow, cfg.st.pr_lam)
     u1, u2 = seg.u1 - du1, seg.u2 - du2
-    xv1 = _spool_after(seg.u1_pre - du1, p, cfg)
-    xv2 = _spool_after(seg.u2_pre - du2, p, cfg)
     loc = jnp.asarray(LOCAL_SCALE) * delta
+    # A log's first segment: its pre-window is its first voltage held, so the spools sit at
+    # rest for it, moved by the segment's spool locals (voltage equivalents).
+    xv1 = _spool_after(seg.u1_pre - du1, p, cfg) + seg.first * p.Kv * loc[4]
+    xv2 = _spool_after(seg.u2_pre - du2, p, cfg) + seg.first * p.Kv * loc[5]
     z0 = jnp.clip(seg.z[0] + loc[0], 0.0, p.s)
     v0 = seg.v_fd + loc[1]
     at_rest = plant.initial_state(z0, seg.p1[0] + loc[2], seg.p2[0] + loc[3], xv1, xv2, p)
@@ -317,21 +357,23 @@ def simulate_segment(w, delta, seg: Segments, base: Params, cfg: Config):
 
 
 def segment_residuals(w, delta, seg: Segments, base: Params, cfg: Config) -> jnp.ndarray:
-    """Weighted residuals (3 L + 1,) of one segment: z, p1, p2 (simulated - measured, over the
-    noise), then the velocity prior."""
+    """Weighted residuals (3 L + 3,) of one segment: z, p1, p2 (simulated - measured, over the
+    noise), then the priors of the velocity and (a log's first segment) the initial spools."""
     z, p1, p2 = simulate_segment(w, delta, seg, base, cfg)
     m = seg.mask
     return jnp.concatenate(
         [
-            (z - seg.z) / SIGMA_Z * m,
-            (p1 - seg.p1) / SIGMA_P * m,
-            (p2 - seg.p2) / SIGMA_P * m,
+            (z - seg.z) * seg.weight[0] * m,
+            (p1 - seg.p1) * seg.weight[1] * m,
+            (p2 - seg.p2) * seg.weight[2] * m,
             (LOCAL_SCALE[1] / SIGMA_V_PRIOR) * delta[1:2],
+            (LOCAL_SCALE[4] / SIGMA_SPOOL_PRIOR) * seg.first * delta[4:6],
         ]
     )
 
 
-_SEG_AXES = Segments(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+_SEG_AXES = Segments(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+N_PRIOR = 3  # prior residuals after the 3 L measured ones
 
 
 def _arrays(segs: Segments) -> Segments:
@@ -340,7 +382,7 @@ def _arrays(segs: Segments) -> Segments:
 
 
 def _residuals(w, deltas, segs: Segments, base: Params, cfg: Config) -> jnp.ndarray:
-    """All residuals (S, 3 L + 1) for globals ``w`` (n,) and locals ``deltas`` (S, 4)."""
+    """All residuals (S, 3 L + 3) for globals ``w`` (n,) and locals ``deltas`` (S, 6)."""
     return jax.vmap(segment_residuals, (None, 0, _SEG_AXES, None, None))(w, deltas, segs, base, cfg)
 
 
@@ -368,7 +410,7 @@ FD_STEP_LOCAL = 1e-4  # ... in the local variables' units (1 nm, 1 um/s, 0.1 Pa)
 
 def _jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
     """``(r, Jg, Jl)``: residuals (S, R), their Jacobian w.r.t. ``w`` (S, R, n) and each
-    segment's w.r.t. its own locals (S, R, 4), by forward differences of batched rollouts
+    segment's w.r.t. its own locals (S, R, 6), by forward differences of batched rollouts
     (``1 + n + 4`` rollouts of every segment, one vmapped call)."""
     n = w.shape[0]
     eg = FD_STEP_W * jnp.eye(n)
@@ -392,7 +434,7 @@ def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
 
 
 def _over_devices(segs: Segments, deltas, rest):
-    """The segments (and the starts' locals (B, S, 4) and modes (B, S)) laid out
+    """The segments (and the starts' locals (B, S, 6) and modes (B, S)) laid out
     over every device JAX sees: given the globals the segments are independent rollouts, so
     each device runs its share (XLA pads an uneven split). One device: unchanged. Measured on
     the bundled logs (125 segments, 2 CPU devices on 2 cores, against 1): 9 starts' local
@@ -413,7 +455,7 @@ def _over_devices(segs: Segments, deltas, rest):
 
 def _batched(fn):
     """``fn(w, deltas, segs, base, cfg)`` for a batch of starts, each with its own friction
-    modes: ``(w (B, n), deltas (B, S, 4), rest (B, S), segs, base, cfg)``."""
+    modes: ``(w (B, n), deltas (B, S, 6), rest (B, S), segs, base, cfg)``."""
 
     def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
         segs, deltas, rest = _over_devices(segs, deltas, rest)
@@ -457,14 +499,14 @@ def _blocks(r, Jg, Jl):
 
 
 def normal_diagonals(Jg, Jl):
-    """The diagonals of ``J^T J``: globals (n,), each segment's locals (S, 4)."""
+    """The diagonals of ``J^T J``: globals (n,), each segment's locals (S, 6)."""
     return jnp.einsum("sri,sri->i", Jg, Jg), jnp.einsum("sri,sri->si", Jl, Jl)
 
 
 @jax.jit
 def lm_step(r, Jg, Jl, lam, dg, dl):
-    """Levenberg-Marquardt step ``(dw (n,), ddelta (S, 4))`` with damping ``lam``, scaled by
-    ``dg`` (n,) and ``dl`` (S, 4) (Marquardt's scaling: the diagonals of ``J^T J``), the locals
+    """Levenberg-Marquardt step ``(dw (n,), ddelta (S, 6))`` with damping ``lam``, scaled by
+    ``dg`` (n,) and ``dl`` (S, 6) (Marquardt's scaling: the diagonals of ``J^T J``), the locals
     eliminated by the Schur complement."""
     Hgg, bg, Hgl, Hll, bl = _blocks(r, Jg, Jl)
     dg_diag = dg + 1e-12 * jnp.max(dg)
@@ -480,7 +522,7 @@ def lm_step(r, Jg, Jl, lam, dg, dl):
 
 @jax.jit
 def local_gn_step(r, Jl):
-    """Gauss-Newton step of each segment's locals with the globals held, (S, 4)."""
+    """Gauss-Newton step of each segment's locals with the globals held, (S, 6)."""
     Hll = jnp.einsum("sri,srj->sij", Jl, Jl) + 1e-9 * jnp.eye(N_LOCAL)
     bl = jnp.einsum("sri,sr->si", Jl, r)
     return -jnp.linalg.solve(Hll, bl[..., None])[..., 0]
@@ -504,7 +546,7 @@ def cost(r: jnp.ndarray) -> jnp.ndarray:
 
 class FitResult(NamedTuple):
     w: np.ndarray  # (n,) bounded coordinates of the globals
-    deltas: np.ndarray  # (S, 4) locals
+    deltas: np.ndarray  # (S, 6) locals
     rest: np.ndarray  # (S,) bool: the segments' starting friction modes (True: at rest)
     cost: float  # half chi-square at the optimum
     cost0: float  # at the start
@@ -540,7 +582,7 @@ def search(
     a Gauss-Newton step on every segment's locals per iteration, the friction modes as the
     encoder suggests.
 
-    Returns ``(w (B, n), deltas (B, S, 4), cost (B,), cost at the starts (B,))``: each
+    Returns ``(w (B, n), deltas (B, S, 6), cost (B,), cost at the starts (B,))``: each
     start's best iterate over ``iters`` iterations (the start itself, its locals at the
     measurements, included). The loss of every start is printed
     to ``stream`` each iteration."""
@@ -548,8 +590,8 @@ def search(
     S = segs.z.shape[0]
     opt = optax.adam(optax.cosine_decay_schedule(lr, max(iters, 1), alpha=0.1))
     w = jnp.asarray(w_starts)
-    deltas = jnp.zeros((B, S, N_LOCAL))
     rest = encoder_modes(segs, B)
+    deltas = spool_starts(w, jnp.zeros((B, S, N_LOCAL)), rest, segs, base, cfg)
     state = jax.vmap(opt.init)(w)
     arrs = _arrays(segs)
 
@@ -586,7 +628,7 @@ def search(
 
 @jax.jit
 def _local_lm_step(r, Jl, lam):
-    """Each segment's damped Gauss-Newton step (B, S, 4), damping ``lam`` (B, S)."""
+    """Each segment's damped Gauss-Newton step (B, S, 6), damping ``lam`` (B, S)."""
     H = jnp.einsum("bsri,bsrj->bsij", Jl, Jl)
     diag = jnp.diagonal(H, axis1=-2, axis2=-1) + 1e-9
     H = H + (lam[..., None] * diag)[..., None] * jnp.eye(N_LOCAL) + 1e-9 * jnp.eye(N_LOCAL)
@@ -602,7 +644,7 @@ def segment_costs(r: jnp.ndarray) -> np.ndarray:
 def fit_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters: int = 8):
     """Every segment's locals for the globals held at ``w`` (B, n): Levenberg-Marquardt per
     segment, each with its own damping and its own acceptance (with the globals held the
-    segments are independent problems). Returns ``(deltas (B, S, 4), costs (B, S))``."""
+    segments are independent problems). Returns ``(deltas (B, S, 6), costs (B, S))``."""
     arrs = _arrays(segs)
     w, d, rest = jnp.asarray(w), jnp.asarray(deltas), jnp.asarray(rest)
     r, Jl = local_jacobian_b(w, d, rest, arrs, base, cfg)
@@ -628,6 +670,34 @@ def fit_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters
     return d, c
 
 
+def spool_starts(w, deltas, rest, segs: Segments, base: Params, cfg: Config) -> jnp.ndarray:
+    """The locals ``deltas`` (B, S, 6) with each log's initial spools set, per valve, to the
+    better by cost (at the globals ``w`` (B, n)) of their current value, at rest for the first
+    voltage (0) and at null. The two cases of CONTRACT (a log cut from a longer run, a step
+    recorded from its first sample) are both tried, so the fit of the spool locals starts in
+    the right basin whichever it is."""
+    arrs = _arrays(segs)
+    w, deltas, rest = jnp.asarray(w), np.asarray(deltas).copy(), jnp.asarray(rest)
+    first = np.asarray(segs.first) > 0
+    if not first.any():
+        return jnp.asarray(deltas)
+    B = deltas.shape[0]
+    best = segment_costs(residuals_b(w, jnp.asarray(deltas), rest, arrs, base, cfg))
+    for j, (u_pre, name) in enumerate(((segs.u1_pre, "u0_1"), (segs.u2_pre, "u0_2"))):
+        k = N_SEGMENT_LOCAL + j
+        nulls = np.array([values_of(w[b], cfg.free).get(name, base.u0) for b in range(B)])
+        shifted = np.asarray(u_pre)[None, :, 0] - (nulls - base.u0)[:, None]
+        u_first = np.asarray(valve.saturate(shifted))
+        for cand in (np.zeros((B, len(first))), (base.u0 - u_first) / LOCAL_SCALE[k]):
+            trial = deltas.copy()
+            trial[:, first, k] = cand[:, first]
+            c = segment_costs(residuals_b(w, jnp.asarray(trial), rest, arrs, base, cfg))
+            better = first[None] & (c < best)
+            deltas[..., k] = np.where(better, cand, deltas[..., k])
+            best = np.where(better, c, best)
+    return jnp.asarray(deltas)
+
+
 def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters: int = 8):
     """Each segment's locals and starting friction mode re-chosen at the globals ``w`` (B, n).
 
@@ -641,12 +711,14 @@ def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, it
     ``SWITCH_GAIN`` over the current one (so that equivalent fits, as a fast piston started
     either way, do not flip back and forth).
 
-    Returns ``(rest (B, S), deltas (B, S, 4), changed count)``."""
+    Returns ``(rest (B, S), deltas (B, S, 6), changed count)``."""
     arrs = _arrays(segs)
     rest, deltas = jnp.asarray(rest), jnp.asarray(deltas)
     best_c = segment_costs(residuals_b(jnp.asarray(w), deltas, rest, arrs, base, cfg))
     limit = best_c - SWITCH_GAIN
-    zero = jnp.zeros_like(deltas)
+    # Afresh: from the measurements, the initial spools as they are or at rest or null.
+    zero = spool_starts(w, jnp.zeros_like(deltas).at[..., 4:].set(deltas[..., 4:]), rest,
+                        segs, base, cfg)  # fmt: skip
     changed = np.zeros(best_c.shape, bool)
     for mode, d_start in ((rest, zero), (~rest, zero), (~rest, deltas.at[..., 1].set(0.0))):
         d, c = fit_locals(w, d_start, mode, segs, base, cfg, iters)
@@ -674,7 +746,7 @@ def levenberg_marquardt(
     label: str = "fit",
 ) -> list[FitResult]:
     """Levenberg-Marquardt on globals and locals together (block normal equations), for a
-    batch of starts at once (vmapped; ``w0`` (B, n), ``deltas0`` (B, S, 4), friction modes
+    batch of starts at once (vmapped; ``w0`` (B, n), ``deltas0`` (B, S, 6), friction modes
     ``rest`` (B, S) held).
 
     A start has converged when the undamped Gauss-Newton model predicts less than ``rtol``
@@ -822,7 +894,7 @@ def refine(
     # the default start: modes re-seated first, the fit ended with Fs = Fc at 1.6 times the
     # cost; locals fitted first, at 60 times).
     rest = encoder_modes(segs, B)
-    deltas = jnp.zeros((B, S, N_LOCAL))
+    deltas = spool_starts(w, jnp.zeros((B, S, N_LOCAL)), rest, segs, base, cfg)
     fits: list[FitResult] = []
     total = np.zeros(B, int)
     for k in range(rounds):
@@ -884,7 +956,7 @@ def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, it
     16.41 N at cost 1.09e4 (one segment holding 3.5e3 of it), scanned to 7.5e3 at 0.97 times
     that.
 
-    Returns ``(shift, w (n,), deltas (S, 4), cost)`` of the lowest total cost."""
+    Returns ``(shift, w (n,), deltas (S, 6), cost)`` of the lowest total cost."""
     values = values_of(fr.w, cfg.free)
     log = BOUNDS[name].log
     steps = SCAN[name]
@@ -971,8 +1043,10 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
     S = Hgg - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
     S = 0.5 * (S + S.T)
-    n_data = int(np.sum(np.asarray(segs.mask))) * 3 + segs.z.shape[0]
-    dof = n_data - len(cfg.free) - N_LOCAL * segs.z.shape[0]
+    # Data: the measured samples (the priors' residuals are counted with the locals they hold).
+    n_data = int(np.sum(np.asarray(segs.mask))) * 3
+    n_seg = n_real_segments(segs)
+    dof = n_data - len(cfg.free) - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
     s2 = float(jnp.sum(r**2)) / dof
     # A direction the data do not see (a parameter without effect, as Fs pinned at Fs = Fc
     # where only max(Fs, Fc) matters) makes S singular: those directions are dropped from the
@@ -987,7 +1061,6 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     # locals eliminated: g_s = Jg_s^T r_s - Hgl_s Hll_s^-1 Jl_s^T r_s.
     bl = jnp.einsum("sri,sr->si", Jl, r)
     g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
-    n_seg = segs.z.shape[0]
     meat = np.asarray(jnp.einsum("si,sj->ij", g, g)) * n_seg / max(n_seg - len(cfg.free), 1)
     cov_robust, cov_gn = S_inv @ meat @ S_inv, s2 * S_inv
     for cov in (cov_robust, cov_gn):
@@ -1015,7 +1088,7 @@ def second_opinion(
 
     arrs = _arrays(segs)
     n = len(cfg.free)
-    S, R = segs.z.shape[0], 3 * segs.z.shape[1] + 1
+    S, R = segs.z.shape[0], 3 * segs.z.shape[1] + N_PRIOR
 
     def split(x):
         return jnp.asarray(x[:n]), jnp.asarray(x[n:].reshape(S, N_LOCAL))

@@ -19,11 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from data.logs import RigLog
-from pneuleg_jax import Params, Settings, open_loop
+from pneuleg_jax import Params, Settings, open_loop, valve
 from pneuleg_jax.params import as_dict, check_params
 from pneuleg_jax.summary import nrmse
 
-from . import core, initial
+from . import core, initial, noise
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
@@ -44,6 +44,63 @@ INTERVAL_SCOPE = (
     " bench.identify_starts)"
 )
 """What the 95 % intervals describe (``identification.json``, the demo report)."""
+CHI2_ADEQUATE = 2.0
+"""chi^2/dof (against each log's own noise, :mod:`identify.noise`) above which the model does
+not explain the logs: residuals 1.4 times the noise. Measured: the bundled logs (with their
+small leak) give about 1.1, exact-model plants of ``bench.identify_random`` 0.9 to 1.2."""
+CHI2_ADEQUATE_LOG = 3.0  # ... of any single log or channel ("one log much worse")
+LAG1_ADEQUATE = 0.5
+"""Lag-1 autocorrelation of a pressure channel's residuals above which they are "strongly
+correlated in time" (white sensor noise: about 0; the encoder's channel is not tested, its
+quantisation error is correlated whenever the piston is slow)."""
+STILL_COUNTS = 2  # a piston whose reading spans at most this many counts "never moves"
+VALVE_STILL_V = 0.02  # V: a valve whose command stays this close to its null "never leaves it"
+SEGMENT_PAD = 8
+"""The segment count is padded to a multiple of this (empty segments), and the free runs' length
+to a multiple of ``FREE_RUN_PAD`` rows, so that log sets of similar length share compilations."""
+FREE_RUN_PAD = 1000
+STAGES = (
+    ("equation-error start", 0.005),
+    ("search", 0.06),
+    ("Levenberg-Marquardt", 0.34),
+    ("scans", 0.6),
+    ("curvature and fit quality", 0.05),
+    ("second opinion", 0.1),
+)
+"""The stages and their typical shares of the time after compilation (the bundled logs:
+search 2.6 s, Levenberg-Marquardt 14 s, scans 25 s, second opinion 4.2 s of 41 s)."""
+
+
+class Progress:
+    """One line per stage on ``stream``: its name, the time elapsed and an estimate of what is
+    left (from the stages' typical shares, :data:`STAGES`), not one line per iteration."""
+
+    def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = ()):
+        self.stream = stream
+        self.stages = [(n, w) for n, w in STAGES if n not in skip]
+        self.total = sum(w for _, w in self.stages)
+        self.done = 0.0
+        self.t0 = time.perf_counter()
+        self.k = 0
+
+    def start(self, name: str) -> None:
+        if self.stream is None:
+            return
+        elapsed = time.perf_counter() - self.t0
+        left = ""
+        if self.done > 0.02:  # the first stages include compilation: no estimate from them
+            left = f", about {elapsed * (self.total - self.done) / self.done:.0f} s left"
+        self.k += 1
+        print(
+            f"identify [{self.k}/{len(self.stages)}] {name} (elapsed {elapsed:.0f} s{left})",
+            file=self.stream,
+            flush=True,
+        )
+
+    def finish(self, name: str) -> None:
+        self.done += dict(self.stages).get(name, 0.0)
+
+
 _DEFAULT_PARAMS = Params()
 _DEFAULT_SETTINGS = Settings()
 
@@ -81,6 +138,17 @@ def parse_free(text: str | None) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _status(fit_problems: list[str], adequate: bool, determined: bool) -> str:
+    """ "failed" (the fit itself: convergence, a bound, the second solver), else "inadequate"
+    (the model does not explain the logs), else "not_determined" (a free parameter), else
+    "ok"."""
+    if fit_problems:
+        return "failed"
+    if not adequate:
+        return "inadequate"
+    return "ok" if determined else "not_determined"
+
+
 def _fittable() -> str:
     return " ".join(core.BOUNDS)
 
@@ -105,7 +173,7 @@ def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
     residuals (the same compiled function as the fit)."""
     r = np.asarray(core.residuals_b(*core._one(w, deltas, segs), core._arrays(segs), base, cfg)[0])
     L = segs.z.shape[1]
-    sigma = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    weight = np.asarray(segs.weight)
     out = []
     for i in range(n_logs):
         n = lengths[i]
@@ -116,21 +184,135 @@ def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
             for s in np.flatnonzero(segs.log_index == i):
                 k0 = int(segs.start[s])
                 m = min(n - k0, L)
-                a[k0 : k0 + m] = r[s, k * L : k * L + m] * sigma[name] + meas[s, :m]
+                a[k0 : k0 + m] = r[s, k * L : k * L + m] / weight[s, k] + meas[s, :m]
             cols[name] = a
         out.append(cols)
+    return out, r
+
+
+def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: int) -> dict:
+    """Per log and channel: chi^2/dof of the weighted residuals ``r`` (S, 3 L + 3) (each
+    channel's share of the degrees of freedom in proportion to its samples), the residuals'
+    RMS in SI (``r`` over the weight), and their lag-1 autocorrelation within segments."""
+    L = segs.z.shape[1]
+    mask = np.asarray(segs.mask) > 0
+    weight = np.asarray(segs.weight)
+    n_data = 3 * int(mask.sum())
+    out: dict[str, dict] = {}
+    for i, name in enumerate(names):
+        mine = np.asarray(segs.log_index) == i
+        per: dict[str, dict] = {}
+        for k, c in enumerate(noise.CHANNELS):
+            rc = r[mine, k * L : (k + 1) * L]
+            m = mask[mine]
+            n = int(m.sum())
+            x = np.where(m, rc, 0.0)
+            pairs = m[:, 1:] & m[:, :-1]
+            den = float(np.sum(x**2))
+            lag1 = float(np.sum((x[:, 1:] * x[:, :-1])[pairs]) / den) if den > 0 else 0.0
+            per[c] = {
+                "chi2_per_dof": float(np.sum(x**2) / max(n * dof / n_data, 1.0)),
+                "rms": float(np.sqrt(np.sum((x / weight[mine, k : k + 1]) ** 2) / max(n, 1))),
+                "lag1_autocorrelation": lag1,
+                "samples": n,
+            }
+        out[name] = per
     return out
 
 
-def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int):
+def adequacy(stats: dict, s2: float) -> dict:
+    """Whether the model explains the logs: chi^2/dof overall and per log and channel against
+    the noise, and the pressure residuals' correlation in time (see the thresholds)."""
+    reasons = []
+    worst_logs: list[str] = []
+    worst_channels: list[str] = []
+    if s2 > CHI2_ADEQUATE:
+        reasons.append(f"chi^2/dof = {s2:.3g} > {CHI2_ADEQUATE:g}: the residuals exceed the noise")
+    for name, per in stats.items():
+        for c, q in per.items():
+            bad = []
+            if q["chi2_per_dof"] > CHI2_ADEQUATE_LOG:
+                bad.append(f"chi^2/dof {q['chi2_per_dof']:.3g}")
+            if c != "z" and q["lag1_autocorrelation"] > LAG1_ADEQUATE:
+                bad.append(f"lag-1 autocorrelation {q['lag1_autocorrelation']:.2f}")
+            if bad:
+                reasons.append(f"{name} {c}: " + ", ".join(bad))
+                worst_channels.append(f"{name} {c}")
+                if name not in worst_logs:
+                    worst_logs.append(name)
+    by_log = {n: max(q["chi2_per_dof"] for q in per.values()) for n, per in stats.items()}
+    ranked = sorted(by_log, key=by_log.get, reverse=True)
+    ok = not reasons
+    return {
+        "adequate": ok,
+        "verdict": (
+            "the model explains these logs: residuals at the noise level, pressure residuals"
+            " uncorrelated in time"
+            if ok
+            else "the model does NOT explain these logs: " + "; ".join(reasons)
+        ),
+        "worst_logs": worst_logs or ranked[:1],
+        "worst_channels": worst_channels,
+        "chi2_per_dof": s2,
+        "chi2_per_dof_by_log": by_log,
+        "thresholds": {
+            "chi2_per_dof": CHI2_ADEQUATE,
+            "chi2_per_dof_log_or_channel": CHI2_ADEQUATE_LOG,
+            "lag1_autocorrelation_pressure": LAG1_ADEQUATE,
+        },
+    }
+
+
+def excitation(logs: list[RigLog], base: Params, free: tuple[str, ...], du: dict) -> dict:
+    """Free parameters the logs cannot determine whatever the fit, with the reason: friction
+    without a moving piston, a valve's lag, flow gain or null without its command leaving it."""
+    out: dict[str, str] = {}
+    q = max(noise.smallest_step(log.z) for log in logs) or core.SIGMA_Z * math.sqrt(12.0)
+    span = max(float(np.ptp(log.z)) for log in logs)
+    if span <= STILL_COUNTS * q * (1 + 1e-9):
+        for n in ("Fs", "Fc", "Bv"):
+            if n in free:
+                out[n] = f"the piston never moves in these logs (z spans {span * 1e3:.3g} mm)"
+    moves = []
+    for j, name in enumerate(("u0_1", "u0_2")):
+        null = base.u0 + du.get(name, 0.0)
+        dev = max(float(np.max(np.abs((log.u1, log.u2)[j] - null))) for log in logs)
+        moves.append(dev > VALVE_STILL_V)
+        if not moves[-1] and name in free:
+            out[name] = f"valve {j + 1} never leaves its null (max |u - u0| = {dev:.3g} V)"
+    if not any(moves):
+        for n in ("tau_v", "Cd"):
+            if n in free:
+                out[n] = "neither valve leaves its null in these logs"
+    return out
+
+
+def _initial_spools(log: RigLog, p: Params, du1: float, du2: float, spools: str):
+    """The spools [m] at a log's first row: at rest for its first voltages, at null, or (a
+    pair of voltage equivalents [V]) as the fit estimated them."""
+    if isinstance(spools, str) and spools == "null":
+        return 0.0, 0.0
+    xv = [float(valve.spool_rest(u[0] - du, p)) for u, du in ((log.u1, du1), (log.u2, du2))]
+    if not isinstance(spools, str):
+        xv = [x + p.Kv * float(e) for x, e in zip(xv, spools, strict=True)]
+    return tuple(xv)
+
+
+def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
+             spools="rest"):  # fmt: skip
     """The whole log replayed open loop (``pneuleg_jax.open_loop``), from its first row at rest,
-    spools at rest for the first voltages (CONTRACT's ``simulate --open-loop``). Padded to
-    ``n_max`` rows so every log shares one compilation."""
+    spools at rest for the first voltages (CONTRACT's ``simulate --open-loop``), at null
+    (``spools="null"``) or offset by the fit's estimate (``spools``: two voltage equivalents).
+    Padded to ``n_max`` rows so every log shares one compilation."""
     n = len(log)
     pad = n_max - n
     u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
     u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
-    tr = open_loop(p, jnp.asarray(u1), jnp.asarray(u2), log.Tc, log.z[0], log.p1[0], log.p2[0], st)
+    xv1, xv2 = _initial_spools(log, p, du1, du2, spools)
+    tr = open_loop(
+        p, jnp.asarray(u1), jnp.asarray(u2), log.Tc, log.z[0], log.p1[0], log.p2[0], st,
+        jnp.asarray(xv1), jnp.asarray(xv2),
+    )  # fmt: skip
     return {k: np.asarray(getattr(tr, k))[:n] for k in ("z", "p1", "p2")}
 
 
@@ -155,6 +337,7 @@ def identify(
     search_iters: int = 8,
     iters: int = 60,
     segment: int = SEGMENT,
+    segment_pad: int = SEGMENT_PAD,
     seed: int = 0,
     heldout: list[RigLog] | None = None,
     second_opinion: bool = True,
@@ -179,12 +362,15 @@ def identify(
             by Gauss-Newton only).
         iters: iteration limit of the final Levenberg-Marquardt fit.
         segment: segment length [periods] of the multiple shooting.
+        segment_pad: the segment count is padded to a multiple of this (a benchmark of many
+            log sets passes one count for all, so that they share their compilations).
         heldout: logs for validation only (not fitted).
         second_opinion: also solve with ``scipy.optimize.least_squares`` from ``base``.
         refine_starts: how many starts Levenberg-Marquardt finishes: the equation-error one
             and the search's best others (measured on the bundled logs with one CPU device:
             four took 53 s of a 70 s identification, two 18 s of 66 s).
-        stream: where the progress (loss per iteration) goes; None for silence.
+        stream: where the progress (one line per stage, :class:`Progress`) goes; None for
+            silence.
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
     iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees.
@@ -215,14 +401,20 @@ def identify(
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
 
-    segs = core.make_segments(logs, segment)
+    assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    noise_est = [noise.estimate(log, assumed) for log in logs]
+    sigmas = np.array([[q[c]["sigma"] for c in noise.CHANNELS] for q in noise_est])
+    segs = core.make_segments(logs, segment, sigmas, pad_to=segment_pad)
     # Starts: the given values, the equation-error estimate (from the logs alone, so the result
     # does not hang on the guess), then random ones across the bounds.
     given = core.initial_values(base, free)
     w_base = core.w_of(given, free)
+    progress = Progress(stream, () if second_opinion else ("second opinion",))
+    progress.start("equation-error start")
     t = time.perf_counter()
     ee = initial.estimate(logs, base, st)
     timing["equation_error"] = time.perf_counter() - t
+    progress.finish("equation-error start")
     w_ee = core.w_of({n: ee.values.get(n, v) for n, v in given.items()}, free)
     rng = np.random.default_rng(seed)
     w_random = core.random_w(rng, (max(starts - 2, 0), len(free)))
@@ -233,11 +425,12 @@ def identify(
     # refined as it is: a few Adam steps on the globals move it out of its basin (measured on
     # the bundled logs, tau_v 5.51 -> 5.0 ms, and the fit from there ended at 5 times the cost).
     searched = [i for i in range(len(w_starts)) if i != 1]
+    progress.start("search")
     t = time.perf_counter()
-    w_s, d_s, c_s, c_start = core.search(
-        w_starts[searched], segs, base, cfg, iters=search_iters, stream=stream
-    )
+    w_s, d_s, c_s, c_start = core.search(w_starts[searched], segs, base, cfg, iters=search_iters)
     timing["search"] = time.perf_counter() - t
+    progress.finish("search")
+    progress.start("Levenberg-Marquardt")
     t = time.perf_counter()
     # The search ranks its starts; the equation-error start and the best of the others
     # (``refine_starts`` in all) are refined together (vmapped) and the lowest final cost is
@@ -247,15 +440,19 @@ def identify(
     ranked = np.array(([1] if len(w_starts) > 1 else []) + order)[: max(1, refine_starts)]
     w_all = np.array(w_starts)
     w_all[searched] = w_s
-    fits = core.refine(w_all[ranked], segs, base, cfg, max_iter=iters, stream=stream)
+    fits = core.refine(w_all[ranked], segs, base, cfg, max_iter=iters)
     timing["fit"] = time.perf_counter() - t
+    progress.finish("Levenberg-Marquardt")
     final = np.array([x.cost for x in fits])
     best_fit = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
     best = int(ranked[best_fit])
     fr = fits[best_fit]
+    progress.start("scans")
     t = time.perf_counter()
-    fr, scans = core.polish(fr, segs, base, cfg, max_iter=iters, stream=stream)
+    fr, scans = core.polish(fr, segs, base, cfg, max_iter=iters)
     timing["scans"] = time.perf_counter() - t
+    progress.finish("scans")
+    progress.start("curvature and fit quality")
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
@@ -297,6 +494,10 @@ def identify(
         else:
             problems.append(f"{n} = {values[n]:.6g} {b.unit} ended at a bound ({b.lo:g}..{b.hi:g})")
 
+    # Parameters the logs cannot determine: by what they contain, then by the curvature.
+    not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free
+                                                   if n.startswith("u0_")})  # fmt: skip
+
     # Parameter table with intervals.
     std = np.sqrt(np.maximum(np.diag(cv.cov_xi), 0.0))
     std_gn = np.sqrt(np.maximum(np.diag(cv.cov_gn), 0.0))
@@ -326,6 +527,15 @@ def identify(
             ),
             "at_bound": n in at_bound,
         }
+        if n not in not_determined and not rel <= REL_STD_FLAG:
+            not_determined[n] = (
+                f"the logs hardly constrain it (relative standard deviation {rel:.3g} > "
+                f"{REL_STD_FLAG:g})"
+            )
+    for n, why in not_determined.items():
+        table[n].update(determined=False, reason=why, ci95=None)
+    for n in free:
+        table[n].setdefault("determined", True)
 
     # Identifiability verdict.
     pairs = []
@@ -333,7 +543,7 @@ def identify(
         for j in range(i + 1, len(free)):
             if abs(corr[i, j]) > CORRELATION_FLAG:
                 pairs.append({"pair": [free[i], free[j]], "correlation": float(corr[i, j])})
-    poorly = [n for n in free if table[n]["std_relative"] > REL_STD_FLAG]
+    poorly = [n for n in free if not table[n]["determined"]]
     verdict_lines = [
         "Cd, Kv and Kva enter the model only as the product Cd Kv Kva (MODEL.md): no log can"
         " tell them apart. Kv and Kva are held at their given values and the fitted Cd carries"
@@ -349,14 +559,17 @@ def identify(
             )
             + "."
         )
-    else:
+    elif not poorly:
         verdict_lines.append(
-            f"No other pair of free parameters is correlated beyond |r| = {CORRELATION_FLAG}:"
-            " each is identifiable from these logs."
+            f"Checked: no other pair of free parameters is correlated beyond |r| ="
+            f" {CORRELATION_FLAG}, every one is excited by the logs and has a relative standard"
+            f" deviation below {REL_STD_FLAG:.0%}: each is identifiable from these logs."
         )
     if poorly:
         verdict_lines.append(
-            "Poorly determined (relative standard deviation > 50 %): " + ", ".join(poorly) + "."
+            "Not determined by these logs: "
+            + "; ".join(f"{n} ({table[n]['reason']})" for n in poorly)
+            + "."
         )
     if "Fs" in free and "Fc" in free and values["Fs"] <= values["Fc"]:
         verdict_lines.append(
@@ -372,15 +585,36 @@ def identify(
     }
     if "Cd" in free:
         k = free.index("Cd")
-        flow_gain["ci95_m2_per_V"] = [v * p_fit.Kv * p_fit.Kva for v in table["Cd"]["ci95"]]
+        flow_gain["ci95_m2_per_V"] = (
+            [v * p_fit.Kv * p_fit.Kva for v in table["Cd"]["ci95"]] if table["Cd"]["ci95"] else None
+        )
         flow_gain["std_relative"] = float(std[k])
 
     # Fit quality, the figures' traces.
     t = time.perf_counter()
     lengths = [len(log) for log in logs]
-    seg_tr = _segment_traces(fr.w, fr.deltas, segs, base, cfg, len(logs), lengths)
-    n_max = max(len(log) for log in logs + heldout)
-    free_tr = [free_run(log, p_fit, float(du1), float(du2), st, n_max) for log in logs]
+    seg_tr, r_final = _segment_traces(fr.w, fr.deltas, segs, base, cfg, len(logs), lengths)
+    stats = residual_stats(r_final, segs, names, cv.dof)
+    adequate = adequacy(stats, cv.s2)
+    verdicts: list[str] = []  # the data's verdicts, apart from the fit's own problems
+    if not adequate["adequate"]:
+        verdicts.append(
+            "the model does not explain these logs (worst: "
+            + ", ".join(adequate["worst_channels"] or adequate["worst_logs"])
+            + f"; chi^2/dof {cv.s2:.3g})"
+        )
+    if not_determined:
+        verdicts.append(
+            "not determined by these logs: "
+            + "; ".join(f"{n} ({why})" for n, why in not_determined.items())
+        )
+    n_max = -(-max(len(log) for log in logs + heldout) // FREE_RUN_PAD) * FREE_RUN_PAD
+    first = [int(np.flatnonzero(segs.log_index == i)[0]) for i in range(len(logs))]
+    spool_eq = [np.asarray(fr.deltas)[k, 4:6] * core.LOCAL_SCALE[4:6] for k in first]
+    free_tr = [
+        free_run(log, p_fit, float(du1), float(du2), st, n_max, e)
+        for log, e in zip(logs, spool_eq, strict=True)
+    ]
     quality = _fit_quality(names, logs, seg_tr, free_tr)
     traces = {
         n: {"t": np.asarray(log.t), "seg": s, "free": f, "log": log}
@@ -389,8 +623,25 @@ def identify(
     heldout_quality = {}
     if heldout:
         # Validation is the free run: the held-out log replayed open loop from its first row.
-        h_free = [free_run(log, p_fit, float(du1), float(du2), st, n_max) for log in heldout]
+        # Its initial spools are not fitted: of "at rest for the first voltages" and "at null",
+        # the one whose free run is closer to the log (chosen per log, reported).
+        h_free, h_spools = [], []
+        for log in heldout:
+            runs = {
+                k: free_run(log, p_fit, float(du1), float(du2), st, n_max, k)
+                for k in ("rest", "null")
+            }
+            err = {
+                k: sum(float(np.mean(((f[c] - getattr(log, c)) * w) ** 2))
+                       for c, w in zip(noise.CHANNELS, sigmas.mean(axis=0) ** -1, strict=True))
+                for k, f in runs.items()
+            }  # fmt: skip
+            pick = min(err, key=err.get)
+            h_free.append(runs[pick])
+            h_spools.append(pick)
         heldout_quality = _fit_quality(heldout_names, heldout, [None] * len(heldout), h_free)
+        for n, k in zip(heldout_names, h_spools, strict=True):
+            heldout_quality[n]["initial_spools"] = k
         for n, log, f_ in zip(heldout_names, heldout, h_free, strict=True):
             traces[n] = {
                 "t": np.asarray(log.t),
@@ -403,7 +654,9 @@ def identify(
 
     # Second opinion.
     second: dict[str, Any] = {"solver": "none (disabled)"}
+    progress.finish("curvature and fit quality")
     if second_opinion:
+        progress.start("second opinion")
         t = time.perf_counter()
         # Two starts: the first fit's optimum, locals included (does another solver find a
         # descent from it? Its result is the one compared), and the given parameters with the
@@ -455,9 +708,10 @@ def identify(
                 " the first fit did not reach the best optimum"
             )
     timing["total"] = time.perf_counter() - t0
-
+    status = _status(problems, adequate["adequate"], not not_determined)
+    problems += verdicts
     report = {
-        "status": "ok" if not problems else "failed",
+        "status": status,
         "problems": problems,
         "free": list(free),
         "logs": names,
@@ -473,9 +727,33 @@ def identify(
         },
         "fit": quality,
         "heldout_fit": heldout_quality,
+        "adequacy": adequate,
+        "initial_spools": {
+            n: {
+                "method": "fitted: two locals of the log's first segment (voltage equivalents"
+                " u_eq, spool = Kv (u_eq - u0)), started from the better of rest for the first"
+                " voltages and null",
+                "u_eq_V": [
+                    float(u[0] - d + e)
+                    for u, d, e in zip((log.u1, log.u2), (du1, du2), spool_eq[i], strict=True)
+                ],
+                "at_rest_for_first_voltage_V": [float(log.u1[0] - du1), float(log.u2[0] - du2)],
+                "null_V": [float(base.u0 + du1), float(base.u0 + du2)],
+            }
+            for i, (n, log) in enumerate(zip(names, logs, strict=True))
+        },  # fmt: skip
         "noise_model": {
-            "sigma_z_m": core.SIGMA_Z,
-            "sigma_p_Pa": core.SIGMA_P,
+            "assumed": {"sigma_z_m": core.SIGMA_Z, "sigma_p_Pa": core.SIGMA_P},
+            "estimated": {
+                n: {c: q[c] for c in noise.CHANNELS} for n, q in zip(names, noise_est, strict=True)
+            },
+            "estimate_method": "from each log alone (identify.noise): the encoder's smallest"
+            " count step / sqrt(12); the pressures' robust second differences / sqrt(6), floored"
+            " at the converter's step / sqrt(12). The weights are one over these; the intervals"
+            " rest on them (and on the residuals, cluster-robust)",
+            "residuals": stats,
+            "sigma_z_m": float(np.median(sigmas[:, 0])),
+            "sigma_p_Pa": float(np.median(sigmas[:, 1:])),
             "residual_variance": cv.s2,
             "dof": cv.dof,
             "n_data": cv.n_data,

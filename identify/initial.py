@@ -47,6 +47,7 @@ V_SLIDE = 5e-3  # m/s: |encoder slope| above which a sample counts as sliding
 STOP_MARGIN = 2e-3  # m: windows and rests this close to a stop are left out (stop forces)
 REST_MIN = 10  # samples: a rest is at least this long before a break-away counts
 TAU_GRID = np.geomspace(0.5e-3, 30e-3, 49)  # s: the valve lags tried
+TAU_SLOWEST = 10e-3  # s: the slowest lag a real MPYE shows; its transient is skipped
 _DEFAULT_SETTINGS = Settings()
 
 
@@ -126,7 +127,10 @@ def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
     for log in logs:
         Tc, n = log.Tc, len(log)
         W = FLOW_WINDOW
-        ends = np.arange(0, n - W, W)
+        # From the first window after the spools' first transient: where they were at the
+        # log's first row is not known (CONTRACT), and 5 lags of the slowest valve forget it.
+        skip = W * math.ceil(5 * TAU_SLOWEST / Tc / W)
+        ends = np.arange(skip, n - W, W)
         z = np.asarray(log.z)
         V1, V2 = (np.asarray(v) for v in chamber.volumes(z, p))
         for pg, V, u in ((log.p1, V1, log.u1), (log.p2, V2, log.u2)):

@@ -8,6 +8,9 @@ from typing import Any
 
 import matplotlib
 
+from pneuleg_jax import io
+from pneuleg_jax.params import as_dict
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
@@ -47,6 +50,39 @@ def fit_figure(path: str | Path, name: str, trace: dict[str, Any]) -> None:
     plt.close(fig)
 
 
+def write_results(out: Path, result) -> dict[str, str]:
+    """Figures, then ``identification.json``, then (only for a fit that passed) ``params.json``;
+    each written atomically. Returns the figure file names by log."""
+    figures = {}
+    for name, trace in result.traces.items():
+        fname = f"fit_{name}.png"
+        tmp = out / f".{fname}.tmp.png"
+        fit_figure(tmp, name, trace)
+        tmp.replace(out / fname)
+        figures[name] = fname
+    doc = dict(result.report)
+    doc["figures"] = figures
+    io.write_json(out / "identification.json", doc)
+    # A fit that did not pass keeps its best point under a name no script mistakes for a result.
+    name = "params.json" if result.ok else "params_unaccepted.json"
+    io.write_json(out / name, as_dict(result.params))
+    return figures
+
+
+def value_lines(report: dict[str, Any]) -> list[str]:
+    """The fitted values with their 95 % intervals, one line each (the CLI's closing lines)."""
+    out = []
+    for n, r in report["parameters"].items():
+        ci = r.get("ci95")
+        tail = (
+            f"[{r['ci95'][0]:.5g}, {r['ci95'][1]:.5g}] (95 %)"
+            if ci
+            else f"not determined: {r.get('reason')}"
+        )
+        out.append(f"  {n} = {r['value']:.5g} {r['unit']}  {tail}")
+    return out
+
+
 def _fmt(x: float) -> str:
     return f"{x:.5g}" if math.isfinite(x) else "-"
 
@@ -61,9 +97,14 @@ def markdown(report: dict[str, Any], figures: dict[str, str], truth: dict | None
         sep += " --- | --- |"
     lines += [head, sep]
     for n, r in report["parameters"].items():
+        ci = (
+            f"{_fmt(r['ci95'][0])} .. {_fmt(r['ci95'][1])}"
+            if r.get("ci95")
+            else f"not determined: {r.get('reason', '')}"
+        )
         row = (
-            f"| {n} [{r['unit']}] | {_fmt(r['value'])} | {_fmt(r['ci95'][0])} .. "
-            f"{_fmt(r['ci95'][1])} | {r['std_relative']:.2%} | {_fmt(r['initial'])} |"
+            f"| {n} [{r['unit']}] | {_fmt(r['value'])} | {ci} | {r['std_relative']:.2%} |"
+            f" {_fmt(r['initial'])} |"
         )
         if truth and n in truth:
             row += f" {_fmt(truth[n])} | {(r['value'] / truth[n] - 1):+.2%} |"
@@ -80,6 +121,8 @@ def markdown(report: dict[str, Any], figures: dict[str, str], truth: dict | None
     if scope:
         lines += ["", f"The intervals describe {scope}."]
     lines += ["", f"Identifiability: {report['identifiability']['verdict']}", ""]
+    if "adequacy" in report:
+        lines += [f"Adequacy: {report['adequacy']['verdict']}.", ""]
     so = report["second_opinion"]
     if "values" in so:
         lines.append(
@@ -131,7 +174,6 @@ def demo_section(out: Path, context: dict) -> str:
     from data.logs import read_log
     from pneuleg_jax import Params
 
-    from .cli import write_results
     from .fit import identify
 
     out = Path(out) / "identify"

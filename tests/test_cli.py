@@ -43,6 +43,24 @@ def test_open_loop_on_a_log(tmp_path):
     assert set(fit) >= {"rms_z", "rms_p1", "rms_p2", "nrmse_z"}
 
 
+def test_open_loop_spools_at_null_replay_a_step_from_its_first_row(tmp_path):
+    """The closed loop starts with the valves at null and its first command already the step's:
+    replayed with ``--spools null`` it is reproduced; the default (at rest for the first
+    voltages) is not, and each summary says which it used."""
+    out = tmp_path / "cl"
+    assert main(["simulate", "--out", str(out), "--t-final", "0.2"]) == 0
+    rms = {}
+    for spools in ("rest", "null"):
+        o = tmp_path / spools
+        args = ["simulate", "--open-loop", str(out / "trajectory.csv"), "--out", str(o)]
+        assert main([*args, "--spools", spools]) == 0
+        summary = json.loads((o / "summary.json").read_text())
+        assert summary["spools"] == spools
+        rms[spools] = summary["fit"]["rms_p2"]
+    assert rms["null"] < 50.0  # Pa: the logged voltages' rounding only
+    assert rms["rest"] > 20 * rms["null"]
+
+
 def _bad_params(tmp_path):
     f = tmp_path / "p.json"
     f.write_text('{"m": -2}')

@@ -255,7 +255,9 @@ def test_recovers_truth_without_the_leak(tmp_path, capsys, small_logs):
     status = identify_cli([*small_logs, "--starts", "2", "--search-iters", "3", "--out", str(out)])
     captured = capsys.readouterr()
     assert status == 0, captured.err
-    assert "[fit] iter" in captured.err  # the progress display
+    assert "identify [3/6] Levenberg-Marquardt (elapsed" in captured.err  # one line a stage
+    assert "s left)" in captured.err and "iter" not in captured.err
+    assert "Fc = " in captured.out and "(95 %)" in captured.out  # the values with intervals
     params = json.loads((out / "params.json").read_text())
     assert set(params) == set(Params._fields)
     doc = json.loads((out / "identification.json").read_text())
@@ -296,6 +298,7 @@ def test_iteration_limit_fails_with_status_3_and_no_params(tmp_path, capsys, sma
     assert status == 3
     assert "iteration limit" in err
     assert not (out / "params.json").exists()
+    assert set(json.loads((out / "params_unaccepted.json").read_text())) == set(Params._fields)
     doc = json.loads((out / "identification.json").read_text())
     assert doc["status"] == "failed"
     assert any("iteration limit" in p for p in doc["problems"])
@@ -321,3 +324,67 @@ def test_ten_random_guesses_reach_the_same_optimum(small_logs):
     finals = np.array(finals)
     spread = (finals.max(axis=0) - finals.min(axis=0)) / np.median(finals, axis=0)
     assert np.all(spread < 0.01), (dict(zip(free, spread, strict=True)), costs)
+
+
+# ------------------------------------------------------------------ issue 13: cheap checks
+
+
+def test_noise_estimates_recover_a_logs_own_sensors():
+    """Noise and quantisation of another rig than the assumed one, from the log alone."""
+    from identify import noise
+
+    rng = np.random.default_rng(3)
+    n = 2000
+    t = np.arange(n) * 1e-3
+    count, sigma, lsb = 2e-5, 900.0, 1e6 / 1024
+    z = np.round((0.1 + 0.02 * np.sin(2 * np.pi * t)) / count) * count
+    smooth = 2e5 + 5e4 * np.sin(2 * np.pi * 3 * t)
+    p1 = np.round((smooth + rng.normal(0, sigma, n)) / lsb) * lsb
+    p2 = np.round((smooth + rng.normal(0, 3 * sigma, n)) / lsb) * lsb
+    log = make_log(t, z, p1, p2, np.full(n, 5.0), np.full(n, 5.0))
+    est = noise.estimate(log, {"z": 1.0, "p1": 1.0, "p2": 1.0})
+    assert est["z"]["step"] == pytest.approx(count, rel=1e-6)
+    assert est["z"]["sigma"] == pytest.approx(count / np.sqrt(12), rel=1e-6)
+    exact1 = np.sqrt(sigma**2 + lsb**2 / 12)
+    exact2 = np.sqrt((3 * sigma) ** 2 + lsb**2 / 12)
+    assert est["p1"]["sigma"] == pytest.approx(exact1, rel=0.1)
+    assert est["p2"]["sigma"] == pytest.approx(exact2, rel=0.1)
+    still = make_log(t, np.full(n, 0.1), np.full(n, 2e5), p2, np.full(n, 5.0), np.full(n, 5.0))
+    est = noise.estimate(still, {"z": 1.0, "p1": 2.0, "p2": 3.0})
+    assert est["z"]["sigma"] == 1.0 and "assumed" in est["z"]["source"]
+    assert est["p1"]["sigma"] == 2.0 and "assumed" in est["p1"]["source"]
+
+
+def test_still_logs_leave_friction_and_valves_not_determined():
+    n = 300
+    t = np.arange(n) * 1e-3
+    still = make_log(t, np.full(n, 0.1), np.full(n, 2e5), np.full(n, 2.1e5), np.full(n, 5.0),
+                     np.full(n, 5.0))  # fmt: skip
+    free = (*core.DEFAULT_FREE, "u0_1", "u0_2")
+    out = fit.excitation([still], Params(), free, {})
+    assert set(out) == set(free)
+    assert "never moves" in out["Fc"] and "never leaves its null" in out["u0_1"]
+    z = 0.1 + 1e-5 * np.round(np.arange(n) / 10.0)
+    moving = make_log(t, z, np.full(n, 2e5), np.full(n, 2.1e5), np.full(n, 6.0), np.full(n, 5.0))
+    out = fit.excitation([moving], Params(), free, {})
+    assert set(out) == {"u0_2"}
+
+
+def test_adequacy_names_the_worst_log_and_channel():
+    good = {c: {"chi2_per_dof": 1.0, "lag1_autocorrelation": 0.05} for c in ("z", "p1", "p2")}
+    bad = dict(good, p2={"chi2_per_dof": 9.0, "lag1_autocorrelation": 0.9})
+    assert fit.adequacy({"a": good, "b": good}, 1.05)["adequate"]
+    v = fit.adequacy({"a": good, "b": bad}, 1.6)
+    assert not v["adequate"] and v["worst_logs"] == ["b"] and v["worst_channels"] == ["b p2"]
+    assert "does NOT explain" in v["verdict"]
+    assert not fit.adequacy({"a": good}, 2.5)["adequate"]
+
+
+def test_first_segments_carry_the_initial_spools_and_padding_is_empty(tiny_log):
+    logs = [read_log(tiny_log), read_log(tiny_log)]
+    segs = core.make_segments(logs, 100, np.array([[1e-5, 1e3, 2e3], [2e-5, 3e3, 4e3]]), 4)
+    assert segs.z.shape == (8, 100)  # 6 segments padded to a multiple of 4
+    np.testing.assert_array_equal(np.asarray(segs.first), [1, 0, 0, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(segs.log_index, [0, 0, 0, 1, 1, 1, -1, -1])
+    assert np.all(np.asarray(segs.mask)[6:] == 0) and core.n_real_segments(segs) == 6
+    np.testing.assert_allclose(np.asarray(segs.weight)[3], [5e4, 1 / 3e3, 1 / 4e3])

@@ -24,6 +24,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--open-loop", metavar="LOG.csv", help="drive the plant with this log's u1 u2 instead"
     )
+    parser.add_argument(
+        "--spools",
+        choices=("rest", "null"),
+        default="rest",
+        help="open loop: the spools at the log's first row, at rest for its first voltages"
+        " (default) or at null",
+    )
     add_out(parser, "out/simulate")
 
 
@@ -96,6 +103,7 @@ def _open_loop(args: argparse.Namespace, params, settings) -> int:
         log.p1[0],
         log.p2[0],
         settings,
+        **({"xv10": 0.0, "xv20": 0.0} if args.spools == "null" else {}),
     )
     traj = traj._replace(t=jnp.asarray(log.t))  # the log's own time base
     metrics = fit_metrics(traj, log)
@@ -104,6 +112,7 @@ def _open_loop(args: argparse.Namespace, params, settings) -> int:
         "n_rows": len(log),
         "Tc_s": log.Tc,
         "fit": metrics,
+        "spools": args.spools,  # at the first row: "rest" for its voltages or "null"
         "settings": {"flow": settings.flow, "n_sub": settings.n_sub, "pr_lam": settings.pr_lam},
         "params": as_dict(params),
     }

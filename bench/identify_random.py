@@ -1,0 +1,223 @@
+"""Randomized identification benchmark: ``python -m bench.identify_random [--plants N]``.
+
+Every plant is a random rig of :mod:`bench.random_rig` (its own integration, start conventions,
+sensors; an unmodelled effect in every third plant) with a random experiment design, identified
+from the MODEL.md defaults with ``Fs Fc Bv tau_v Cd u0_1 u0_2`` free. Per plant it records the
+status, each parameter's error against the truth and whether its 95 % interval holds it, and the
+held-out log's free-run position error with the fitted against the true parameters (the same
+model, the same rule for the held-out log's initial spools). Written after every plant, so an
+interrupted run keeps what finished.
+
+A wrong answer reported ok: status ok while a determined parameter misses its tolerance (10 %
+friction terms, 5 % tau_v and Cd, 0.02 V the nulls) or the held-out error ratio exceeds 1.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+TOL = {"Fs": 0.10, "Fc": 0.10, "Bv": 0.10, "tau_v": 0.05, "Cd": 0.05}
+TOL_NULL_V = 0.02
+RATIO_OK = 1.5
+FREE = ("Fs", "Fc", "Bv", "tau_v", "Cd", "u0_1", "u0_2")
+OUT = Path(__file__).with_name("identify_random.json")
+
+
+def judge(rig, res, held, st) -> dict:
+    """One plant's record: status, errors, interval coverage, held-out error ratio."""
+    from identify import fit
+    from identify.fit import FREE_RUN_PAD
+
+    rep = res.report
+    truth = rig.truth()
+    params = {}
+    for n in FREE:
+        r = rep["parameters"][n]
+        err = r["value"] - truth[n] if n.startswith("u0_") else r["value"] / truth[n] - 1
+        tol = TOL_NULL_V if n.startswith("u0_") else TOL[n]
+        ci = r.get("ci95")
+        params[n] = {
+            "truth": truth[n],
+            "value": r["value"],
+            "error": err,
+            "within_tolerance": abs(err) <= tol,
+            "determined": r.get("determined", True),
+            "reason": r.get("reason"),
+            "ci95": ci,
+            "covered": None if not ci else bool(ci[0] <= truth[n] <= ci[1]),
+        }
+    # Held-out: the fitted free run's z error against the true parameters' (same model).
+    name = "heldout"
+    fitted = res.traces[name]["free"]
+    n_max = -(-len(held) // FREE_RUN_PAD) * FREE_RUN_PAD
+    du1, du2 = rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
+
+    def rms(f):
+        return float(np.sqrt(np.mean((f["z"] - held.z) ** 2)))
+
+    true_runs = [fit.free_run(held, rig.p, du1, du2, st, n_max, k) for k in ("rest", "null")]
+    e_true = min(rms(f) for f in true_runs)
+    e_fit = rms(fitted)
+    ratio = e_fit / max(e_true, 1e-9)
+    wrong = [n for n, q in params.items() if q["determined"] and not q["within_tolerance"]] + (
+        ["heldout"] if ratio > RATIO_OK else []
+    )
+    return {
+        "status": rep["status"],
+        "problems": rep["problems"],
+        "adequate": rep["adequacy"]["adequate"],
+        "chi2_per_dof": rep["adequacy"]["chi2_per_dof"],
+        "params": params,
+        "heldout_rms_z_m": {"fitted": e_fit, "true": e_true, "ratio": ratio},
+        "misses": wrong,
+        "wrong_answer_reported_ok": rep["status"] == "ok" and bool(wrong),
+    }
+
+
+def summarize(records: list[dict]) -> dict:
+    ok = [r for r in records if r["status"] == "ok"]
+    eff = [r for r in records if r["effect"]]
+    pairs = [q for r in ok for q in r["params"].values() if q["determined"] and q["ci95"]]
+    return {
+        "plants": len(records),
+        "status_counts": {
+            s: sum(r["status"] == s for r in records)
+            for s in sorted({r["status"] for r in records})
+        },
+        "adequate": sum(r["adequate"] for r in records),
+        "inadequate": sum(not r["adequate"] for r in records),
+        "with_effect": len(eff),
+        "with_effect_flagged_inadequate": sum(not r["adequate"] for r in eff),
+        "without_effect_flagged_inadequate": sum(
+            not r["adequate"] for r in records if not r["effect"]
+        ),
+        "ok_params_within_tolerance": sum(
+            q["within_tolerance"] for r in ok for q in r["params"].values() if q["determined"]
+        ),
+        "ok_params_determined": sum(q["determined"] for r in ok for q in r["params"].values()),
+        "ok_params_within_10pct": sum(
+            abs(q["error"]) <= 0.10
+            for r in ok
+            for n, q in r["params"].items()
+            if q["determined"] and not n.startswith("u0_")
+        ),
+        "ok_params_within_5pct": sum(
+            abs(q["error"]) <= 0.05
+            for r in ok
+            for n, q in r["params"].items()
+            if q["determined"] and not n.startswith("u0_")
+        ),
+        "interval_coverage_ok_plants": (
+            sum(q["covered"] for q in pairs) / len(pairs) if pairs else None
+        ),
+        "interval_pairs": len(pairs),
+        "heldout_ratio_ok_plants": sorted(r["heldout_rms_z_m"]["ratio"] for r in ok),
+        "wrong_answers_reported_ok": sum(r["wrong_answer_reported_ok"] for r in records),
+        "seconds_per_plant_median": float(np.median([r["seconds"] for r in records])),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.identify_random", description=__doc__)
+    ap.add_argument("--plants", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=13)
+    ap.add_argument("--max-logs", type=int, default=3)
+    ap.add_argument("--min-s", type=float, default=0.5, help="shortest log [s]")
+    ap.add_argument("--max-s", type=float, default=1.5, help="longest log [s]")
+    ap.add_argument("--starts", type=int, default=2)
+    ap.add_argument("--search-iters", type=int, default=3)
+    ap.add_argument("--iters", type=int, default=30)
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from bench import random_rig
+    from identify import core, fit
+    from pneuleg_jax import Params, Settings
+
+    st = Settings()
+    # One segment count for every plant: one compilation for all.
+    rows = math.ceil(args.max_s / random_rig.TC) + 100
+    pad = args.max_logs * math.ceil(rows / fit.SEGMENT) + 1
+    records: list[dict] = []
+    t_all = time.perf_counter()
+    for i in range(args.plants):
+        rng = np.random.default_rng([args.seed, i])
+        effect = random_rig.EFFECTS[(i // 3) % 3] if i % 3 == 2 else None
+        n_logs = int(rng.integers(1, args.max_logs + 1))
+        durations = rng.uniform(args.min_s, args.max_s, n_logs)
+        rig, runs, held_run = random_rig.draw_case(rng, effect, n_logs, durations)
+        logs = [random_rig.simulate(rig, r, rng) for r in runs]
+        held = random_rig.simulate(rig, held_run, rng)
+        t = time.perf_counter()
+        try:
+            res = fit.identify(
+                logs,
+                Params(),
+                free=FREE,
+                starts=args.starts,
+                search_iters=args.search_iters,
+                iters=args.iters,
+                segment_pad=pad,
+                seed=i,
+                heldout=[held],
+                second_opinion=False,
+                stream=None,
+                names=[f"log{k}_{r.kind}" for k, r in enumerate(runs)],
+                heldout_names=["heldout"],
+            )
+            rec = judge(rig, res, held, st)
+        except Exception as exc:  # a crash is a result too: recorded, not hidden
+            rec = {
+                "status": "crashed",
+                "problems": [repr(exc), traceback.format_exc()],
+                "adequate": False,
+                "params": {},
+                "misses": [],
+                "wrong_answer_reported_ok": False,
+                "heldout_rms_z_m": {},
+            }
+        rec.update(
+            plant=i,
+            effect=effect,
+            effect_size={"leak": rig.leak, "dead_band_V": rig.dead_band, "lag_s": rig.lag},
+            design=[{"kind": r.kind, "rows": len(g)} for r, g in zip(runs, logs, strict=True)],
+            sensors={"sigma_p_Pa": rig.sigma_p, "lsb_p_Pa": rig.lsb_p, "count_z_m": rig.count_z},
+            seconds=time.perf_counter() - t,
+        )
+        records.append(rec)
+        print(
+            f"plant {i}: {rec['status']} effect={effect} misses={rec['misses']}"
+            f" ratio={rec['heldout_rms_z_m'].get('ratio', float('nan')):.3g}"
+            f" {rec['seconds']:.0f} s",
+            file=sys.stderr,
+            flush=True,
+        )
+        doc = {
+            "command": "python -m bench.identify_random " + " ".join(argv or sys.argv[1:]),
+            "settings": vars(args) | {"out": str(args.out), "segments_padded_to": pad},
+            "free": FREE,
+            "tolerances": TOL | {"u0_V": TOL_NULL_V, "heldout_ratio": RATIO_OK},
+            "device": f"{jax.devices()[0].platform} x{len(jax.devices())}",
+            "wall_s": time.perf_counter() - t_all,
+            "summary": summarize(records),
+            "plants": records,
+            "n_segment_locals": core.N_LOCAL,
+        }
+        args.out.write_text(json.dumps(doc, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
