@@ -24,6 +24,7 @@ from pneuleg_jax.params import as_dict, check_params
 from pneuleg_jax.summary import nrmse
 
 from . import core, initial, noise
+from .verdict import adequacy, excitation, residual_stats, status_of
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
@@ -44,17 +45,6 @@ INTERVAL_SCOPE = (
     " bench.identify_starts)"
 )
 """What the 95 % intervals describe (``identification.json``, the demo report)."""
-CHI2_ADEQUATE = 2.0
-"""chi^2/dof (against each log's own noise, :mod:`identify.noise`) above which the model does
-not explain the logs: residuals 1.4 times the noise. Measured: the bundled logs (with their
-small leak) give about 1.1, exact-model plants of ``bench.identify_random`` 0.9 to 1.2."""
-CHI2_ADEQUATE_LOG = 3.0  # ... of any single log or channel ("one log much worse")
-LAG1_ADEQUATE = 0.5
-"""Lag-1 autocorrelation of a pressure channel's residuals above which they are "strongly
-correlated in time" (white sensor noise: about 0; the encoder's channel is not tested, its
-quantisation error is correlated whenever the piston is slow)."""
-STILL_COUNTS = 2  # a piston whose reading spans at most this many counts "never moves"
-VALVE_STILL_V = 0.02  # V: a valve whose command stays this close to its null "never leaves it"
 SEGMENT_PAD = 8
 """The segment count is padded to a multiple of this (empty segments), and the free runs' length
 to a multiple of ``FREE_RUN_PAD`` rows, so that log sets of similar length share compilations."""
@@ -138,17 +128,6 @@ def parse_free(text: str | None) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _status(fit_problems: list[str], adequate: bool, determined: bool) -> str:
-    """ "failed" (the fit itself: convergence, a bound, the second solver), else "inadequate"
-    (the model does not explain the logs), else "not_determined" (a free parameter), else
-    "ok"."""
-    if fit_problems:
-        return "failed"
-    if not adequate:
-        return "inadequate"
-    return "ok" if determined else "not_determined"
-
-
 def _fittable() -> str:
     return " ".join(core.BOUNDS)
 
@@ -188,103 +167,6 @@ def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
             cols[name] = a
         out.append(cols)
     return out, r
-
-
-def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: int) -> dict:
-    """Per log and channel: chi^2/dof of the weighted residuals ``r`` (S, 3 L + 3) (each
-    channel's share of the degrees of freedom in proportion to its samples), the residuals'
-    RMS in SI (``r`` over the weight), and their lag-1 autocorrelation within segments."""
-    L = segs.z.shape[1]
-    mask = np.asarray(segs.mask) > 0
-    weight = np.asarray(segs.weight)
-    n_data = 3 * int(mask.sum())
-    out: dict[str, dict] = {}
-    for i, name in enumerate(names):
-        mine = np.asarray(segs.log_index) == i
-        per: dict[str, dict] = {}
-        for k, c in enumerate(noise.CHANNELS):
-            rc = r[mine, k * L : (k + 1) * L]
-            m = mask[mine]
-            n = int(m.sum())
-            x = np.where(m, rc, 0.0)
-            pairs = m[:, 1:] & m[:, :-1]
-            den = float(np.sum(x**2))
-            lag1 = float(np.sum((x[:, 1:] * x[:, :-1])[pairs]) / den) if den > 0 else 0.0
-            per[c] = {
-                "chi2_per_dof": float(np.sum(x**2) / max(n * dof / n_data, 1.0)),
-                "rms": float(np.sqrt(np.sum((x / weight[mine, k : k + 1]) ** 2) / max(n, 1))),
-                "lag1_autocorrelation": lag1,
-                "samples": n,
-            }
-        out[name] = per
-    return out
-
-
-def adequacy(stats: dict, s2: float) -> dict:
-    """Whether the model explains the logs: chi^2/dof overall and per log and channel against
-    the noise, and the pressure residuals' correlation in time (see the thresholds)."""
-    reasons = []
-    worst_logs: list[str] = []
-    worst_channels: list[str] = []
-    if s2 > CHI2_ADEQUATE:
-        reasons.append(f"chi^2/dof = {s2:.3g} > {CHI2_ADEQUATE:g}: the residuals exceed the noise")
-    for name, per in stats.items():
-        for c, q in per.items():
-            bad = []
-            if q["chi2_per_dof"] > CHI2_ADEQUATE_LOG:
-                bad.append(f"chi^2/dof {q['chi2_per_dof']:.3g}")
-            if c != "z" and q["lag1_autocorrelation"] > LAG1_ADEQUATE:
-                bad.append(f"lag-1 autocorrelation {q['lag1_autocorrelation']:.2f}")
-            if bad:
-                reasons.append(f"{name} {c}: " + ", ".join(bad))
-                worst_channels.append(f"{name} {c}")
-                if name not in worst_logs:
-                    worst_logs.append(name)
-    by_log = {n: max(q["chi2_per_dof"] for q in per.values()) for n, per in stats.items()}
-    ranked = sorted(by_log, key=by_log.get, reverse=True)
-    ok = not reasons
-    return {
-        "adequate": ok,
-        "verdict": (
-            "the model explains these logs: residuals at the noise level, pressure residuals"
-            " uncorrelated in time"
-            if ok
-            else "the model does NOT explain these logs: " + "; ".join(reasons)
-        ),
-        "worst_logs": worst_logs or ranked[:1],
-        "worst_channels": worst_channels,
-        "chi2_per_dof": s2,
-        "chi2_per_dof_by_log": by_log,
-        "thresholds": {
-            "chi2_per_dof": CHI2_ADEQUATE,
-            "chi2_per_dof_log_or_channel": CHI2_ADEQUATE_LOG,
-            "lag1_autocorrelation_pressure": LAG1_ADEQUATE,
-        },
-    }
-
-
-def excitation(logs: list[RigLog], base: Params, free: tuple[str, ...], du: dict) -> dict:
-    """Free parameters the logs cannot determine whatever the fit, with the reason: friction
-    without a moving piston, a valve's lag, flow gain or null without its command leaving it."""
-    out: dict[str, str] = {}
-    q = max(noise.smallest_step(log.z) for log in logs) or core.SIGMA_Z * math.sqrt(12.0)
-    span = max(float(np.ptp(log.z)) for log in logs)
-    if span <= STILL_COUNTS * q * (1 + 1e-9):
-        for n in ("Fs", "Fc", "Bv"):
-            if n in free:
-                out[n] = f"the piston never moves in these logs (z spans {span * 1e3:.3g} mm)"
-    moves = []
-    for j, name in enumerate(("u0_1", "u0_2")):
-        null = base.u0 + du.get(name, 0.0)
-        dev = max(float(np.max(np.abs((log.u1, log.u2)[j] - null))) for log in logs)
-        moves.append(dev > VALVE_STILL_V)
-        if not moves[-1] and name in free:
-            out[name] = f"valve {j + 1} never leaves its null (max |u - u0| = {dev:.3g} V)"
-    if not any(moves):
-        for n in ("tau_v", "Cd"):
-            if n in free:
-                out[n] = "neither valve leaves its null in these logs"
-    return out
 
 
 def _initial_spools(log: RigLog, p: Params, du1: float, du2: float, spools: str):
@@ -373,7 +255,10 @@ def identify(
             silence.
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
-    iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees.
+    iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees
+    (status "failed"), if the residuals are not the noise the logs show (status "inadequate",
+    :func:`identify.verdict.adequacy`), or if a free parameter is not determined by the logs
+    (status "not_determined", :func:`identify.verdict.excitation` and the curvature).
     """
     if starts < 1:
         raise ValueError(f"--starts {starts}: must be >= 1")
@@ -708,7 +593,7 @@ def identify(
                 " the first fit did not reach the best optimum"
             )
     timing["total"] = time.perf_counter() - t0
-    status = _status(problems, adequate["adequate"], not not_determined)
+    status = status_of(problems, adequate["adequate"], not not_determined)
     problems += verdicts
     report = {
         "status": status,

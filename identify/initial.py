@@ -39,7 +39,7 @@ from pneuleg_jax import Params, Settings, chamber, mechanics, valve
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.flow import flow_law
 
-from .core import _slope
+from .segments import _slope
 
 FRICTION_WINDOW = 20  # samples per window of the equation of motion
 FLOW_WINDOW = 10  # samples per window of the chamber equation

@@ -16,7 +16,7 @@ import pytest
 
 from data import generate_logs as gen
 from data import make_log, read_log, write_log
-from identify import core, fit, initial
+from identify import core, fit, initial, verdict
 from identify.fit import parse_free
 from pneuleg_jax import Params, Scenario
 from pneuleg_jax.cli import main
@@ -361,23 +361,23 @@ def test_still_logs_leave_friction_and_valves_not_determined():
     still = make_log(t, np.full(n, 0.1), np.full(n, 2e5), np.full(n, 2.1e5), np.full(n, 5.0),
                      np.full(n, 5.0))  # fmt: skip
     free = (*core.DEFAULT_FREE, "u0_1", "u0_2")
-    out = fit.excitation([still], Params(), free, {})
+    out = verdict.excitation([still], Params(), free, {})
     assert set(out) == set(free)
     assert "never moves" in out["Fc"] and "never leaves its null" in out["u0_1"]
     z = 0.1 + 1e-5 * np.round(np.arange(n) / 10.0)
     moving = make_log(t, z, np.full(n, 2e5), np.full(n, 2.1e5), np.full(n, 6.0), np.full(n, 5.0))
-    out = fit.excitation([moving], Params(), free, {})
+    out = verdict.excitation([moving], Params(), free, {})
     assert set(out) == {"u0_2"}
 
 
 def test_adequacy_names_the_worst_log_and_channel():
     good = {c: {"chi2_per_dof": 1.0, "lag1_autocorrelation": 0.05} for c in ("z", "p1", "p2")}
     bad = dict(good, p2={"chi2_per_dof": 9.0, "lag1_autocorrelation": 0.9})
-    assert fit.adequacy({"a": good, "b": good}, 1.05)["adequate"]
-    v = fit.adequacy({"a": good, "b": bad}, 1.6)
+    assert verdict.adequacy({"a": good, "b": good}, 1.05)["adequate"]
+    v = verdict.adequacy({"a": good, "b": bad}, 1.6)
     assert not v["adequate"] and v["worst_logs"] == ["b"] and v["worst_channels"] == ["b p2"]
     assert "does NOT explain" in v["verdict"]
-    assert not fit.adequacy({"a": good}, 2.5)["adequate"]
+    assert not verdict.adequacy({"a": good}, 2.5)["adequate"]
 
 
 def test_first_segments_carry_the_initial_spools_and_padding_is_empty(tiny_log):

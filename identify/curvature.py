@@ -1,0 +1,73 @@
+"""The covariance of the globals at the optimum (Gauss-Newton and cluster-robust)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from pneuleg_jax import Params
+
+from .coords import dxi_dw
+from .jacobian import jacobian_ad_b
+from .model import _arrays
+from .normal import _blocks
+from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, n_real_segments
+
+NULL_EIG = 1e-13
+"""Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
+
+
+class Curvature(NamedTuple):
+    cov_xi: np.ndarray  # (n, n) covariance of xi (log of positive parameters), robust
+    cov_gn: np.ndarray  # (n, n) the plain Gauss-Newton covariance s^2 S^-1
+    s2: float  # residual variance (chi-square per degree of freedom)
+    dof: int
+    n_data: int
+
+
+def _one(w, deltas, segs: Segments):
+    """A batch of one start: ``(w (1, n), deltas (1, S, 4), rest (1, S))``, the modes those
+    of ``segs``."""
+    return jnp.asarray(w)[None], jnp.asarray(deltas)[None], jnp.asarray(segs.rest)[None]
+
+
+def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
+    """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
+    Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
+    dof``) and the cluster-robust one ``S^-1 (sum_s g_s g_s^T) S^-1`` over segments."""
+    # Forward mode through the plain period (ad="native": the same values; the default
+    # "jacobian" rule is built for reverse mode and compiles far slower under jacfwd).
+    cfg_ad = replace(cfg, st=replace(cfg.st, ad="native"))
+    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
+    Jg = Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))  # chain rule to xi
+    Hgg, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
+    Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
+    S = Hgg - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
+    S = 0.5 * (S + S.T)
+    # Data: the measured samples (the priors' residuals are counted with the locals they hold).
+    n_data = int(np.sum(np.asarray(segs.mask))) * 3
+    n_seg = n_real_segments(segs)
+    dof = n_data - len(cfg.free) - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
+    s2 = float(jnp.sum(r**2)) / dof
+    # A direction the data do not see (a parameter without effect, as Fs pinned at Fs = Fc
+    # where only max(Fs, Fc) matters) makes S singular: those directions are dropped from the
+    # inverse and every parameter that loads on them gets an infinite variance.
+    ev, V = np.linalg.eigh(np.asarray(S))
+    seen = ev > NULL_EIG * max(ev.max(), 1e-300)
+    S_inv = (V[:, seen] / ev[seen]) @ V[:, seen].T
+    blind = np.any(np.abs(V[:, ~seen]) > 1e-6, axis=1)
+    # Cluster-robust ("sandwich") covariance, one cluster per segment: the residuals of a
+    # segment are correlated (encoder quantisation of a slowly moving piston is nearly
+    # constant for many samples), those of different segments are not. Scores with the
+    # locals eliminated: g_s = Jg_s^T r_s - Hgl_s Hll_s^-1 Jl_s^T r_s.
+    bl = jnp.einsum("sri,sr->si", Jl, r)
+    g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
+    meat = np.asarray(jnp.einsum("si,sj->ij", g, g)) * n_seg / max(n_seg - len(cfg.free), 1)
+    cov_robust, cov_gn = S_inv @ meat @ S_inv, s2 * S_inv
+    for cov in (cov_robust, cov_gn):
+        cov[blind, :] = cov[:, blind] = 0.0
+        cov[blind, blind] = np.inf
+    return Curvature(cov_robust, cov_gn, s2, dof, n_data)

@@ -1,0 +1,94 @@
+"""Residuals and Jacobians of every segment, batched over starts and spread over the devices."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from pneuleg_jax import Params
+
+from .model import _SEG_AXES, _residuals, segment_residuals
+from .segments import N_LOCAL, Config, Segments
+
+FD_STEP_W = 1e-6  # forward-difference step in the bounded coordinates w
+FD_STEP_LOCAL = 1e-4  # ... in the local variables' units (1 nm, 1 um/s, 0.1 Pa)
+
+
+def _jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
+    """``(r, Jg, Jl)``: residuals (S, R), their Jacobian w.r.t. ``w`` (S, R, n) and each
+    segment's w.r.t. its own locals (S, R, 6), by forward differences of batched rollouts
+    (``1 + n + 4`` rollouts of every segment, one vmapped call)."""
+    n = w.shape[0]
+    eg = FD_STEP_W * jnp.eye(n)
+    el = FD_STEP_LOCAL * jnp.eye(N_LOCAL)
+    ws = jnp.concatenate([w[None], w + eg, jnp.tile(w, (N_LOCAL, 1))])
+    ds = jnp.concatenate([jnp.tile(deltas[None], (1 + n, 1, 1)), deltas[None] + el[:, None, :]])
+    res = jax.vmap(_residuals, (0, 0, None, None, None))(ws, ds, segs, base, cfg)
+    r = res[0]
+    Jg = (res[1 : 1 + n] - r) / FD_STEP_W
+    Jl = (res[1 + n :] - r) / FD_STEP_LOCAL
+    return r, jnp.moveaxis(Jg, 0, -1), jnp.moveaxis(Jl, 0, -1)
+
+
+def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
+    """``(r, Jl)``: as :func:`_jacobian` without the globals' columns (``1 + 4`` rollouts)."""
+    el = FD_STEP_LOCAL * jnp.eye(N_LOCAL)
+    ds = jnp.concatenate([deltas[None], deltas[None] + el[:, None, :]])
+    res = jax.vmap(_residuals, (None, 0, None, None, None))(w, ds, segs, base, cfg)
+    r = res[0]
+    return r, jnp.moveaxis((res[1:] - r) / FD_STEP_LOCAL, 0, -1)
+
+
+def _over_devices(segs: Segments, deltas, rest):
+    """The segments (and the starts' locals (B, S, 6) and modes (B, S)) laid out
+    over every device JAX sees: given the globals the segments are independent rollouts, so
+    each device runs its share (XLA pads an uneven split). One device: unchanged. Measured on
+    the bundled logs (125 segments, 2 CPU devices on 2 cores, against 1): 9 starts' local
+    Jacobians 172 -> 123 ms, one start's Jacobian 52 -> 32 ms (one device already spreads the
+    larger batches' loops over both cores in part)."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return segs, deltas, rest
+    mesh = Mesh(np.asarray(devices), ("segments",))
+
+    def put(x, axis):
+        spec = P(*([None] * axis), "segments")
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+
+    segs = jax.tree.map(lambda a: put(a, 0) if a.ndim >= 1 else a, segs)
+    return segs, put(deltas, 1), put(rest, 1)
+
+
+def _batched(fn):
+    """``fn(w, deltas, segs, base, cfg)`` for a batch of starts, each with its own friction
+    modes: ``(w (B, n), deltas (B, S, 6), rest (B, S), segs, base, cfg)``."""
+
+    def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+        segs, deltas, rest = _over_devices(segs, deltas, rest)
+        one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg)  # noqa: E731
+        return jax.vmap(one)(w, deltas, rest)
+
+    return jax.jit(batch, static_argnames=("cfg",))
+
+
+def _jacobian_ad(w, deltas, segs: Segments, base: Params, cfg: Config):
+    """``(r, Jg, Jl)`` as :func:`_jacobian`, by forward-mode AD (the derivative of the smooth
+    piece the point lies on). For the curvature: a difference step can straddle a stick-slip
+    event of one segment and put a spurious slope in a whole column (measured: the Cd column
+    20 times too large at the bundled logs' optimum, its interval 500 times too narrow)."""
+
+    def one(d, seg):
+        f = lambda w, d: segment_residuals(w, d, seg, base, cfg)  # noqa: E731
+        Jg, Jl = jax.jacfwd(f, argnums=(0, 1))(w, d)
+        return f(w, d), Jg, Jl
+
+    return jax.vmap(one, (0, _SEG_AXES))(deltas, segs)
+
+
+jacobian_b = _batched(_jacobian)
+jacobian_ad_b = _batched(_jacobian_ad)
+local_jacobian_b = _batched(_local_jacobian)
+residuals_b = _batched(_residuals)

@@ -1,0 +1,40 @@
+"""The randomized identification benchmark's short version (``bench.identify_random``).
+
+Marked slow: even two plants with one short log each compile the batched rollouts once
+(about 2.5 min on this loaded 2-core CPU) before their fits (about 15 s each).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from bench import identify_random, random_rig
+
+
+def test_random_rig_starts_as_drawn():
+    """The fixture's own conventions: a step recorded from its first row has the step's command
+    at once (after a pre-trigger: the nominal null first), the truths lie in their ranges."""
+    rng = np.random.default_rng(0)
+    rig = random_rig.draw_rig(rng, None)
+    first = random_rig.draw_run(rng, rig.p, 0.3, "step_first_row")
+    pre = random_rig.draw_run(rng, rig.p, 0.3, "step_pretrigger")
+    assert first.pre == 0 and first.skip == 0 and pre.pre >= 10
+    log = random_rig.simulate(rig, pre, rng)  # one simulation: it compiles (about 20 s)
+    assert len(log) == pre.n
+    np.testing.assert_array_equal(log.u1[: pre.pre], 5.0)
+    assert abs(log.u1[pre.pre] - 5.0) > 0.05  # the step's first command
+    for key, (lo, hi) in {"Fc": (3, 25), "Bv": (40, 300), "tau_v": (2e-3, 10e-3)}.items():
+        assert lo <= getattr(rig.p, key) <= hi
+    assert 1.0 <= rig.p.Fs / rig.p.Fc <= 2.0 and abs(rig.u0_1 - 5.0) <= 0.15
+
+
+@pytest.mark.slow
+def test_short_randomized_benchmark_reports_no_wrong_answer_as_ok(tmp_path):
+    out = tmp_path / "short.json"
+    args = ["--plants", "2", "--max-logs", "1", "--min-s", "0.5", "--max-s", "0.6"]
+    assert identify_random.main([*args, "--iters", "15", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert len(doc["plants"]) == 2
+    assert all(p["status"] != "crashed" for p in doc["plants"]), doc["plants"]
+    assert doc["summary"]["wrong_answers_reported_ok"] == 0
