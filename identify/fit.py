@@ -54,8 +54,8 @@ STAGES = (
     ("search", 0.06),
     ("Levenberg-Marquardt", 0.34),
     ("scans", 0.6),
-    ("curvature and fit quality", 0.05),
     ("second opinion", 0.1),
+    ("curvature and fit quality", 0.05),
 )
 """The stages and their typical shares of the time after compilation (the bundled logs:
 search 2.6 s, Levenberg-Marquardt 14 s, scans 25 s, second opinion 4.2 s of 41 s)."""
@@ -63,7 +63,9 @@ search 2.6 s, Levenberg-Marquardt 14 s, scans 25 s, second opinion 4.2 s of 41 s
 
 class Progress:
     """One line per stage on ``stream``: its name, the time elapsed and an estimate of what is
-    left (from the stages' typical shares, :data:`STAGES`), not one line per iteration."""
+    left, not one line per iteration. The estimate scales the time of the stages since the
+    search (which holds most of the compilation) by the typical shares of the rest
+    (:data:`STAGES`); before that there is none."""
 
     def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = ()):
         self.stream = stream
@@ -71,24 +73,28 @@ class Progress:
         self.total = sum(w for _, w in self.stages)
         self.done = 0.0
         self.t0 = time.perf_counter()
+        self.mark: tuple[float, float] | None = None  # (time, share done) after the search
         self.k = 0
 
     def start(self, name: str) -> None:
         if self.stream is None:
             return
-        elapsed = time.perf_counter() - self.t0
+        now = time.perf_counter()
         left = ""
-        if self.done > 0.02:  # the first stages include compilation: no estimate from them
-            left = f", about {elapsed * (self.total - self.done) / self.done:.0f} s left"
+        if self.mark is not None and self.done > self.mark[1]:
+            rate = (now - self.mark[0]) / (self.done - self.mark[1])
+            left = f", about {rate * (self.total - self.done):.0f} s left"
         self.k += 1
         print(
-            f"identify [{self.k}/{len(self.stages)}] {name} (elapsed {elapsed:.0f} s{left})",
+            f"identify [{self.k}/{len(self.stages)}] {name} (elapsed {now - self.t0:.0f} s{left})",
             file=self.stream,
             flush=True,
         )
 
     def finish(self, name: str) -> None:
         self.done += dict(self.stages).get(name, 0.0)
+        if name == "search":
+            self.mark = (time.perf_counter(), self.done)
 
 
 _DEFAULT_PARAMS = Params()
@@ -126,6 +132,31 @@ def parse_free(text: str | None) -> tuple[str, ...]:
     if len(set(names)) != len(names):
         raise ValueError(f"--free {text!r}: a parameter is named twice")
     return tuple(names)
+
+
+def _second_runs(fr, w_base, segs, base, cfg, max_nfev: int) -> list[dict]:
+    """``scipy.optimize.least_squares`` from two starts: the fit's optimum, locals included
+    (does another solver find a descent from it? Its result is the one compared), and the
+    given parameters with the locals at the measurements (independent of the fit's path)."""
+    runs = []
+    for label, w0, d0 in (
+        ("first fit's optimum", fr.w, fr.deltas),
+        ("given parameters", w_base, None),
+    ):
+        w2, d2, c2, res2 = core.second_opinion(w0, segs, base, cfg, deltas0=d0, max_nfev=max_nfev)
+        runs.append(
+            {
+                "start": label,
+                "values": core.values_of(w2, cfg.free),
+                "cost": c2,
+                "nfev": int(res2.nfev),
+                "status": int(res2.status),
+                "message": str(res2.message),
+                "w": w2,
+                "deltas": d2,
+            }
+        )
+    return runs
 
 
 def _fittable() -> str:
@@ -337,10 +368,30 @@ def identify(
     fr, scans = core.polish(fr, segs, base, cfg, max_iter=iters)
     timing["scans"] = time.perf_counter() - t
     progress.finish("scans")
-    progress.start("curvature and fit quality")
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
+    runs: list[dict] = []
+    adopted = None
+    if second_opinion:
+        progress.start("second opinion")
+        t = time.perf_counter()
+        runs = _second_runs(fr, w_base, segs, base, cfg, second_nfev)
+        low = min(runs, key=lambda q: q["cost"])
+        if low["cost"] < fr.cost * (1.0 - LOWER_COST_TOL):
+            # The second solver found a lower optimum (the stick-slip cost has many close
+            # ones): Levenberg-Marquardt goes on from there, and the check is repeated.
+            new = core.levenberg_marquardt(
+                low["w"][None], low["deltas"][None], np.asarray(fr.rest)[None], segs, base,
+                cfg, max_iter=iters,
+            )[0]  # fmt: skip
+            if new.cost < fr.cost:
+                adopted = {"from": low["start"], "cost_before": fr.cost, "cost": new.cost}
+                fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
+                runs = _second_runs(fr, w_base, segs, base, cfg, second_nfev)
+        timing["second_opinion"] = time.perf_counter() - t
+        progress.finish("second opinion")
+    progress.start("curvature and fit quality")
     start_finals = [core.values_of(x.w, free) for x in fits]
     p_fit, du1, du2 = core.model_of(jnp.asarray(fr.w), base, free)
     p_fit = Params(*(float(x) for x in p_fit))
@@ -541,29 +592,7 @@ def identify(
     second: dict[str, Any] = {"solver": "none (disabled)"}
     progress.finish("curvature and fit quality")
     if second_opinion:
-        progress.start("second opinion")
-        t = time.perf_counter()
-        # Two starts: the first fit's optimum, locals included (does another solver find a
-        # descent from it? Its result is the one compared), and the given parameters with the
-        # locals at the measurements (independent of the first fit's path; reported, and
-        # flagged below if it reaches a lower cost).
-        runs = []
-        starts2 = (("first fit's optimum", fr.w, fr.deltas), ("given parameters", w_base, None))
-        for label, w0, d0 in starts2:
-            w2, _, c2, res2 = core.second_opinion(
-                w0, segs, base, cfg, deltas0=d0, max_nfev=second_nfev
-            )
-            runs.append(
-                {
-                    "start": label,
-                    "values": core.values_of(w2, free),
-                    "cost": c2,
-                    "nfev": int(res2.nfev),
-                    "status": int(res2.status),
-                    "message": str(res2.message),
-                }
-            )
-        timing["second_opinion"] = time.perf_counter() - t
+        runs = [{k: v for k, v in q.items() if k not in ("w", "deltas")} for q in runs]
         pick = runs[0]
         v2, c2 = pick["values"], pick["cost"]
         c_low = min(run["cost"] for run in runs)
@@ -580,6 +609,7 @@ def identify(
             "relative_difference": rel,
             "max_relative_difference": max(rel.values()),
             "agree_within_1pct": agree,
+            "adopted_lower_optimum": adopted,
         }
         if not agree:
             worst = max(rel, key=rel.get)

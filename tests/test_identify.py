@@ -256,7 +256,8 @@ def test_recovers_truth_without_the_leak(tmp_path, capsys, small_logs):
     captured = capsys.readouterr()
     assert status == 0, captured.err
     assert "identify [3/6] Levenberg-Marquardt (elapsed" in captured.err  # one line a stage
-    assert "s left)" in captured.err and "iter" not in captured.err
+    assert "identify [4/6] scans" in captured.err and "s left)" in captured.err
+    assert "iter" not in captured.err
     assert "Fc = " in captured.out and "(95 %)" in captured.out  # the values with intervals
     params = json.loads((out / "params.json").read_text())
     assert set(params) == set(Params._fields)
