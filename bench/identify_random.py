@@ -8,8 +8,12 @@ held-out log's free-run position error with the fitted against the true paramete
 model, the same rule for the held-out log's initial spools). Written after every plant, so an
 interrupted run keeps what finished.
 
-A wrong answer reported ok: status ok while a determined parameter misses its tolerance (10 %
-friction terms, 5 % tau_v and Cd, 0.02 V the nulls) or the held-out error ratio exceeds 1.5.
+A wrong answer reported ok: status ok while a parameter that the report neither flags as not
+determined nor as poorly determined (its 95 % interval wider than +-10 %, a null's than +-0.02 V:
+``identify.fit.POOR_REL_STD``, ``POOR_NULL_V``, re-derived here from the interval) misses its
+tolerance (10 % friction terms, 5 % tau_v and Cd, 0.02 V the nulls), or the held-out error ratio
+exceeds 1.5. The strict count (any miss in an ok plant, flagged or not) is reported beside it.
+``--resummarize FILE`` recomputes the summary of a saved run.
 """
 
 from __future__ import annotations
@@ -79,11 +83,34 @@ def judge(rig, res, held, st) -> dict:
         "params": params,
         "heldout_rms_z_m": {"fitted": e_fit, "true": e_true, "ratio": ratio},
         "misses": wrong,
-        "wrong_answer_reported_ok": rep["status"] == "ok" and bool(wrong),
     }
 
 
+def _flag(records: list[dict]) -> None:
+    """Per parameter: ``poorly`` (the identifier's rule, from the 95 % interval) and ``flagged``
+    (not determined or poorly determined); per plant: the misses the report did not flag."""
+    from identify.fit import POOR_NULL_V, POOR_REL_STD, Z95
+
+    for r in records:
+        for n, q in r["params"].items():
+            ci = q["ci95"]
+            if not ci:
+                q["poorly"] = False
+            elif n.startswith("u0_"):
+                q["poorly"] = (ci[1] - ci[0]) / 2 > POOR_NULL_V
+            else:
+                q["poorly"] = math.log(ci[1] / ci[0]) / (2 * Z95) > POOR_REL_STD
+            q["flagged"] = (not q["determined"]) or q["poorly"]
+        unflagged = [
+            n for n, q in r["params"].items() if not q["flagged"] and not q["within_tolerance"]
+        ]
+        ratio = r["heldout_rms_z_m"].get("ratio", 0.0)
+        r["unflagged_misses"] = unflagged + (["heldout"] if ratio > RATIO_OK else [])
+        r["wrong_answer_reported_ok"] = r["status"] == "ok" and bool(r["unflagged_misses"])
+
+
 def summarize(records: list[dict]) -> dict:
+    _flag(records)
     ok = [r for r in records if r["status"] == "ok"]
     eff = [r for r in records if r["effect"]]
     pairs = [q for r in ok for q in r["params"].values() if q["determined"] and q["ci95"]]
@@ -122,6 +149,10 @@ def summarize(records: list[dict]) -> dict:
         "interval_pairs": len(pairs),
         "heldout_ratio_ok_plants": sorted(r["heldout_rms_z_m"]["ratio"] for r in ok),
         "wrong_answers_reported_ok": sum(r["wrong_answer_reported_ok"] for r in records),
+        "ok_plants_with_any_miss_flagged_or_not": sum(bool(r["misses"]) for r in ok),
+        "ok_params_flagged_poorly_determined": sum(
+            q["poorly"] for r in ok for q in r["params"].values()
+        ),
         "seconds_per_plant_median": float(np.median([r["seconds"] for r in records])),
     }
 
@@ -137,7 +168,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--search-iters", type=int, default=3)
     ap.add_argument("--iters", type=int, default=30)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--resummarize", type=Path, metavar="FILE", help="recompute a run's summary")
     args = ap.parse_args(argv)
+    if args.resummarize:
+        doc = json.loads(args.resummarize.read_text())
+        doc["summary"] = summarize(doc["plants"])
+        args.resummarize.write_text(json.dumps(doc, indent=1, default=float))
+        print(json.dumps(doc["summary"], indent=1, default=float))
+        return 0
     os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
     import jax
 
@@ -185,7 +223,6 @@ def main(argv: list[str] | None = None) -> int:
                 "adequate": False,
                 "params": {},
                 "misses": [],
-                "wrong_answer_reported_ok": False,
                 "heldout_rms_z_m": {},
             }
         rec.update(

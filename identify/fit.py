@@ -28,6 +28,11 @@ from .verdict import adequacy, excitation, residual_stats, status_of
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
+POOR_REL_STD = 0.05
+"""Relative standard deviation above which a determined parameter is "poorly determined" (its
+95 % interval wider than about +-10 %); for a valve null, a 95 % half-width above
+``POOR_NULL_V``."""
+POOR_NULL_V = 0.02  # V
 SEGMENT = 50
 """Default segment length [periods] of the multiple shooting. Measured on the bundled logs
 (1 kHz): with 100-period segments the stick-slip segments' locals have several basins and the
@@ -470,8 +475,15 @@ def identify(
             )
     for n, why in not_determined.items():
         table[n].update(determined=False, reason=why, ci95=None)
-    for n in free:
+    for i, n in enumerate(free):
         table[n].setdefault("determined", True)
+        poor = (
+            Z95 * std[i] > POOR_NULL_V
+            if n.startswith("u0_")
+            else table[n]["std_relative"] > POOR_REL_STD
+        )
+        table[n]["poorly_determined"] = bool(table[n]["determined"] and poor)
+    poor_list = [n for n in free if table[n]["poorly_determined"]]
 
     # Identifiability verdict.
     pairs = []
@@ -495,7 +507,7 @@ def identify(
             )
             + "."
         )
-    elif not poorly:
+    elif not poorly and not poor_list:
         verdict_lines.append(
             f"Checked: no other pair of free parameters is correlated beyond |r| ="
             f" {CORRELATION_FLAG}, every one is excited by the logs and has a relative standard"
@@ -506,6 +518,11 @@ def identify(
             "Not determined by these logs: "
             + "; ".join(f"{n} ({table[n]['reason']})" for n in poorly)
             + "."
+        )
+    if poor_list:
+        verdict_lines.append(
+            "Poorly determined (95 % interval wider than +-10 %, a valve null's than"
+            f" +-{POOR_NULL_V:g} V): " + ", ".join(poor_list) + "."
         )
     if "Fs" in free and "Fc" in free and values["Fs"] <= values["Fc"]:
         verdict_lines.append(
@@ -563,17 +580,17 @@ def identify(
         # the one whose free run is closer to the log (chosen per log, reported).
         h_free, h_spools = [], []
         for log in heldout:
-            runs = {
+            h_runs = {
                 k: free_run(log, p_fit, float(du1), float(du2), st, n_max, k)
                 for k in ("rest", "null")
             }
             err = {
                 k: sum(float(np.mean(((f[c] - getattr(log, c)) * w) ** 2))
                        for c, w in zip(noise.CHANNELS, sigmas.mean(axis=0) ** -1, strict=True))
-                for k, f in runs.items()
+                for k, f in h_runs.items()
             }  # fmt: skip
             pick = min(err, key=err.get)
-            h_free.append(runs[pick])
+            h_free.append(h_runs[pick])
             h_spools.append(pick)
         heldout_quality = _fit_quality(heldout_names, heldout, [None] * len(heldout), h_free)
         for n, k in zip(heldout_names, h_spools, strict=True):
@@ -638,7 +655,8 @@ def identify(
         "identifiability": {
             "verdict": " ".join(verdict_lines),
             "pairs": pairs,
-            "poorly_determined": poorly,
+            "not_determined": poorly,
+            "poorly_determined": poor_list,
         },
         "fit": quality,
         "heldout_fit": heldout_quality,
