@@ -15,7 +15,9 @@ from . import core, noise
 CHI2_ADEQUATE = 2.0
 """chi^2/dof (against each log's own noise, :mod:`identify.noise`) above which the model does
 not explain the logs: residuals 1.4 times the noise. Measured: the bundled logs (with their
-small leak) give about 1.1, exact-model plants of ``bench.identify_random`` 0.9 to 1.2."""
+small leak) give 0.79 overall (a resting piston's constant quantisation error is absorbed by
+its segment's ``z0``) and 1.02 to 1.06 in each log's largest channel; converged exact-model
+plants of ``bench.identify_random`` about 0.8."""
 CHI2_ADEQUATE_LOG = 3.0  # ... of any single log or channel ("one log much worse")
 LAG1_ADEQUATE = 0.5
 """Lag-1 autocorrelation of a pressure channel's residuals above which they are "strongly
