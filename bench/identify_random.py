@@ -80,6 +80,11 @@ def judge(rig, res, held, st) -> dict:
         "problems": rep["problems"],
         "adequate": rep["adequacy"]["adequate"],
         "chi2_per_dof": rep["adequacy"]["chi2_per_dof"],
+        "lag1_pressure_max": max(
+            q[c]["lag1_autocorrelation"]
+            for q in rep["noise_model"]["residuals"].values()
+            for c in ("p1", "p2")
+        ),
         "params": params,
         "heldout_rms_z_m": {"fitted": e_fit, "true": e_true, "ratio": ratio},
         "misses": wrong,
