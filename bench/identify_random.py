@@ -173,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--search-iters", type=int, default=3)
     ap.add_argument("--iters", type=int, default=30)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--only", metavar="LIST", help="plant indices to run (comma separated)")
+    ap.add_argument(
+        "--n-sub", type=int, default=None, help="the identifier's substeps (default: its own)"
+    )
     ap.add_argument("--resummarize", type=Path, metavar="FILE", help="recompute a run's summary")
     args = ap.parse_args(argv)
     if args.resummarize:
@@ -189,13 +193,16 @@ def main(argv: list[str] | None = None) -> int:
     from identify import core, fit
     from pneuleg_jax import Params, Settings
 
-    st = Settings()
+    st = Settings() if args.n_sub is None else Settings(n_sub=args.n_sub)
+    only = None if args.only is None else {int(k) for k in args.only.split(",")}
     # One segment count for every plant: one compilation for all.
     rows = math.ceil(args.max_s / random_rig.TC) + 100
     pad = args.max_logs * math.ceil(rows / fit.SEGMENT) + 1
     records: list[dict] = []
     t_all = time.perf_counter()
     for i in range(args.plants):
+        if only is not None and i not in only:
+            continue
         rng = np.random.default_rng([args.seed, i])
         effect = random_rig.EFFECTS[(i // 3) % 3] if i % 3 == 2 else None
         n_logs = int(rng.integers(1, args.max_logs + 1))
@@ -218,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                 second_opinion=False,
                 stream=None,
                 names=[f"log{k}_{r.kind}" for k, r in enumerate(runs)],
+                st=st,
                 heldout_names=["heldout"],
             )
             rec = judge(rig, res, held, st)
