@@ -19,14 +19,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from data.logs import RigLog
-from pneuleg_jax import Params, Settings, open_loop
+from pneuleg_jax import Params, Settings, open_loop, valve
 from pneuleg_jax.params import as_dict, check_params
 from pneuleg_jax.summary import nrmse
 
-from . import core, initial
+from . import core, initial, noise
+from .verdict import adequacy, excitation, residual_stats, status_of
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
+POOR_REL_STD = 0.05
+"""Relative standard deviation above which a determined parameter is "poorly determined" (its
+95 % interval wider than about +-10 %); for a valve null, a 95 % half-width above
+``POOR_NULL_V``."""
+POOR_NULL_V = 0.02  # V
 SEGMENT = 50
 """Default segment length [periods] of the multiple shooting. Measured on the bundled logs
 (1 kHz): with 100-period segments the stick-slip segments' locals have several basins and the
@@ -44,6 +50,58 @@ INTERVAL_SCOPE = (
     " bench.identify_starts)"
 )
 """What the 95 % intervals describe (``identification.json``, the demo report)."""
+SEGMENT_PAD = 8
+"""The segment count is padded to a multiple of this (empty segments), and the free runs' length
+to a multiple of ``FREE_RUN_PAD`` rows, so that log sets of similar length share compilations."""
+FREE_RUN_PAD = 1000
+STAGES = (
+    ("equation-error start", 0.005),
+    ("search", 0.06),
+    ("Levenberg-Marquardt", 0.34),
+    ("scans", 0.6),
+    ("second opinion", 0.1),
+    ("curvature and fit quality", 0.05),
+)
+"""The stages and their typical shares of the time after compilation (the bundled logs:
+search 2.6 s, Levenberg-Marquardt 14 s, scans 25 s, second opinion 4.2 s of 41 s)."""
+
+
+class Progress:
+    """One line per stage on ``stream``: its name, the time elapsed and an estimate of what is
+    left, not one line per iteration. The estimate scales the time of the stages since the
+    search (which holds most of the compilation) by the typical shares of the rest
+    (:data:`STAGES`); before that there is none."""
+
+    def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = ()):
+        self.stream = stream
+        self.stages = [(n, w) for n, w in STAGES if n not in skip]
+        self.total = sum(w for _, w in self.stages)
+        self.done = 0.0
+        self.t0 = time.perf_counter()
+        self.mark: tuple[float, float] | None = None  # (time, share done) after the search
+        self.k = 0
+
+    def start(self, name: str) -> None:
+        if self.stream is None:
+            return
+        now = time.perf_counter()
+        left = ""
+        if self.mark is not None and self.done > self.mark[1]:
+            rate = (now - self.mark[0]) / (self.done - self.mark[1])
+            left = f", about {rate * (self.total - self.done):.0f} s left"
+        self.k += 1
+        print(
+            f"identify [{self.k}/{len(self.stages)}] {name} (elapsed {now - self.t0:.0f} s{left})",
+            file=self.stream,
+            flush=True,
+        )
+
+    def finish(self, name: str) -> None:
+        self.done += dict(self.stages).get(name, 0.0)
+        if name == "search":
+            self.mark = (time.perf_counter(), self.done)
+
+
 _DEFAULT_PARAMS = Params()
 _DEFAULT_SETTINGS = Settings()
 
@@ -81,6 +139,31 @@ def parse_free(text: str | None) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _second_runs(fr, w_base, segs, base, cfg, max_nfev: int) -> list[dict]:
+    """``scipy.optimize.least_squares`` from two starts: the fit's optimum, locals included
+    (does another solver find a descent from it? Its result is the one compared), and the
+    given parameters with the locals at the measurements (independent of the fit's path)."""
+    runs = []
+    for label, w0, d0 in (
+        ("first fit's optimum", fr.w, fr.deltas),
+        ("given parameters", w_base, None),
+    ):
+        w2, d2, c2, res2 = core.second_opinion(w0, segs, base, cfg, deltas0=d0, max_nfev=max_nfev)
+        runs.append(
+            {
+                "start": label,
+                "values": core.values_of(w2, cfg.free),
+                "cost": c2,
+                "nfev": int(res2.nfev),
+                "status": int(res2.status),
+                "message": str(res2.message),
+                "w": w2,
+                "deltas": d2,
+            }
+        )
+    return runs
+
+
 def _fittable() -> str:
     return " ".join(core.BOUNDS)
 
@@ -105,7 +188,7 @@ def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
     residuals (the same compiled function as the fit)."""
     r = np.asarray(core.residuals_b(*core._one(w, deltas, segs), core._arrays(segs), base, cfg)[0])
     L = segs.z.shape[1]
-    sigma = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    weight = np.asarray(segs.weight)
     out = []
     for i in range(n_logs):
         n = lengths[i]
@@ -116,21 +199,38 @@ def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
             for s in np.flatnonzero(segs.log_index == i):
                 k0 = int(segs.start[s])
                 m = min(n - k0, L)
-                a[k0 : k0 + m] = r[s, k * L : k * L + m] * sigma[name] + meas[s, :m]
+                a[k0 : k0 + m] = r[s, k * L : k * L + m] / weight[s, k] + meas[s, :m]
             cols[name] = a
         out.append(cols)
-    return out
+    return out, r
 
 
-def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int):
+def _initial_spools(log: RigLog, p: Params, du1: float, du2: float, spools: str):
+    """The spools [m] at a log's first row: at rest for its first voltages, at null, or (a
+    pair of voltage equivalents [V]) as the fit estimated them."""
+    if isinstance(spools, str) and spools == "null":
+        return 0.0, 0.0
+    xv = [float(valve.spool_rest(u[0] - du, p)) for u, du in ((log.u1, du1), (log.u2, du2))]
+    if not isinstance(spools, str):
+        xv = [x + p.Kv * float(e) for x, e in zip(xv, spools, strict=True)]
+    return tuple(xv)
+
+
+def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
+             spools="rest"):  # fmt: skip
     """The whole log replayed open loop (``pneuleg_jax.open_loop``), from its first row at rest,
-    spools at rest for the first voltages (CONTRACT's ``simulate --open-loop``). Padded to
-    ``n_max`` rows so every log shares one compilation."""
+    spools at rest for the first voltages (CONTRACT's ``simulate --open-loop``), at null
+    (``spools="null"``) or offset by the fit's estimate (``spools``: two voltage equivalents).
+    Padded to ``n_max`` rows so every log shares one compilation."""
     n = len(log)
     pad = n_max - n
     u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
     u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
-    tr = open_loop(p, jnp.asarray(u1), jnp.asarray(u2), log.Tc, log.z[0], log.p1[0], log.p2[0], st)
+    xv1, xv2 = _initial_spools(log, p, du1, du2, spools)
+    tr = open_loop(
+        p, jnp.asarray(u1), jnp.asarray(u2), log.Tc, log.z[0], log.p1[0], log.p2[0], st,
+        jnp.asarray(xv1), jnp.asarray(xv2),
+    )  # fmt: skip
     return {k: np.asarray(getattr(tr, k))[:n] for k in ("z", "p1", "p2")}
 
 
@@ -155,6 +255,7 @@ def identify(
     search_iters: int = 8,
     iters: int = 60,
     segment: int = SEGMENT,
+    segment_pad: int = SEGMENT_PAD,
     seed: int = 0,
     heldout: list[RigLog] | None = None,
     second_opinion: bool = True,
@@ -179,15 +280,21 @@ def identify(
             by Gauss-Newton only).
         iters: iteration limit of the final Levenberg-Marquardt fit.
         segment: segment length [periods] of the multiple shooting.
+        segment_pad: the segment count is padded to a multiple of this (a benchmark of many
+            log sets passes one count for all, so that they share their compilations).
         heldout: logs for validation only (not fitted).
         second_opinion: also solve with ``scipy.optimize.least_squares`` from ``base``.
         refine_starts: how many starts Levenberg-Marquardt finishes: the equation-error one
             and the search's best others (measured on the bundled logs with one CPU device:
             four took 53 s of a 70 s identification, two 18 s of 66 s).
-        stream: where the progress (loss per iteration) goes; None for silence.
+        stream: where the progress (one line per stage, :class:`Progress`) goes; None for
+            silence.
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
-    iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees.
+    iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees
+    (status "failed"), if the residuals are not the noise the logs show (status "inadequate",
+    :func:`identify.verdict.adequacy`), or if a free parameter is not determined by the logs
+    (status "not_determined", :func:`identify.verdict.excitation` and the curvature).
     """
     if starts < 1:
         raise ValueError(f"starts = {starts}: must be >= 1")
@@ -217,14 +324,20 @@ def identify(
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
 
-    segs = core.make_segments(logs, segment)
+    assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    noise_est = [noise.estimate(log, assumed) for log in logs]
+    sigmas = np.array([[q[c]["sigma"] for c in noise.CHANNELS] for q in noise_est])
+    segs = core.make_segments(logs, segment, sigmas, pad_to=segment_pad)
     # Starts: the given values, the equation-error estimate (from the logs alone, so the result
     # does not hang on the guess), then random ones across the bounds.
     given = core.initial_values(base, free)
     w_base = core.w_of(given, free)
+    progress = Progress(stream, () if second_opinion else ("second opinion",))
+    progress.start("equation-error start")
     t = time.perf_counter()
     ee = initial.estimate(logs, base, st)
     timing["equation_error"] = time.perf_counter() - t
+    progress.finish("equation-error start")
     w_ee = core.w_of({n: ee.values.get(n, v) for n, v in given.items()}, free)
     rng = np.random.default_rng(seed)
     w_random = core.random_w(rng, (max(starts - 2, 0), len(free)))
@@ -235,11 +348,12 @@ def identify(
     # refined as it is: a few Adam steps on the globals move it out of its basin (measured on
     # the bundled logs, tau_v 5.51 -> 5.0 ms, and the fit from there ended at 5 times the cost).
     searched = [i for i in range(len(w_starts)) if i != 1]
+    progress.start("search")
     t = time.perf_counter()
-    w_s, d_s, c_s, c_start = core.search(
-        w_starts[searched], segs, base, cfg, iters=search_iters, stream=stream
-    )
+    w_s, d_s, c_s, c_start = core.search(w_starts[searched], segs, base, cfg, iters=search_iters)
     timing["search"] = time.perf_counter() - t
+    progress.finish("search")
+    progress.start("Levenberg-Marquardt")
     t = time.perf_counter()
     # The search ranks its starts; the equation-error start and the best of the others
     # (``refine_starts`` in all) are refined together (vmapped) and the lowest final cost is
@@ -249,18 +363,42 @@ def identify(
     ranked = np.array(([1] if len(w_starts) > 1 else []) + order)[: max(1, refine_starts)]
     w_all = np.array(w_starts)
     w_all[searched] = w_s
-    fits = core.refine(w_all[ranked], segs, base, cfg, max_iter=iters, stream=stream)
+    fits = core.refine(w_all[ranked], segs, base, cfg, max_iter=iters)
     timing["fit"] = time.perf_counter() - t
+    progress.finish("Levenberg-Marquardt")
     final = np.array([x.cost for x in fits])
     best_fit = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
     best = int(ranked[best_fit])
     fr = fits[best_fit]
+    progress.start("scans")
     t = time.perf_counter()
-    fr, scans = core.polish(fr, segs, base, cfg, max_iter=iters, stream=stream)
+    fr, scans = core.polish(fr, segs, base, cfg, max_iter=iters)
     timing["scans"] = time.perf_counter() - t
+    progress.finish("scans")
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
+    runs: list[dict] = []
+    adopted = None
+    if second_opinion:
+        progress.start("second opinion")
+        t = time.perf_counter()
+        runs = _second_runs(fr, w_base, segs, base, cfg, second_nfev)
+        low = min(runs, key=lambda q: q["cost"])
+        if low["cost"] < fr.cost * (1.0 - LOWER_COST_TOL):
+            # The second solver found a lower optimum (the stick-slip cost has many close
+            # ones): Levenberg-Marquardt goes on from there, and the check is repeated.
+            new = core.levenberg_marquardt(
+                low["w"][None], low["deltas"][None], np.asarray(fr.rest)[None], segs, base,
+                cfg, max_iter=iters,
+            )[0]  # fmt: skip
+            if new.cost < fr.cost:
+                adopted = {"from": low["start"], "cost_before": fr.cost, "cost": new.cost}
+                fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
+                runs = _second_runs(fr, w_base, segs, base, cfg, second_nfev)
+        timing["second_opinion"] = time.perf_counter() - t
+        progress.finish("second opinion")
+    progress.start("curvature and fit quality")
     start_finals = [core.values_of(x.w, free) for x in fits]
     p_fit, du1, du2 = core.model_of(jnp.asarray(fr.w), base, free)
     p_fit = Params(*(float(x) for x in p_fit))
@@ -299,6 +437,10 @@ def identify(
         else:
             problems.append(f"{n} = {values[n]:.6g} {b.unit} ended at a bound ({b.lo:g}..{b.hi:g})")
 
+    # Parameters the logs cannot determine: by what they contain, then by the curvature.
+    not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free
+                                                   if n.startswith("u0_")})  # fmt: skip
+
     # Parameter table with intervals.
     std = np.sqrt(np.maximum(np.diag(cv.cov_xi), 0.0))
     std_gn = np.sqrt(np.maximum(np.diag(cv.cov_gn), 0.0))
@@ -328,6 +470,22 @@ def identify(
             ),
             "at_bound": n in at_bound,
         }
+        if n not in not_determined and not rel <= REL_STD_FLAG:
+            not_determined[n] = (
+                f"the logs hardly constrain it (relative standard deviation {rel:.3g} > "
+                f"{REL_STD_FLAG:g})"
+            )
+    for n, why in not_determined.items():
+        table[n].update(determined=False, reason=why, ci95=None)
+    for i, n in enumerate(free):
+        table[n].setdefault("determined", True)
+        poor = (
+            Z95 * std[i] > POOR_NULL_V
+            if n.startswith("u0_")
+            else table[n]["std_relative"] > POOR_REL_STD
+        )
+        table[n]["poorly_determined"] = bool(table[n]["determined"] and poor)
+    poor_list = [n for n in free if table[n]["poorly_determined"]]
 
     # Identifiability verdict.
     pairs = []
@@ -335,7 +493,7 @@ def identify(
         for j in range(i + 1, len(free)):
             if abs(corr[i, j]) > CORRELATION_FLAG:
                 pairs.append({"pair": [free[i], free[j]], "correlation": float(corr[i, j])})
-    poorly = [n for n in free if table[n]["std_relative"] > REL_STD_FLAG]
+    poorly = [n for n in free if not table[n]["determined"]]
     verdict_lines = [
         "Cd, Kv and Kva enter the model only as the product Cd Kv Kva (MODEL.md): no log can"
         " tell them apart. Kv and Kva are held at their given values and the fitted Cd carries"
@@ -351,14 +509,22 @@ def identify(
             )
             + "."
         )
-    else:
+    elif not poorly and not poor_list:
         verdict_lines.append(
-            f"No other pair of free parameters is correlated beyond |r| = {CORRELATION_FLAG}:"
-            " each is identifiable from these logs."
+            f"Checked: no other pair of free parameters is correlated beyond |r| ="
+            f" {CORRELATION_FLAG}, every one is excited by the logs and has a relative standard"
+            f" deviation below {REL_STD_FLAG:.0%}: each is identifiable from these logs."
         )
     if poorly:
         verdict_lines.append(
-            "Poorly determined (relative standard deviation > 50 %): " + ", ".join(poorly) + "."
+            "Not determined by these logs: "
+            + "; ".join(f"{n} ({table[n]['reason']})" for n in poorly)
+            + "."
+        )
+    if poor_list:
+        verdict_lines.append(
+            "Poorly determined (95 % interval wider than +-10 %, a valve null's than"
+            f" +-{POOR_NULL_V:g} V): " + ", ".join(poor_list) + "."
         )
     if "Fs" in free and "Fc" in free and values["Fs"] <= values["Fc"]:
         verdict_lines.append(
@@ -374,15 +540,36 @@ def identify(
     }
     if "Cd" in free:
         k = free.index("Cd")
-        flow_gain["ci95_m2_per_V"] = [v * p_fit.Kv * p_fit.Kva for v in table["Cd"]["ci95"]]
+        flow_gain["ci95_m2_per_V"] = (
+            [v * p_fit.Kv * p_fit.Kva for v in table["Cd"]["ci95"]] if table["Cd"]["ci95"] else None
+        )
         flow_gain["std_relative"] = float(std[k])
 
     # Fit quality, the figures' traces.
     t = time.perf_counter()
     lengths = [len(log) for log in logs]
-    seg_tr = _segment_traces(fr.w, fr.deltas, segs, base, cfg, len(logs), lengths)
-    n_max = max(len(log) for log in logs + heldout)
-    free_tr = [free_run(log, p_fit, float(du1), float(du2), st, n_max) for log in logs]
+    seg_tr, r_final = _segment_traces(fr.w, fr.deltas, segs, base, cfg, len(logs), lengths)
+    stats = residual_stats(r_final, segs, names, cv.dof)
+    adequate = adequacy(stats, cv.s2)
+    verdicts: list[str] = []  # the data's verdicts, apart from the fit's own problems
+    if not adequate["adequate"]:
+        verdicts.append(
+            "the model does not explain these logs (worst: "
+            + ", ".join(adequate["worst_channels"] or adequate["worst_logs"])
+            + f"; chi^2/dof {cv.s2:.3g})"
+        )
+    if not_determined:
+        verdicts.append(
+            "not determined by these logs: "
+            + "; ".join(f"{n} ({why})" for n, why in not_determined.items())
+        )
+    n_max = -(-max(len(log) for log in logs + heldout) // FREE_RUN_PAD) * FREE_RUN_PAD
+    first = [int(np.flatnonzero(segs.log_index == i)[0]) for i in range(len(logs))]
+    spool_eq = [np.asarray(fr.deltas)[k, 4:6] * core.LOCAL_SCALE[4:6] for k in first]
+    free_tr = [
+        free_run(log, p_fit, float(du1), float(du2), st, n_max, e)
+        for log, e in zip(logs, spool_eq, strict=True)
+    ]
     quality = _fit_quality(names, logs, seg_tr, free_tr)
     traces = {
         n: {"t": np.asarray(log.t), "seg": s, "free": f, "log": log}
@@ -391,8 +578,25 @@ def identify(
     heldout_quality = {}
     if heldout:
         # Validation is the free run: the held-out log replayed open loop from its first row.
-        h_free = [free_run(log, p_fit, float(du1), float(du2), st, n_max) for log in heldout]
+        # Its initial spools are not fitted: of "at rest for the first voltages" and "at null",
+        # the one whose free run is closer to the log (chosen per log, reported).
+        h_free, h_spools = [], []
+        for log in heldout:
+            h_runs = {
+                k: free_run(log, p_fit, float(du1), float(du2), st, n_max, k)
+                for k in ("rest", "null")
+            }
+            err = {
+                k: sum(float(np.mean(((f[c] - getattr(log, c)) * w) ** 2))
+                       for c, w in zip(noise.CHANNELS, sigmas.mean(axis=0) ** -1, strict=True))
+                for k, f in h_runs.items()
+            }  # fmt: skip
+            pick = min(err, key=err.get)
+            h_free.append(h_runs[pick])
+            h_spools.append(pick)
         heldout_quality = _fit_quality(heldout_names, heldout, [None] * len(heldout), h_free)
+        for n, k in zip(heldout_names, h_spools, strict=True):
+            heldout_quality[n]["initial_spools"] = k
         for n, log, f_ in zip(heldout_names, heldout, h_free, strict=True):
             traces[n] = {
                 "t": np.asarray(log.t),
@@ -405,29 +609,9 @@ def identify(
 
     # Second opinion.
     second: dict[str, Any] = {"solver": "none (disabled)"}
+    progress.finish("curvature and fit quality")
     if second_opinion:
-        t = time.perf_counter()
-        # Two starts: the first fit's optimum, locals included (does another solver find a
-        # descent from it? Its result is the one compared), and the given parameters with the
-        # locals at the measurements (independent of the first fit's path; reported, and
-        # flagged below if it reaches a lower cost).
-        runs = []
-        starts2 = (("first fit's optimum", fr.w, fr.deltas), ("given parameters", w_base, None))
-        for label, w0, d0 in starts2:
-            w2, _, c2, res2 = core.second_opinion(
-                w0, segs, base, cfg, deltas0=d0, max_nfev=second_nfev
-            )
-            runs.append(
-                {
-                    "start": label,
-                    "values": core.values_of(w2, free),
-                    "cost": c2,
-                    "nfev": int(res2.nfev),
-                    "status": int(res2.status),
-                    "message": str(res2.message),
-                }
-            )
-        timing["second_opinion"] = time.perf_counter() - t
+        runs = [{k: v for k, v in q.items() if k not in ("w", "deltas")} for q in runs]
         pick = runs[0]
         v2, c2 = pick["values"], pick["cost"]
         c_low = min(run["cost"] for run in runs)
@@ -444,6 +628,7 @@ def identify(
             "relative_difference": rel,
             "max_relative_difference": max(rel.values()),
             "agree_within_1pct": agree,
+            "adopted_lower_optimum": adopted,
         }
         if not agree:
             worst = max(rel, key=rel.get)
@@ -457,9 +642,10 @@ def identify(
                 " the first fit did not reach the best optimum"
             )
     timing["total"] = time.perf_counter() - t0
-
+    status = status_of(problems, adequate["adequate"], not not_determined)
+    problems += verdicts
     report = {
-        "status": "ok" if not problems else "failed",
+        "status": status,
         "problems": problems,
         "free": list(free),
         "logs": names,
@@ -471,13 +657,38 @@ def identify(
         "identifiability": {
             "verdict": " ".join(verdict_lines),
             "pairs": pairs,
-            "poorly_determined": poorly,
+            "not_determined": poorly,
+            "poorly_determined": poor_list,
         },
         "fit": quality,
         "heldout_fit": heldout_quality,
+        "adequacy": adequate,
+        "initial_spools": {
+            n: {
+                "method": "fitted: two locals of the log's first segment (voltage equivalents"
+                " u_eq, spool = Kv (u_eq - u0)), started from the better of rest for the first"
+                " voltages and null",
+                "u_eq_V": [
+                    float(u[0] - d + e)
+                    for u, d, e in zip((log.u1, log.u2), (du1, du2), spool_eq[i], strict=True)
+                ],
+                "at_rest_for_first_voltage_V": [float(log.u1[0] - du1), float(log.u2[0] - du2)],
+                "null_V": [float(base.u0 + du1), float(base.u0 + du2)],
+            }
+            for i, (n, log) in enumerate(zip(names, logs, strict=True))
+        },  # fmt: skip
         "noise_model": {
-            "sigma_z_m": core.SIGMA_Z,
-            "sigma_p_Pa": core.SIGMA_P,
+            "assumed": {"sigma_z_m": core.SIGMA_Z, "sigma_p_Pa": core.SIGMA_P},
+            "estimated": {
+                n: {c: q[c] for c in noise.CHANNELS} for n, q in zip(names, noise_est, strict=True)
+            },
+            "estimate_method": "from each log alone (identify.noise): the encoder's smallest"
+            " count step / sqrt(12); the pressures' robust second differences / sqrt(6), floored"
+            " at the converter's step / sqrt(12). The weights are one over these; the intervals"
+            " rest on them (and on the residuals, cluster-robust)",
+            "residuals": stats,
+            "sigma_z_m": float(np.median(sigmas[:, 0])),
+            "sigma_p_Pa": float(np.median(sigmas[:, 1:])),
             "residual_variance": cv.s2,
             "dof": cv.dof,
             "n_data": cv.n_data,

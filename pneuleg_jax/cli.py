@@ -45,7 +45,7 @@ COMMANDS = {
 # its own set in; whatever a run writes is moved in too, listed here or not.
 OUTPUTS: dict[str, tuple[str, ...]] = {
     "simulate": ("trajectory.csv", "summary.json", "trajectory.png"),
-    "identify": ("params.json", "identification.json", "fit_*.png"),
+    "identify": ("params.json", "params_unaccepted.json", "identification.json", "fit_*.png"),
     "tune": ("gains.json", "tuning.json", "response.png"),
     "montecarlo": ("montecarlo.json", "samples.csv", "histograms.png", "scatter.png", "worst.png"),
     "export": ("pneuleg_gains.h", "pneuleg_gains.json"),
