@@ -408,9 +408,9 @@ def test_export_replaces_the_other_format(tmp_path, files):
 def _fake_identification(ok: bool):
     from identify.fit import Identification
 
-    return Identification(
-        params=Params(), report={"status": "ok" if ok else "failed"}, ok=ok, problems=["stalled"]
-    )
+    fs = {"value": 16.0, "unit": "N", "ci95": [15.9, 16.1]}
+    report = {"status": "ok" if ok else "failed", "parameters": {"Fs": fs}}
+    return Identification(params=Params(), report=report, ok=ok, problems=["stalled"])
 
 
 def test_identify_failing_leaves_no_earlier_params_beside_its_report(tmp_path, monkeypatch, capsys):
@@ -426,13 +426,16 @@ def test_identify_failing_leaves_no_earlier_params_beside_its_report(tmp_path, m
         "gains.json": "earlier run",
         "mine.txt": "earlier run",
     }
-    assert f"params: {out / 'params.json'}" in capsys.readouterr().out  # --out, not staging
+    shown = capsys.readouterr().out
+    assert f"params: {out / 'params.json'}" in shown  # --out, not staging
+    assert "Fs = 16 N  [15.9, 16.1] (95 %)" in shown  # the values, not only the file
     monkeypatch.setattr(ic, "identify", lambda *a, **k: _fake_identification(False))
     assert main([*ID, "--out", str(out)]) == 3
     err = capsys.readouterr().err
     assert f"(details: {out / 'identification.json'})" in err and ".pneuleg-" not in err
-    assert _listing(out) == {
+    assert _listing(out) == {  # the best point under a name no script takes for a result
         "identification.json": "new",
+        "params_unaccepted.json": "new",
         "gains.json": "earlier run",
         "mine.txt": "earlier run",
     }
@@ -506,12 +509,15 @@ def test_interrupted_identify_prints_one_line_exits_130_and_writes_nothing(tmp_p
     argv = [log, "--cache-dir", "", "--iters", "2", "--no-second-opinion", "--out", str(out)]
     proc = _pneuleg("identify", *argv, stderr=subprocess.PIPE)
     assert proc.stderr is not None
-    first = proc.stderr.readline()  # the search's first iteration: compiled, compiling more
-    assert first.startswith("[search] iter"), first
+    progress = "identify ["  # the stage lines (identify.fit.Progress)
+    line = ""
+    while "search" not in line:  # the search's stage compiles the batched rollouts
+        line = proc.stderr.readline()
+        assert line.startswith(progress), line
     proc.send_signal(signal.SIGINT)
     rest = proc.stderr.read()
     assert proc.wait(timeout=300) == 130
-    lines = [line for line in rest.splitlines() if not line.startswith("[")]
+    lines = [line for line in rest.splitlines() if not line.startswith(progress)]
     assert lines == [f"pneuleg identify: interrupted; nothing written to {out}"], rest
     assert "Traceback" not in rest
     assert _listing(out) == {"params.json": "earlier run", "mine.txt": "earlier run"}
