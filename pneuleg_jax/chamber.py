@@ -1,7 +1,8 @@
 """The two cylinder chambers: volumes, gas temperature and pressure dynamics (paper eq. 3, 5).
 
 Assumptions (paper section 2): ideal gas, quasi-static, adiabatic chambers (no heat exchange),
-no leakage. Pressures here are absolute [Pa].
+no leakage. Pressures here are absolute [Pa]. Written over an optional array namespace ``xp``
+(:mod:`pneuleg_jax.xp`, default ``jax.numpy``).
 """
 
 from __future__ import annotations
@@ -10,20 +11,22 @@ import jax.numpy as jnp
 
 from .constants import P_ATM
 from .params import Params
+from .xp import JNP
 
 
 def volumes(z: jnp.ndarray, p: Params) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Chamber volumes [m^3]: upper ``V1 = A (s - z + z10)``, lower ``V2 = A (z + z20)``."""
+    """Chamber volumes [m^3]: upper ``V1 = A (s - z + z10)``, lower ``V2 = A (z + z20)``
+    (arithmetic only: any backend)."""
     return p.A * (p.s - z + p.z10), p.A * (z + p.z20)
 
 
-def sqrt_temperature(p_i: jnp.ndarray, p: Params) -> jnp.ndarray:
+def sqrt_temperature(p_i: jnp.ndarray, p: Params, xp=JNP) -> jnp.ndarray:
     """``sqrt(T_i)`` [sqrt(K)] of a chamber at absolute ``p_i``: adiabatic
     ``T_i = T_s (p_i / p_s)^((k-1)/k)`` with absolute supply pressure (eq. 5)."""
-    ratio = jnp.maximum(p_i, 1.0) / (p.ps + P_ATM)
+    ratio = xp.maximum(p_i, 1.0) / (p.ps + P_ATM)
     # exp(a log r) rather than r**a: XLA:CPU vectorises exp and log but calls pow per element
     # (about 3x slower under vmap).
-    return jnp.sqrt(p.Ts) * jnp.exp((p.k - 1.0) / (2.0 * p.k) * jnp.log(ratio))
+    return xp.sqrt(p.Ts) * xp.exp((p.k - 1.0) / (2.0 * p.k) * xp.log(ratio))
 
 
 def pressure_rate(
@@ -36,6 +39,6 @@ def pressure_rate(
     p: Params,
 ) -> jnp.ndarray:
     """``dp_i/dt`` [Pa/s] = ``k R (T_s q_in - T_i q_out) / V_i - k p_i (dV_i/dt) / V_i`` (eq. 3,
-    with MODEL.md's volume in both terms)."""
+    with MODEL.md's volume in both terms; arithmetic only: any backend)."""
     enthalpy = p.Ts * q_in - sqrt_T_i**2 * q_out
     return p.k * (p.R * enthalpy - p_i * dV_i) / V_i

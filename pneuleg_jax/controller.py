@@ -10,6 +10,10 @@ with ``E_id`` the same expression at ``(z_d, p_id)`` plus the offset ``dE_i`` (e
 paper writes ``u_i = PD_i``; with its gains only ``u_0 + PD_i`` works (zero error leaves the valve
 at its null). The derivative is the backward difference over one period, 0 at the first sample.
 The output is saturated to 0..10 V, as on the rig's DAC.
+
+The law's pieces (:func:`chamber_energies`, :func:`setpoint_energies`, :func:`energy_errors`,
+:func:`pd_command`) are plain arithmetic, so the smoothed loop of the cross-check
+(:mod:`tune.smooth`) evaluates the same functions on CasADi symbols.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from .valve import saturate
 def chamber_energies(
     z: jnp.ndarray, p1: jnp.ndarray, p2: jnp.ndarray, p: Params
 ) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """``(E1, E2)`` [J] of eq. 9 at position ``z`` [m] and GAUGE pressures ``p1 p2`` [Pa]."""
+    """``(E1, E2)`` [J] of eq. 9 at position ``z`` [m] and GAUGE pressures ``p1 p2`` [Pa]
+    (arithmetic only: any backend)."""
     return (
         p1 * p.A * (p.s - z + p.z10) / (p.k - 1.0),
         p2 * p.A * (z + p.z20) / (p.k - 1.0),
@@ -38,6 +43,28 @@ def setpoint_energies(p: Params, g: Gains, sc: Scenario) -> tuple[jnp.ndarray, j
     """``(E1d, E2d)`` [J]: eq. 10 at the scenario's set points plus the offsets (eq. 16)."""
     E1d, E2d = chamber_energies(sc.zd, sc.p1d, sc.p2d, p)
     return E1d + g.dE1, E2d + g.dE2
+
+
+def energy_errors(
+    E_d: tuple[jnp.ndarray, jnp.ndarray],
+    z: jnp.ndarray,
+    p1: jnp.ndarray,
+    p2: jnp.ndarray,
+    p: Params,
+) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``(E1d - E1, E2d - E2)`` [J]: the errors the PD law acts on, for the set-point energies
+    ``E_d`` (:func:`setpoint_energies`) at position ``z`` [m] and GAUGE ``p1 p2`` [Pa]."""
+    E1, E2 = chamber_energies(z, p1, p2, p)
+    return E_d[0] - E1, E_d[1] - E2
+
+
+def pd_command(
+    e: jnp.ndarray, de: jnp.ndarray, Kp: jnp.ndarray, Kd: jnp.ndarray, p: Params
+) -> jnp.ndarray:
+    """Unsaturated command [V] ``u_0 + K_p e + K_d de`` (eq. 11-13 with MODEL.md's ``u_0``) for
+    the energy error ``e`` [J] and its rate ``de`` [J/s], the backward difference over one
+    period (0 at the first sample)."""
+    return p.u0 + Kp * e + Kd * de
 
 
 class ControllerState(NamedTuple):
@@ -65,12 +92,11 @@ def energy_pd(p: Params, g: Gains, sc: Scenario) -> Controller:
         return ControllerState(zero, zero, jnp.zeros(zero.shape, bool))
 
     def step(state: ControllerState, z, p1, p2):
-        E1, E2 = chamber_energies(z, p1, p2, p)
-        e1, e2 = E1d - E1, E2d - E2
+        e1, e2 = energy_errors((E1d, E2d), z, p1, p2, p)
         de1 = jnp.where(state.started, (e1 - state.e1) / g.Tc, 0.0)
         de2 = jnp.where(state.started, (e2 - state.e2) / g.Tc, 0.0)
-        u1 = saturate(p.u0 + g.Kp1 * e1 + g.Kd1 * de1)
-        u2 = saturate(p.u0 + g.Kp2 * e2 + g.Kd2 * de2)
+        u1 = saturate(pd_command(e1, de1, g.Kp1, g.Kd1, p))
+        u2 = saturate(pd_command(e2, de2, g.Kp2, g.Kd2, p))
         return (u1, u2), ControllerState(e1, e2, jnp.ones_like(state.started))
 
     return Controller(init, step)

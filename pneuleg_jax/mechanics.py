@@ -20,7 +20,8 @@ _INF = jnp.inf
 
 def applied_force(p1: jnp.ndarray, p2: jnp.ndarray, p: Params) -> jnp.ndarray:
     """``F_app = (p2 - p1) A - m g`` [N]: pressure force (upward positive) and gravity. The
-    atmospheric parts cancel on the double-rod cylinder, so gauge or absolute both work."""
+    atmospheric parts cancel on the double-rod cylinder, so gauge or absolute both work
+    (arithmetic only: any array backend, :mod:`pneuleg_jax.xp`)."""
     return (p2 - p1) * p.A - p.m * p.g
 
 
