@@ -15,7 +15,8 @@ The contenders, each what a Python user would otherwise write:
   the trajectory is no larger than JAX's (equal accuracy). Batches are a Python loop, timed on a
   subset and scaled; gradients by central finite differences.
 - **CasADi**: the smoothed plant of :mod:`tune.smooth` (tanh friction, stop springs, classical
-  RK4, two steps per period; the same source JAX evaluates, via :mod:`tune.xp`) as an SX function
+  RK4, two steps per period; the model's own equations, the same source JAX evaluates, via
+  :mod:`pneuleg_jax.xp`) as an SX function
   of one controller period, ``mapaccum`` over the periods, ``map`` with two threads over a batch,
   CasADi's AD for the gradient; each in CasADi's virtual machine and code-generated (C, gcc -O2,
   loaded with ``casadi.external``). Its accuracy is that of the smoothed fixed-step model.
@@ -505,9 +506,9 @@ def casadi_functions(n_periods: int = N_PERIODS, target: dict | None = None) -> 
 
     import pneuleg_jax as pj
     from pneuleg_jax.constants import P_ATM
+    from pneuleg_jax.xp import casadi_namespace
     from tune import smooth
     from tune.objective import Weights
-    from tune.xp import casadi_namespace
 
     xp = casadi_namespace()
     G, SC = pj.PAPER_GAINS, pj.PAPER_SCENARIO

@@ -14,9 +14,9 @@ from pneuleg_jax import plant as exact_plant
 from pneuleg_jax.cli import main
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.flow import flow_law
+from pneuleg_jax.xp import JNP
 from tune import bound, crosscheck, optimize, smooth, tuner
 from tune.objective import Weights
-from tune.xp import JAX
 
 P = Params()
 SM = smooth.Smoothing()
@@ -44,7 +44,7 @@ def test_rhs_jax_and_casadi_agree_with_derivatives():
     jac_ca = ca.Function("J", [xs, us], [ca.jacobian(f_ca(xs, us), ca.vertcat(xs, us))])
 
     def f_jax(xu):
-        return jnp.stack(smooth.rhs(tuple(xu[:6]), xu[6], xu[7], P, SM, JAX))
+        return jnp.stack(smooth.rhs(tuple(xu[:6]), xu[6], xu[7], P, SM, JNP))
 
     jac_jax = jax.jit(jax.jacfwd(f_jax))
     rng = np.random.default_rng(4)
@@ -61,9 +61,12 @@ def test_rhs_jax_and_casadi_agree_with_derivatives():
         assert np.max(np.abs(J_jx - J_ca) / scale) < 1e-8
 
 
-def test_smoothed_rhs_is_the_exact_model_but_for_friction():
-    """Chambers and valves of the smoothed plant are the exact model's; only F_f differs."""
-    law = flow_law(P, "iso6358", 0.999)
+@pytest.mark.parametrize("flow", ["iso6358", "isentropic"])
+def test_smoothed_rhs_is_the_exact_model_but_for_friction(flow):
+    """Chambers and valves of the smoothed plant are the exact model's, in the flow form it is
+    given; only F_f differs."""
+    sm_ = SM._replace(flow=flow)
+    law = flow_law(P, flow, sm_.pr_lam)
     rng = np.random.default_rng(7)
     for x in random_states(rng, 30):
         u = rng.uniform(0.0, 10.0, 2)
@@ -76,9 +79,9 @@ def test_smoothed_rhs_is_the_exact_model_but_for_friction():
             u[1],
             P,
             law,
-            Settings(),
+            Settings(flow=flow),
         )
-        sm = smooth.rhs(tuple(x), u[0], u[1], P, SM, JAX)
+        sm = smooth.rhs(tuple(x), u[0], u[1], P, sm_, JNP)
         for i in (0, 2, 3, 4, 5):
             np.testing.assert_allclose(float(sm[i]), float(ex[i]), rtol=1e-12, atol=1e-12)
         friction_gap = P.Fc * (d - np.tanh(x[1] / SM.v_eps)) / P.m

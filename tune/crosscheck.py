@@ -16,10 +16,10 @@ from typing import NamedTuple
 import numpy as np
 
 from pneuleg_jax import Gains, Params, Scenario
+from pneuleg_jax.xp import casadi_namespace
 
 from . import optimize, smooth
 from .objective import Weights, period_weights
-from .xp import casadi_namespace
 
 
 def casadi_rhs(p: Params, sm: smooth.Smoothing):

@@ -52,8 +52,11 @@ def run(
     sm: smooth.Smoothing | None = None,
     log=None,
 ) -> dict:
-    """Solve the smoothed problem with optax and with IPOPT from ``g0``; compare (JSON-ready)."""
-    sm = sm or smooth.Smoothing(n_sub=st.n_sub, pr_lam=st.pr_lam)
+    """Solve the smoothed problem with optax and with IPOPT from ``g0``; compare (JSON-ready).
+    ``sm`` defaults to :func:`tune.smooth.for_settings` of ``st``: the smoothed plant runs the
+    exact model's flow form and substeps, so both solvers' optima are re-checked on the plant
+    they were tuned for."""
+    sm = sm or smooth.for_settings(st)  # the exact model's flow form, pr_lam and n_sub
     Tc = float(g0.Tc)
     x0 = optimize.from_gains(g0, shared)
     if log:

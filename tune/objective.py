@@ -34,8 +34,7 @@ import numpy as np
 from pneuleg_jax import Gains, Params, Scenario, Settings, Trajectory, closed_loop
 from pneuleg_jax.constants import U_MAX, U_MIN
 from pneuleg_jax.summary import SETTLING_BAND
-
-from .xp import JAX
+from pneuleg_jax.xp import JNP
 
 MARGIN_MM = 5e-4
 """Distance [mm] below ``z_d`` the optimiser keeps (0.5 um): it ends strictly feasible."""
@@ -70,7 +69,7 @@ def scales(sc: Scenario) -> tuple[float, float]:
     return dz, dp
 
 
-def stage_parts(z, p1g, p2g, u1raw, u2raw, sc: Scenario, w: Weights, dz, dp, xp=JAX):
+def stage_parts(z, p1g, p2g, u1raw, u2raw, sc: Scenario, w: Weights, dz, dp, xp=JNP):
     """``(track, final, outside, sat)`` of one period (module docstring); any backend ``xp``."""
     ez = z - sc.zd
     e1 = p1g - sc.p1d
