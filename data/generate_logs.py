@@ -41,7 +41,7 @@ import numpy as np
 
 from data import sensors
 from data.logs import RigLog, make_log, write_log
-from pneuleg_jax import Gains, Params, Scenario, Settings, plant
+from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, plant
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.controller import energy_pd
 from pneuleg_jax.flow import flow_law
@@ -65,7 +65,7 @@ TC = 1e-3  # s: controller and sampling period (1 kHz)
 PRE_TRIGGER = 50  # periods with the valves at null before the experiment starts
 DAC_STEP_V = 1e-4  # V: resolution the commands are logged and applied with
 SEED = 20260302
-SETTINGS = Settings()  # the truth is integrated as the identified model is (n_sub = 2)
+SETTINGS = Settings()  # the truth is integrated as the identified model is (default settings)
 DEFAULT_OUT = Path(__file__).resolve().parent / "logs"
 
 
@@ -131,27 +131,22 @@ EXPERIMENTS: tuple[Experiment, ...] = (
 
 def _measure(z, p1g, p2g, noise):
     """Sensor readings of the true ``z`` [m] and gauge pressures [Pa]; ``noise`` (2,) [Pa]."""
-    res = sensors.ENCODER_RESOLUTION_M
-    lsb = sensors.PRESSURE_LSB_PA
-    top = 2**sensors.ADC_BITS - 1
-    zm = jnp.round(z / res) * res
-    p1m = jnp.clip(jnp.round((p1g + noise[0]) / lsb), 0, top) * lsb
-    p2m = jnp.clip(jnp.round((p2g + noise[1]) / lsb), 0, top) * lsb
-    return zm, p1m, p2m
+    return sensors.quantise(z, p1g + noise[0], p2g + noise[1])
 
 
 def _leak(y: plant.PlantState, p: Params, G: float) -> plant.PlantState:
     """The unmodelled chamber leaks over one period ``TC`` (operator splitting)."""
     x = y.x
-    V1 = p.A * (p.s - x.z + p.z10)
-    V2 = p.A * (x.z + p.z20)
-    ps_abs = p.ps + P_ATM
-    expo = (p.k - 1.0) / p.k
-    T1 = p.Ts * (x.p1 / ps_abs) ** expo
-    T2 = p.Ts * (x.p2 / ps_abs) ** expo
-    p1 = x.p1 - p.k * p.R * T1 * G * (x.p1 - P_ATM) * TC / V1
-    p2 = x.p2 - p.k * p.R * T2 * G * (x.p2 - P_ATM) * TC / V2
-    return y._replace(x=x._replace(p1=p1, p2=p2))
+    V1, V2 = chamber.volumes(x.z, p)
+
+    def leaked(p_i, V_i):
+        # eq. 3 with the leak as the only flow (out, at the chamber's temperature), volume held
+        q_out = G * (p_i - P_ATM)
+        return p_i + TC * chamber.pressure_rate(
+            p_i, V_i, 0.0, 0.0, q_out, chamber.sqrt_temperature(p_i, p), p
+        )
+
+    return y._replace(x=x._replace(p1=leaked(x.p1, V1), p2=leaked(x.p2, V2)))
 
 
 def _dac(u):

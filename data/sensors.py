@@ -10,6 +10,8 @@ AD converters, an OMRON E2K-X8ME1 touchdown switch.
 Where a datasheet could not be consulted the value is marked ASSUMPTION, with the reasoning.
 """
 
+import jax.numpy as jnp
+
 from pneuleg_jax.constants import P_ATM as P_ATM  # Pa; the gauge/absolute offset of MODEL.md
 from pneuleg_jax.constants import U_MAX, U_MIN
 
@@ -60,3 +62,18 @@ U_MAX_V = U_MAX  # V; as above
 # A commanded voltage may pass the range by this much [V]: round-off in whatever computed and
 # printed it, nothing more; the firmware limits its outputs to 0..10 V.
 VOLTAGE_TOLERANCE_V = 1.0e-9
+
+
+def quantise(z, p1, p2):
+    """What the DSP reads: ``z`` [m] on the encoder's grid, the gauge pressures [Pa] through the
+    12-bit converter over the PSE520's rated span. Both are ideal quantisers (round to the
+    nearest code, ASSUMPTION: no offset or gain error; add any sensor noise to ``p1 p2`` before);
+    the converter's codes saturate at 0 and 4095. Used by the log generator and by the
+    firmware's co-simulation alike."""
+    top = 2**ADC_BITS - 1
+
+    def adc(p):
+        code = jnp.clip(jnp.round((p - PSE520_RATED_MIN_PA) / PRESSURE_LSB_PA), 0, top)
+        return PSE520_RATED_MIN_PA + code * PRESSURE_LSB_PA
+
+    return jnp.round(z / ENCODER_RESOLUTION_M) * ENCODER_RESOLUTION_M, adc(p1), adc(p2)

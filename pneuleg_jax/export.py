@@ -478,19 +478,9 @@ def run_fixed_controller(spec: FirmwareSpec, z_q, p1_q, p2_q) -> tuple[np.ndarra
 
 # --- sensors and the co-simulation ------------------------------------------------------------
 def measure(z, p1, p2):
-    """What the DSP reads: ``z`` [m] on the encoder's grid, the gauge pressures [Pa] through the
-    12-bit converter over the PSE520's rated span (``data.sensors``). Both are ideal quantisers
-    (round to the nearest code, ASSUMPTION: no offset, gain error or noise); the converter's
-    codes saturate at 0 and 4095."""
-    res = sensors.ENCODER_RESOLUTION_M
-    lsb = sensors.PRESSURE_LSB_PA
-    top = 2**sensors.ADC_BITS - 1
-
-    def adc(p):
-        code = jnp.clip(jnp.round((p - sensors.PSE520_RATED_MIN_PA) / lsb), 0, top)
-        return sensors.PSE520_RATED_MIN_PA + code * lsb
-
-    return jnp.round(z / res) * res, adc(p1), adc(p2)
+    """What the DSP reads (:func:`data.sensors.quantise`): the encoder's grid and the 12-bit
+    converter, without noise."""
+    return sensors.quantise(z, p1, p2)
 
 
 DEAD_BAND_FACTOR = 1.0

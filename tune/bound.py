@@ -50,7 +50,7 @@ reference agrees, 0.625 mm.)
 
 from __future__ import annotations
 
-from pneuleg_jax import Params, Scenario
+from pneuleg_jax import Params, Scenario, chamber
 from pneuleg_jax.constants import P_ATM
 
 
@@ -58,8 +58,7 @@ def pneumatic_stiffness(p: Params, sc: Scenario, p1d=None, p2d=None) -> float:
     """``K = k A^2 (p1/V1 + p2/V2)`` [N/m] at ``z_d`` and the set pressures (absolute inside)."""
     p1 = (sc.p1d if p1d is None else p1d) + P_ATM
     p2 = (sc.p2d if p2d is None else p2d) + P_ATM
-    V1 = p.A * (p.s - sc.zd + p.z10)
-    V2 = p.A * (sc.zd + p.z20)
+    V1, V2 = chamber.volumes(sc.zd, p)
     return float(p.k * p.A**2 * (p1 / V1 + p2 / V2))
 
 
@@ -69,8 +68,7 @@ def energy_stiffness(p: Params, sc: Scenario, absolute: bool = False) -> float:
     ``absolute=True``: the same with absolute pressures in the energies (the gas's physical
     internal energy), the diagnostic of the demo's section-3 study."""
     off = P_ATM if absolute else 0.0
-    V1 = p.A * (p.s - sc.zd + p.z10)
-    V2 = p.A * (sc.zd + p.z20)
+    V1, V2 = chamber.volumes(sc.zd, p)
     return float(p.A**2 * ((sc.p1d + off) / V1 + (sc.p2d + off) / V2))
 
 
