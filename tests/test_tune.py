@@ -88,6 +88,28 @@ def test_smoothed_rhs_is_the_exact_model_but_for_friction(flow):
         np.testing.assert_allclose(float(sm[1]) - float(ex[1]), friction_gap, atol=1e-9)
 
 
+def test_cross_check_runs_the_exact_models_flow_form_and_substeps(monkeypatch):
+    """``tune --flow isentropic`` is cross-checked on an isentropic smoothed plant with the
+    exact model's substeps and laminar limit (the smoothing the problem is built with)."""
+    from tune import crosscheck_run
+
+    seen = []
+
+    class Built(Exception):
+        pass
+
+    def build(p, sc, n, sm, *args, **kw):
+        seen.append(sm)
+        raise Built
+
+    monkeypatch.setattr(crosscheck, "build_casadi", build)
+    st = Settings(flow="isentropic", n_sub=3, pr_lam=0.99)
+    with pytest.raises(Built):
+        crosscheck_run.run(P, PAPER_GAINS, PAPER_SCENARIO, 10, st, Weights(), shared=True)
+    assert (seen[0].flow, seen[0].n_sub, seen[0].pr_lam) == ("isentropic", 3, 0.99)
+    assert seen[0][:2] == SM[:2]  # the friction and stop smoothing keep their defaults
+
+
 def test_smoothed_rollouts_agree_between_backends():
     """The whole smoothed problem (objective and constraint rows) on both backends."""
     n, w = 30, Weights()
