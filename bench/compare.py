@@ -59,6 +59,10 @@ TARGET_FACTORS = (1.1, 0.9, 1.15, 0.9, 1.05)
 SPREAD = 0.2
 """Batch: each of THETA uniform within +-20 % of its nominal value (numpy seed 0)."""
 N_PERIODS = 1000  # 1 s of the paper's 1 ms controller periods
+SMOOTH_N_SUB = 2
+"""RK4 steps a period of the CasADi contender's smoothed plant (``tune.smooth.Smoothing``'s
+defaults otherwise): the rows measured so far; the cross-check runs the exact model's
+``Settings.n_sub``."""
 SCALE_Z = 1e-3  # [m] position error scale of the loss
 SCALE_P = 1e4  # [Pa] pressure error scale of the loss
 FINE = {"method": "Radau", "rtol": 1e-10, "atol_scale": 1e-10}
@@ -157,7 +161,7 @@ def jax_smoothed_final(pj, th):
     from tune import smooth
     from tune.objective import Weights
 
-    G, SC, sm = pj.PAPER_GAINS, pj.PAPER_SCENARIO, smooth.Smoothing()
+    G, SC, sm = pj.PAPER_GAINS, pj.PAPER_SCENARIO, smooth.Smoothing(n_sub=SMOOTH_N_SUB)
     p = _jax_params(pj, th)
     carry0 = tuple(jnp.asarray(v, dtype=float) for v in smooth.initial_carry(p, G, SC))
 
@@ -512,7 +516,7 @@ def casadi_functions(n_periods: int = N_PERIODS, target: dict | None = None) -> 
 
     xp = casadi_namespace()
     G, SC = pj.PAPER_GAINS, pj.PAPER_SCENARIO
-    sm = smooth.Smoothing()
+    sm = smooth.Smoothing(n_sub=SMOOTH_N_SUB)
     th = ca.SX.sym("theta", len(THETA))
     p = pj.Params()._replace(**{k: th[i] for i, k in enumerate(THETA)})
     carry = ca.SX.sym("carry", 8)

@@ -35,6 +35,7 @@ from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.controller import energy_errors as _energy_errors
 from pneuleg_jax.controller import pd_command, setpoint_energies
 from pneuleg_jax.flow import flow_law
+from pneuleg_jax.settings import DEFAULT_SETTINGS
 from pneuleg_jax.xp import JNP
 
 from .objective import Weights, constraint_mm, direction, period_weights, scales, stage_parts
@@ -45,11 +46,9 @@ class Smoothing(NamedTuple):
 
     v_eps: float = 3e-3  # velocity scale of the tanh friction [m/s]
     k_stop: float = 1e6  # end-stop spring stiffness [N/m]
-    # RK4 substeps per controller period. The default 2 is the benchmark's; the cross-check
-    # passes the exact model's Settings.n_sub (default 1) through :func:`for_settings`.
-    n_sub: int = 2
-    pr_lam: float = 0.999  # laminar limit of the flow form (as Settings.pr_lam)
-    flow: str = "iso6358"  # flow form (as Settings.flow)
+    n_sub: int = DEFAULT_SETTINGS.n_sub  # RK4 substeps per controller period (as Settings)
+    pr_lam: float = DEFAULT_SETTINGS.pr_lam  # laminar limit of the flow form (as Settings)
+    flow: str = DEFAULT_SETTINGS.flow  # flow form (as Settings)
 
 
 def for_settings(st: Settings, **kw) -> Smoothing:
