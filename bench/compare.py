@@ -15,7 +15,8 @@ The contenders, each what a Python user would otherwise write:
   the trajectory is no larger than JAX's (equal accuracy). Batches are a Python loop, timed on a
   subset and scaled; gradients by central finite differences.
 - **CasADi**: the smoothed plant of :mod:`tune.smooth` (tanh friction, stop springs, classical
-  RK4, two steps per period; the same source JAX evaluates, via :mod:`tune.xp`) as an SX function
+  RK4, two steps per period; the model's own equations, the same source JAX evaluates, via
+  :mod:`pneuleg_jax.xp`) as an SX function
   of one controller period, ``mapaccum`` over the periods, ``map`` with two threads over a batch,
   CasADi's AD for the gradient; each in CasADi's virtual machine and code-generated (C, gcc -O2,
   loaded with ``casadi.external``). Its accuracy is that of the smoothed fixed-step model.
@@ -58,6 +59,10 @@ TARGET_FACTORS = (1.1, 0.9, 1.15, 0.9, 1.05)
 SPREAD = 0.2
 """Batch: each of THETA uniform within +-20 % of its nominal value (numpy seed 0)."""
 N_PERIODS = 1000  # 1 s of the paper's 1 ms controller periods
+SMOOTH_N_SUB = 2
+"""RK4 steps a period of the CasADi contender's smoothed plant (``tune.smooth.Smoothing``'s
+defaults otherwise): the rows measured so far; the cross-check runs the exact model's
+``Settings.n_sub``."""
 SCALE_Z = 1e-3  # [m] position error scale of the loss
 SCALE_P = 1e4  # [Pa] pressure error scale of the loss
 FINE = {"method": "Radau", "rtol": 1e-10, "atol_scale": 1e-10}
@@ -156,7 +161,7 @@ def jax_smoothed_final(pj, th):
     from tune import smooth
     from tune.objective import Weights
 
-    G, SC, sm = pj.PAPER_GAINS, pj.PAPER_SCENARIO, smooth.Smoothing()
+    G, SC, sm = pj.PAPER_GAINS, pj.PAPER_SCENARIO, smooth.Smoothing(n_sub=SMOOTH_N_SUB)
     p = _jax_params(pj, th)
     carry0 = tuple(jnp.asarray(v, dtype=float) for v in smooth.initial_carry(p, G, SC))
 
@@ -505,13 +510,13 @@ def casadi_functions(n_periods: int = N_PERIODS, target: dict | None = None) -> 
 
     import pneuleg_jax as pj
     from pneuleg_jax.constants import P_ATM
+    from pneuleg_jax.xp import casadi_namespace
     from tune import smooth
     from tune.objective import Weights
-    from tune.xp import casadi_namespace
 
     xp = casadi_namespace()
     G, SC = pj.PAPER_GAINS, pj.PAPER_SCENARIO
-    sm = smooth.Smoothing()
+    sm = smooth.Smoothing(n_sub=SMOOTH_N_SUB)
     th = ca.SX.sym("theta", len(THETA))
     p = pj.Params()._replace(**{k: th[i] for i, k in enumerate(THETA)})
     carry = ca.SX.sym("carry", 8)
