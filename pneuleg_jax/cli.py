@@ -233,7 +233,9 @@ class _Staging:
                     f"--out {out}: cannot create the folder ({exc.strerror})"
                 ) from None
             self.made.append(folder)
-        self.path = Path(tempfile.mkdtemp(prefix=f".pneuleg-{command}-", dir=self.real))
+        _remove_orphans(self.real)
+        prefix = f".pneuleg-{command}-{os.getpid()}-"
+        self.path = Path(tempfile.mkdtemp(prefix=prefix, dir=self.real))
 
     def discard(self) -> None:
         """Forget the run: remove the staging folder and the folders made for it."""
@@ -267,6 +269,22 @@ class _Staging:
             except OSError:
                 break  # something else put a file there meanwhile: leave it
         self.made = []
+
+
+def _remove_orphans(folder: Path) -> None:
+    """Remove the staging folders of runs that were killed outright (SIGKILL, a power cut): a
+    staging folder's name carries its process id, and one whose process is gone is an orphan.
+    A folder named otherwise, or whose process still runs, is left alone."""
+    for path in folder.glob(".pneuleg-*-*-*"):
+        pid_text = path.name.split("-")[2]
+        if not pid_text.isdigit() or not path.is_dir():
+            continue
+        try:
+            os.kill(int(pid_text), 0)
+        except ProcessLookupError:
+            shutil.rmtree(path, ignore_errors=True)
+        except (PermissionError, OverflowError):
+            pass  # another user's process, or not a process id: not ours to judge
 
 
 @contextmanager

@@ -552,3 +552,18 @@ def test_every_command_interrupted_mid_write_leaves_nothing(tmp_path, monkeypatc
     err = capsys.readouterr().err
     assert err == f"pneuleg {command}: interrupted; nothing written to {out}\n"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_killed_runs_staging_folder_is_removed_by_the_next_run(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a process that has ended: its staging folder is an orphan
+    orphan = out / f".pneuleg-simulate-{dead.pid}-abc123"
+    alive = out / f".pneuleg-simulate-{os.getpid()}-def456"  # a run still going: left alone
+    for folder in (orphan, alive):
+        folder.mkdir()
+        (folder / "trajectory.csv").write_text("half")
+    assert main(["simulate", "--t-final", "0.01", "--out", str(out)]) == 0
+    assert not orphan.exists() and (alive / "trajectory.csv").read_text() == "half"
+    assert (out / "trajectory.csv").exists()
