@@ -306,15 +306,10 @@ def load_params(path: str | Path, allow_unusual: bool = False) -> Params:
     return _from_file(path, "params", lambda d: params_from_dict(d, allow_unusual))
 
 
-GAINS_EXTRA_KEYS = ("plant", "dead_band_J")
-"""Keys of ``gains.json`` beside the gains (CONTRACT.md allows extra keys): the plant the gains
-were tuned on, and the firmware's energy-error dead band. Readers of the gains skip them (as any
-key that is not a gain)."""
-
-
 def load_gains(path: str | Path, allow_unusual: bool = False) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys ignored; a
-    ``Tc`` outside :data:`GAINS_PLAUSIBLE` refused unless ``allow_unusual``."""
+    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys (the plant the
+    gains were tuned on, ``plant``; the firmware's dead band, ``dead_band_J``) ignored; a ``Tc``
+    outside :data:`GAINS_PLAUSIBLE` refused unless ``allow_unusual``."""
     return _from_file(path, "gains", lambda d: gains_from_dict(d, False, allow_unusual))
 
 

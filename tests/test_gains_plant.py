@@ -9,7 +9,12 @@ import pytest
 
 from pneuleg_jax import PAPER_GAINS, Params, load_gains
 from pneuleg_jax.cli import main
-from pneuleg_jax.commands.common import gains_with_plant, plant_mismatch, plant_sha256
+from pneuleg_jax.commands.common import (
+    gains_with_plant,
+    plant_mismatch,
+    plant_record,
+    plant_sha256,
+)
 from pneuleg_jax.export import read_gains_strict
 
 IDENTIFIED = Params(Fc=13.0, Fs=16.0, Bv=140.0)
@@ -77,3 +82,12 @@ def test_an_older_gains_file_gives_no_warning(tmp_path, capsys):
     out = str(tmp_path / "o")
     assert main(["export", str(gains), "--format", "json", "--out", out]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_the_record_can_name_the_file_relative_to_the_gains(files):
+    # The demo writes into a staging folder that is gone afterwards: it names the file as seen
+    # from its gains.json, and the checksum is still of the file's bytes.
+    _, params = files
+    rec = gains_with_plant(PAPER_GAINS, IDENTIFIED, params, "identify/params.json")["plant"]
+    assert rec["params_file"] == "identify/params.json"
+    assert rec["params_file_sha256"] == plant_record(IDENTIFIED, params)["params_file_sha256"]

@@ -444,8 +444,10 @@ def demo_section(out: Path, context: dict) -> str:
     context["nominal_gains"] = g_nom
     context["recommended"] = recommended
     out = Path(out)
-    io.write_json(out / "gains.json", gains_with_plant(gains[recommended], p, params_file))
-    io.write_json(out / "nominal_gains.json", gains_with_plant(g_nom, p, params_file))
+    # Named relative to the gains files: the demo's folder is a staging one until it is done.
+    name = "identify/params.json"
+    io.write_json(out / "gains.json", gains_with_plant(gains[recommended], p, params_file, name))
+    io.write_json(out / "nominal_gains.json", gains_with_plant(g_nom, p, params_file, name))
     report = {
         "plant": source,
         "recommended": recommended,

@@ -224,23 +224,29 @@ def plant_sha256(p: Params) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def plant_record(p: Params, params_file: str | Path | None = None) -> dict[str, Any]:
+def plant_record(
+    p: Params, params_file: str | Path | None = None, name: str | None = None
+) -> dict[str, Any]:
     """What ``gains.json`` says of the plant it was tuned on: its values, their canonical
-    checksum, and the params file (with the SHA-256 of its bytes) when one was given."""
+    checksum, and the params file (with the SHA-256 of its bytes) when one was given, recorded
+    as ``name`` (default: the path as given; a file written beside the gains is better named
+    relative to them than by the run's staging path)."""
     from ..export import file_sha256
 
     rec: dict[str, Any] = {"params": as_dict(p), "sha256": plant_sha256(p)}
     if params_file is None:
         rec["params_file"] = DEFAULT_PLANT
     else:
-        rec["params_file"] = str(params_file)
+        rec["params_file"] = str(params_file) if name is None else name
         rec["params_file_sha256"] = file_sha256(params_file)
     return rec
 
 
-def gains_with_plant(g: Gains, p: Params, params_file: str | Path | None = None) -> dict:
+def gains_with_plant(
+    g: Gains, p: Params, params_file: str | Path | None = None, name: str | None = None
+) -> dict:
     """The contents of a ``gains.json``: the flat gains plus the plant record."""
-    return {**as_dict(g), PLANT_KEY: plant_record(p, params_file)}
+    return {**as_dict(g), PLANT_KEY: plant_record(p, params_file, name)}
 
 
 def plant_mismatch(
