@@ -26,6 +26,7 @@ from jax.flatten_util import ravel_pytree
 from . import chamber, mechanics, valve
 from .constants import P_ATM
 from .flow import FlowLaw, flow_law
+from .loop import Rig
 from .params import Params
 from .settings import Settings
 
@@ -320,3 +321,17 @@ def _period_jacobian_jvp(st, primals, tangents):
 def gauge(p_abs: jnp.ndarray) -> jnp.ndarray:
     """Gauge pressure [Pa] of an absolute one, as the PSE520 sensors read it."""
     return p_abs - P_ATM
+
+
+def observe(y: PlantState) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """What the rig's ideal sensors read: ``(z [m], p1, p2 gauge [Pa])``."""
+    return y.x.z, gauge(y.x.p1), gauge(y.x.p2)
+
+
+def clamped_rig(
+    y0: PlantState, Tc: jnp.ndarray, p: Params, st: Settings, law: FlowLaw | None = None
+) -> Rig:
+    """MODEL.md's rig (the cylinder clamped to the frame) from ``y0``, as the closed loop
+    (:func:`pneuleg_jax.loop.run`) drives it: one :func:`period` of ``Tc`` [s] per sample."""
+    law = flow_law(p, st.flow, st.pr_lam) if law is None else law
+    return Rig(y0, lambda y, u1, u2: period(y, u1, u2, Tc, p, st, law), observe)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import plant, valve
+from . import loop, plant, valve
 from .controller import energy_pd
 from .flow import flow_law
 from .params import Gains, Params, Scenario
@@ -51,8 +51,12 @@ def _trajectory(Tc, rows: tuple, last: tuple) -> Trajectory:
     return Trajectory(t, *cols)
 
 
+def _checkpointed(st: Settings) -> bool:
+    return st.checkpoint and st.ad == "native"
+
+
 def _maybe_checkpoint(f, st: Settings):
-    return jax.checkpoint(f) if st.checkpoint and st.ad == "native" else f
+    return jax.checkpoint(f) if _checkpointed(st) else f
 
 
 @partial(jax.jit, static_argnames=("n_periods", "st"))
@@ -65,20 +69,18 @@ def closed_loop(
 ) -> Trajectory:
     """The paper's loop for ``n_periods`` periods of ``g.Tc``: at each period's start the
     controller samples the true ``z`` and gauge pressures, and its commands are held for the
-    period. Start: at rest at ``sc.z0`` with ``sc.p10 sc.p20``, valves at null."""
-    ctrl = energy_pd(p, g, sc)
-    law = flow_law(p, st.flow, st.pr_lam)
+    period (:func:`pneuleg_jax.loop.run` with the clamped rig and ideal sensors). Start: at rest
+    at ``sc.z0`` with ``sc.p10 sc.p20``, valves at null."""
     zero = jnp.zeros_like(jnp.asarray(sc.z0, dtype=jnp.result_type(float)))
     y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, zero, zero, p)
-
-    def body(carry, _):
-        y, c = carry
-        (u1, u2), c = ctrl.step(c, y.x.z, plant.gauge(y.x.p1), plant.gauge(y.x.p2))
-        return (plant.period(y, u1, u2, g.Tc, p, st, law), c), _sample(y, u1, u2)
-
-    (y, c), rows = jax.lax.scan(_maybe_checkpoint(body, st), (y0, ctrl.init()), length=n_periods)
-    (u1, u2), _ = ctrl.step(c, y.x.z, plant.gauge(y.x.p1), plant.gauge(y.x.p2))
-    return _trajectory(g.Tc, rows, _sample(y, u1, u2))
+    res = loop.run(
+        plant.clamped_rig(y0, g.Tc, p, st),
+        energy_pd(p, g, sc),
+        n_periods,
+        record=lambda y, u, _: _sample(y, *u),
+        checkpoint=_checkpointed(st),
+    )
+    return Trajectory(jnp.arange(n_periods + 1) * g.Tc, *res.rows)
 
 
 @partial(jax.jit, static_argnames=("st",))

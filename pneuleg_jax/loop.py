@@ -1,0 +1,111 @@
+"""The closed loop, written once: a rig, a controller and the sensors between them, one
+``lax.scan`` over controller periods.
+
+Every closed loop of the project is this function with different parts:
+
+- the **rig** (:class:`Rig`): a state, ``period(y, u1, u2) -> y'`` that advances it by one
+  controller period with the commands held, and ``observe(y)``, what perfect sensors would read
+  (for the clamped cylinder of MODEL.md ``(z, p1, p2)``, gauge pressures). The clamped cylinder
+  is :func:`pneuleg_jax.plant.clamped_rig`; another set of mechanics (the hopping rig) is
+  another :class:`Rig`, not another loop.
+- the **controller** (:class:`pneuleg_jax.controller.Controller`): ``init() -> c`` and
+  ``step(c, *measured) -> ((u1, u2), c)``, once per period: the float energy-PD
+  (:func:`~pneuleg_jax.controller.energy_pd`), the firmware's fixed-point one
+  (:func:`pneuleg_jax.export.fixed_controller` behind its input conversion), the log
+  generator's scheduled experiment.
+- the **sensors** (:class:`Sensor`, default :data:`IDEAL`): ``read(s, observed, x) ->
+  (measured, s)`` between the rig and the controller: quantisers, noise (drawn outside and
+  fed in as the per-period input ``x``), delays (carried in ``s``).
+
+Timing (the DSP's): at the start of each period the controller samples, its commands are held
+for the whole period, then the rig advances. The last sample (the final state) is read and
+answered as well, so a run of ``n`` periods records ``n + 1`` rows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Rig(NamedTuple):
+    """What the loop drives: ``init`` (the state at ``t = 0``, a pytree), ``period(y, u1, u2)
+    -> y'`` (one controller period with the commands [V] held) and ``observe(y) -> tuple``
+    (what ideal sensors read in state ``y``, the controller's inputs)."""
+
+    init: Any
+    period: Callable[..., Any]
+    observe: Callable[[Any], tuple]
+
+
+class Sensor(NamedTuple):
+    """``init() -> s``; ``read(s, observed, x) -> (measured, s)``: what the controller gets for
+    the rig's ideal readings ``observed`` (a tuple), with ``x`` the period's external input
+    (``None`` when the loop has none: e.g. pre-drawn noise)."""
+
+    init: Callable[[], Any]
+    read: Callable[[Any, tuple, Any], tuple[tuple, Any]]
+
+
+IDEAL = Sensor(init=lambda: (), read=lambda s, observed, x: (observed, s))
+"""Sensors that read the rig exactly, with no memory."""
+
+
+def default_record(y, u: tuple, measured: tuple) -> tuple:
+    """The row a sample records by default: the rig's state, the commands and the readings."""
+    return (y, u, measured)
+
+
+class LoopResult(NamedTuple):
+    """``rows``: ``record(y_n, u_n, measured_n)`` stacked over ``n = 0..N`` (the last row is the
+    final state with what the controller would command there); ``final``: the carry after the
+    last period ``(y_N, controller state, sensor state)``."""
+
+    rows: Any
+    final: tuple
+
+
+def run(
+    rig: Rig,
+    controller,
+    n_periods: int,
+    *,
+    sensor: Sensor = IDEAL,
+    xs: Any = None,
+    record: Callable[[Any, tuple, tuple], Any] = default_record,
+    checkpoint: bool = False,
+) -> LoopResult:
+    """``n_periods`` controller periods of the closed loop (module docstring), as one
+    ``lax.scan``; pure, so ``jit``, ``vmap`` and ``grad`` go through it.
+
+    ``xs``: a pytree of per-sample inputs for the sensors with leading axis ``n_periods + 1``
+    (one per recorded row, the last for the final sample), or ``None``. ``checkpoint`` wraps
+    the period in ``jax.checkpoint`` (reverse mode recomputes a period instead of storing its
+    substeps)."""
+
+    def sample(y, c, s, x):
+        measured, s = sensor.read(s, rig.observe(y), x)
+        u, c = controller.step(c, *measured)
+        return u, measured, c, s
+
+    def body(carry, x):
+        y, c, s = carry
+        u, measured, c, s = sample(y, c, s, x)
+        return (rig.period(y, *u), c, s), record(y, u, measured)
+
+    body_ = jax.checkpoint(body) if checkpoint else body
+    carry0 = (rig.init, controller.init(), sensor.init())
+    if xs is None:
+        (y, c, s), rows = jax.lax.scan(body_, carry0, None, length=n_periods)
+        x_last = None
+    else:
+        head = jax.tree.map(lambda a: a[:n_periods], xs)
+        (y, c, s), rows = jax.lax.scan(body_, carry0, head)
+        x_last = jax.tree.map(lambda a: a[n_periods], xs)
+    u, measured, _, _ = sample(y, c, s, x_last)
+    last = record(y, u, measured)
+    rows = jax.tree.map(lambda r, lr: jnp.concatenate([r, jnp.asarray(lr)[None]]), rows, last)
+    return LoopResult(rows, (y, c, s))
