@@ -19,7 +19,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 def main(argv: list[str] | None = None) -> int:
     import jax
 
-    from pneuleg_jax.cli import use_every_core
+    from pneuleg.cli import use_every_core
 
     jax.config.update("jax_enable_x64", True)  # the application edge, as the CLI's main
     use_every_core()  # as the console script

@@ -39,7 +39,7 @@ def _case(args: list[str]) -> dict:
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         proc = subprocess.run(
-            [sys.executable, "-m", "pneuleg_jax.cli", *args, "--out", out],
+            [sys.executable, "-m", "pneuleg.cli", *args, "--out", out],
             stderr=subprocess.PIPE,
             text=True,
         )

@@ -40,12 +40,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from data import sensors
+from data.io import write_json
 from data.logs import RigLog, make_log, write_log
 from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, plant
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.controller import energy_pd
 from pneuleg_jax.flow import flow_law
-from pneuleg_jax.io import write_json
 from pneuleg_jax.params import as_dict
 
 __all__ = [

@@ -1,8 +1,8 @@
 """Identification of the plant's friction, flow gain and valve parameters from rig logs.
 
-``pneuleg identify LOG.csv...`` (``identify.cli``) fits by multiple shooting through the
-differentiable plant (``identify.core``), with an optax multi-start search, a Levenberg-Marquardt
-finish and a ``scipy.optimize.least_squares`` second opinion (``identify.fit``).
+``pneuleg identify LOG.csv...`` (``pneuleg.commands.identify``) fits by multiple shooting through
+the differentiable plant (``identify.core``), with an optax multi-start search, a
+Levenberg-Marquardt finish and a ``scipy.optimize.least_squares`` second opinion (``identify.fit``).
 """
 
 from .fit import Identification as Identification

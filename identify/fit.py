@@ -2,8 +2,8 @@
 
 ``identify(logs, base, ...)`` returns an :class:`Identification`: the identified
 ``Params``, a JSON-ready report (``identification.json``) and the simulated traces for the
-figures. Nothing here writes files; ``identify.cli`` does, atomically, after everything is
-computed.
+figures. Nothing here writes files; ``pneuleg.commands.identify`` does, atomically, after
+everything is computed.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from typing import Any
 
 import matplotlib
 
-from pneuleg_jax import io
+from data import io
 from pneuleg_jax.params import as_dict
 
 matplotlib.use("Agg")

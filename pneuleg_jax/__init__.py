@@ -12,9 +12,6 @@ from .params import PAPER_SCENARIO as PAPER_SCENARIO
 from .params import Gains as Gains
 from .params import Params as Params
 from .params import Scenario as Scenario
-from .params import load_gains as load_gains
-from .params import load_params as load_params
-from .params import load_scenario as load_scenario
 from .rollout import Trajectory as Trajectory
 from .rollout import closed_loop as closed_loop
 from .rollout import open_loop as open_loop
@@ -32,9 +29,6 @@ __all__ = [
     "chamber_energies",
     "closed_loop",
     "energy_pd",
-    "load_gains",
-    "load_params",
-    "load_scenario",
     "open_loop",
     "run_controller",
     "setpoint_energies",

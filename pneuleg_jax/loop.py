@@ -11,7 +11,7 @@ Every closed loop of the project is this function with different parts:
 - the **controller** (:class:`pneuleg_jax.controller.Controller`): ``init() -> c`` and
   ``step(c, *measured) -> ((u1, u2), c)``, once per period: the float energy-PD
   (:func:`~pneuleg_jax.controller.energy_pd`), the firmware's fixed-point one
-  (:func:`pneuleg_jax.export.fixed_controller` behind its input conversion), the log
+  (:func:`pneuleg.firmware.fixed_controller` behind its input conversion), the log
   generator's scheduled experiment.
 - the **sensors** (:class:`Sensor`, default :data:`IDEAL`): ``read(s, observed, x) ->
   (measured, s)`` between the rig and the controller: quantisers, noise (drawn outside and

@@ -19,7 +19,7 @@ The numerical core of ``pneuleg montecarlo`` (no matplotlib here). The design:
 - **Sharding.** A chunk is laid out over a one-axis :class:`jax.sharding.Mesh` of every device
   JAX sees (``NamedSharding`` with ``PartitionSpec("batch")``); the chunk size is rounded up to a
   multiple of the device count. With two CPU devices (the ``pneuleg`` console script makes one
-  per core, :func:`pneuleg_jax.cli.use_every_core`) the two cores each run half a chunk; on a
+  per core, :func:`pneuleg.cli.use_every_core`) the two cores each run half a chunk; on a
   GPU the chunk runs there; under ``jax.distributed`` the mesh spans every host's devices (each
   process draws the same samples from the same seed, feeds its own shards, and the summaries
   are gathered to every process).

@@ -13,10 +13,8 @@ refuse a value outside it (a unit slip, most likely), unless asked to allow unus
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, NamedTuple, TypeVar
 
 from .constants import P_ATM, U_MAX, U_MIN
@@ -270,52 +268,6 @@ def gains_from_dict(
 def scenario_from_dict(values: Mapping[str, Any], params: Params) -> Scenario:
     """Scenario from a (partial) mapping; missing keys take the paper's scenario."""
     return check_scenario(_build(Scenario, values, "scenario"), params)
-
-
-def read_json_object(path: str | Path, what: str) -> dict[str, Any]:
-    """Read a flat JSON object from ``path``, refusing anything else with a ``ValueError``."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f"{what} file {path}: cannot read ({exc.strerror})") from None
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(
-            f"{what} file {path}: not valid JSON ({exc.msg}, line {exc.lineno})"
-        ) from None
-    if not isinstance(obj, dict):
-        raise ValueError(f"{what} file {path}: expected a JSON object, got {type(obj).__name__}")
-    return obj
-
-
-def _from_file(path: str | Path, what: str, build: Any) -> Any:
-    try:
-        return build(read_json_object(path, what))
-    except ValueError as exc:
-        msg = str(exc)
-        raise ValueError(
-            msg if msg.startswith(f"{what} file") else f"{what} file {path}: {msg}"
-        ) from None
-
-
-def load_params(path: str | Path, allow_unusual: bool = False) -> Params:
-    """Read ``params.json`` (CONTRACT.md): a flat object of SI values keyed by MODEL.md symbols;
-    a value outside :data:`PLAUSIBLE` is refused unless ``allow_unusual``."""
-    return _from_file(path, "params", lambda d: params_from_dict(d, allow_unusual))
-
-
-def load_gains(path: str | Path, allow_unusual: bool = False) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys (the plant the
-    gains were tuned on, ``plant``; the firmware's dead band, ``dead_band_J``) ignored; a ``Tc``
-    outside :data:`GAINS_PLAUSIBLE` refused unless ``allow_unusual``."""
-    return _from_file(path, "gains", lambda d: gains_from_dict(d, False, allow_unusual))
-
-
-def load_scenario(path: str | Path, params: Params) -> Scenario:
-    """Read a scenario JSON file (keys of :class:`Scenario`, SI, gauge pressures)."""
-    return _from_file(path, "scenario", lambda d: scenario_from_dict(d, params))
 
 
 def as_dict(tree: Params | Gains | Scenario) -> dict[str, float]:

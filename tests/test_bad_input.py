@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuleg_jax import PAPER_GAINS, Gains, Params, cli
-from pneuleg_jax.cli import main
+from pneuleg import cli
+from pneuleg.cli import main
+from pneuleg_jax import PAPER_GAINS, Gains, Params
 from pneuleg_jax.params import GAINS_PLAUSIBLE, PLAUSIBLE, unusual
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -317,7 +318,7 @@ def test_every_parameter_has_a_plausible_range_holding_its_default(name):
 
 
 def test_robust_without_spread_prints_the_default_it_takes(monkeypatch, tmp_path, capsys):
-    import tune.cli as tc
+    import pneuleg.commands.tune as tc
 
     class Stop(Exception):
         pass
@@ -334,8 +335,8 @@ def test_robust_without_spread_prints_the_default_it_takes(monkeypatch, tmp_path
 
 
 def test_tune_stopped_by_max_evals_has_not_converged():
-    from pneuleg_jax.cli import CommandError
-    from tune.cli import check_converged
+    from pneuleg.cli import CommandError
+    from pneuleg.commands.tune import check_converged
     from tune.optimize import Result
 
     res = Result(np.zeros(2), 1.0, -1.0, True, 2, 8, 1, 0.1, [])
@@ -414,7 +415,7 @@ def _fake_identification(ok: bool):
 
 
 def test_identify_failing_leaves_no_earlier_params_beside_its_report(tmp_path, monkeypatch, capsys):
-    import identify.cli as ic
+    import pneuleg.commands.identify as ic
 
     out = tmp_path / "o"
     _earlier_run(out, ["params.json", "identification.json", "fit_step_down.png", "gains.json"])
@@ -443,7 +444,7 @@ def test_identify_failing_leaves_no_earlier_params_beside_its_report(tmp_path, m
 
 
 def test_tune_failing_keeps_the_earlier_set_whole(tmp_path, monkeypatch, capsys):
-    import tune.cli as tc
+    import pneuleg.commands.tune as tc
     from tune.optimize import Result
 
     out = tmp_path / "o"
@@ -480,7 +481,7 @@ def test_staging_is_inside_out_and_what_it_made_is_removed(tmp_path):
 
 def _pneuleg(*argv: str, **kw) -> subprocess.Popen:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
-    code = "import sys; from pneuleg_jax.cli import entry; sys.exit(entry())"
+    code = "import sys; from pneuleg.cli import entry; sys.exit(entry())"
     return subprocess.Popen([sys.executable, "-c", code, *argv], env=env, text=True, cwd=ROOT, **kw)
 
 
@@ -536,9 +537,8 @@ def test_docs_document_every_plausible_range(ranges, defaults):
 
 @pytest.mark.parametrize("command", list(cli.COMMANDS))
 def test_every_command_interrupted_mid_write_leaves_nothing(tmp_path, monkeypatch, capsys, command):
-    import importlib
 
-    module = importlib.import_module(cli.COMMANDS[command])
+    module = cli.COMMANDS[command]
 
     def interrupted(args):
         (Path(args.out) / "half.json").write_text("{")  # a partial file in the staging folder

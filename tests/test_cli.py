@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import data
-from pneuleg_jax.cli import main
+from pneuleg.cli import main
 
 
 def test_simulate_writes_log_summary_and_plot(tmp_path, capsys):
@@ -120,7 +120,7 @@ class _nullcontext:
 
 _DEVICES = """
 import jax
-from pneuleg_jax.cli import use_every_core
+from pneuleg.cli import use_every_core
 use_every_core()
 print(len(jax.devices()))
 """
@@ -148,7 +148,7 @@ def test_console_script_makes_one_cpu_device_per_core_unless_told(chosen, expect
 def test_a_cache_folder_that_cannot_be_made_is_reported_and_skipped(tmp_path, capsys):
     import jax
 
-    from pneuleg_jax.cli import use_compilation_cache
+    from pneuleg.cli import use_compilation_cache
 
     before = jax.config.jax_compilation_cache_dir
     blocker = tmp_path / "file"
@@ -163,7 +163,7 @@ def test_python_m_runs_the_console_script(tmp_path):
     # bench.tune_bench (and users without the console script on PATH) run it this way.
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run(
-        [sys.executable, "-m", "pneuleg_jax.cli", "export", "missing.json", "--out", str(tmp_path)],
+        [sys.executable, "-m", "pneuleg.cli", "export", "missing.json", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         env=env,

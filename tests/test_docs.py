@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from pneuleg.cli import build_parser
 from pneuleg_jax import PAPER_SCENARIO, Params, Scenario
-from pneuleg_jax.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"

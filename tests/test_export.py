@@ -1,4 +1,4 @@
-"""Firmware export (`pneuleg export`, `pneuleg_jax.export`) and the C controller in `firmware/`.
+"""Firmware export (`pneuleg export`, `pneuleg.firmware`) and the C controller in `firmware/`.
 
 The C code is compiled with gcc into a temporary folder (with a header generated there) and
 driven through ctypes with the same sensor traces as `pneuleg_jax.run_controller`: the paper
@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 
 from data import sensors
+from pneuleg import firmware as ex
+from pneuleg.cli import main
 from pneuleg_jax import (
     PAPER_GAINS,
     PAPER_SCENARIO,
@@ -28,8 +30,6 @@ from pneuleg_jax import (
     closed_loop,
     run_controller,
 )
-from pneuleg_jax import export as ex
-from pneuleg_jax.cli import main
 from pneuleg_jax.controller import chamber_energies, setpoint_energies
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"

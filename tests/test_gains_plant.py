@@ -7,15 +7,16 @@ import json
 
 import pytest
 
-from pneuleg_jax import PAPER_GAINS, Params, load_gains
-from pneuleg_jax.cli import main
-from pneuleg_jax.commands.common import (
+from data.io import load_gains
+from pneuleg.cli import main
+from pneuleg.commands.common import (
     gains_with_plant,
     plant_mismatch,
     plant_record,
     plant_sha256,
 )
-from pneuleg_jax.export import read_gains_strict
+from pneuleg.firmware import read_gains_strict
+from pneuleg_jax import PAPER_GAINS, Params
 
 IDENTIFIED = Params(Fc=13.0, Fs=16.0, Bv=140.0)
 

@@ -18,8 +18,8 @@ from data import generate_logs as gen
 from data import make_log, read_log, write_log
 from identify import core, fit, initial, verdict
 from identify.fit import parse_free
+from pneuleg.cli import main
 from pneuleg_jax import Params, Scenario
-from pneuleg_jax.cli import main
 
 SMALL = (
     gen.Experiment(

@@ -14,9 +14,9 @@ import jax
 import numpy as np
 import pytest
 
+from pneuleg.cli import main
 from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Settings, closed_loop, summarize
 from pneuleg_jax import montecarlo as mc
-from pneuleg_jax.cli import main
 
 N_PERIODS = 200  # 0.2 s: the move and its settling (about 0.12 s) are inside
 ST = Settings(n_sub=1)  # one RK4 step per period: half the compile time of the default
@@ -280,7 +280,7 @@ def test_cli_writes_montecarlo_json(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_demo_section_reports_the_paper_rows(tmp_path):
-    from pneuleg_jax.commands.montecarlo import demo_section
+    from pneuleg.commands.montecarlo import demo_section
 
     md = demo_section(tmp_path, {})
     assert "| friction +-20 % | <= 0.18 mm |" in md

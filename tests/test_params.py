@@ -6,6 +6,7 @@ import jax
 import pytest
 
 import pneuleg_jax as pj
+from data.io import load_params
 from pneuleg_jax import params as pp
 
 
@@ -63,7 +64,7 @@ def test_gains_period_must_be_positive():
 def test_partial_file_takes_defaults(tmp_path):
     f = tmp_path / "params.json"
     f.write_text(json.dumps({"Fc": 12.5, "ps": 0.6e6}))
-    p = pj.load_params(f)
+    p = load_params(f)
     assert p.Fc == 12.5 and p.ps == 0.6e6 and p.m == pj.Params().m
 
 
@@ -79,12 +80,12 @@ def test_bad_params_files(tmp_path, text, match):
     f = tmp_path / "params.json"
     f.write_text(text)
     with pytest.raises(ValueError, match=match):
-        pj.load_params(f)
+        load_params(f)
 
 
 def test_missing_file(tmp_path):
     with pytest.raises(ValueError, match=r"params file .*nope.json: cannot read"):
-        pj.load_params(tmp_path / "nope.json")
+        load_params(tmp_path / "nope.json")
 
 
 def test_settings_are_checked():

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuleg_jax.commands import export as export_cmd
-from pneuleg_jax.commands import montecarlo as mc_cmd
-from tune import cli as tune_cli
+from pneuleg.commands import export as export_cmd
+from pneuleg.commands import montecarlo as mc_cmd
+from pneuleg.commands import tune as tune_cli
 
 NUM = r"([-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?)"
 

@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from pneuleg.cli import main
 from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Scenario, Settings
 from pneuleg_jax import plant as exact_plant
-from pneuleg_jax.cli import main
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.flow import flow_law
 from pneuleg_jax.xp import JNP
@@ -305,7 +305,7 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
     """The demo's tuning reads ``context["params"]`` (the identification's plant), tunes it
     nominally and robustly, evaluates every gain set on it, recommends the robust gains and
     keeps the nominal ones beside them (the solves stubbed: wiring only)."""
-    from tune import cli as tune_cli
+    from pneuleg.commands import tune as tune_cli
 
     identified = P._replace(Fc=13.0, ps=0.5e6)
     nominal = PAPER_GAINS._replace(Kp1=0.06, Kp2=0.06, dE1=0.03)
@@ -380,8 +380,8 @@ def test_tuning_is_continuous_in_the_plant():
     point energies): the kept optimum does not jump between local optima. (From the paper's
     gains alone they had tuned to Kp 0.09586 and 0.09476; measured with both starts: 0.109595
     and 0.109599.)"""
+    from pneuleg.commands import tune as tune_cli
     from pneuleg_jax.controller import setpoint_energies
-    from tune import cli as tune_cli
 
     plants = [P._replace(**IDENTIFIED_A), P._replace(**IDENTIFIED_B)]
     tuned = [

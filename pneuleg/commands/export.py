@@ -3,7 +3,7 @@
 ``pneuleg export GAINS.json --format c-header|json [--q N] [--params F] [--scenario F] --out DIR``
 writes ``pneuleg_gains.h`` (included by ``firmware/pneuleg_ctrl.c``) or ``pneuleg_gains.json``.
 Set points come from the scenario (the paper's by default); the Q formats follow the rule in
-:mod:`pneuleg_jax.export`, or ``QN`` for everything with ``--q N``.
+:mod:`pneuleg.firmware`, or ``QN`` for everything with ``--q N``.
 """
 
 from __future__ import annotations
@@ -18,20 +18,27 @@ import jax
 import numpy as np
 
 import data.sensors as sensors
-
-from .. import export, io, plots
-from ..params import (
+from data import io
+from data.io import read_json_object
+from pneuleg import firmware as export
+from pneuleg import plots
+from pneuleg.commands.common import (
+    add_out,
+    add_params,
+    load_plant,
+    load_scenario_for,
+    warn_if_other_plant,
+)
+from pneuleg_jax.params import (
     PAPER_GAINS,
     PAPER_SCENARIO,
     Gains,
     Params,
     Scenario,
-    read_json_object,
 )
-from ..rollout import closed_loop
-from ..settings import Settings
-from ..summary import summarize
-from .common import add_out, add_params, load_plant, load_scenario_for, warn_if_other_plant
+from pneuleg_jax.rollout import closed_loop
+from pneuleg_jax.settings import Settings
+from pneuleg_jax.summary import summarize
 
 FORMATS = ("c-header", "json")
 

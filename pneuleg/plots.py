@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .rollout import Trajectory  # noqa: E402
+from pneuleg_jax.rollout import Trajectory  # noqa: E402
 
 
 def response_figure(

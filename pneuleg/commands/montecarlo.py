@@ -26,16 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tune.bound import energy_stiffness  # the CLI layer sits above tuning
-
-from .. import io, montecarlo, plant, plots
-from ..constants import P_ATM
-from ..controller import energy_pd
-from ..params import PAPER_GAINS, PAPER_SCENARIO, Gains, Params, Scenario, as_dict
-from ..rollout import Trajectory, closed_loop
-from ..settings import DEFAULT_SETTINGS, Settings
-from ..summary import summarize
-from .common import (
+from data import io
+from pneuleg import plots
+from pneuleg.commands.common import (
     add_model,
     add_out,
     check_memory,
@@ -45,6 +38,14 @@ from .common import (
     seed,
     warn_if_other_plant,
 )
+from pneuleg_jax import montecarlo, plant
+from pneuleg_jax.constants import P_ATM
+from pneuleg_jax.controller import energy_pd
+from pneuleg_jax.params import PAPER_GAINS, PAPER_SCENARIO, Gains, Params, Scenario, as_dict
+from pneuleg_jax.rollout import Trajectory, closed_loop
+from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
+from pneuleg_jax.summary import summarize
+from tune.bound import energy_stiffness  # the CLI layer sits above tuning
 
 BYTES_PER_SAMPLE = 1000
 """Memory a study keeps per sample [bytes]: the peak RSS grew by 400 B per sample from 1024 to

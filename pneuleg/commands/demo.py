@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import time
 from pathlib import Path
@@ -11,13 +10,16 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .. import io, plots
-from ..cli import CommandError, add_cache_dir, use_compilation_cache
-from ..params import PAPER_GAINS, PAPER_SCENARIO, Params
-from ..rollout import closed_loop
-from ..settings import Settings
-from ..summary import summarize
-from .common import add_out
+from data import io
+from identify import report as identify_report
+from pneuleg import plots
+from pneuleg.commands import export, montecarlo, tune
+from pneuleg.commands.common import add_out
+from pneuleg.runtime import CommandError, add_cache_dir, use_compilation_cache
+from pneuleg_jax.params import PAPER_GAINS, PAPER_SCENARIO, Params
+from pneuleg_jax.rollout import closed_loop
+from pneuleg_jax.settings import Settings
+from pneuleg_jax.summary import summarize
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -113,10 +115,10 @@ def _rest_sentence(s: dict, sc, p: Params, traj) -> str:
 # The chain, in order: each later section reads what the earlier ones put in ``context``
 # (identification sets "params", tuning sets "gains").
 SECTIONS = (
-    ("identification", "identify.report"),
-    ("tuning", "tune.cli"),
-    ("Monte Carlo and the paper's section 3", "pneuleg_jax.commands.montecarlo"),
-    ("firmware export", "pneuleg_jax.commands.export"),
+    ("identification", identify_report),
+    ("tuning", tune),
+    ("Monte Carlo and the paper's section 3", montecarlo),
+    ("firmware export", export),
 )
 
 
@@ -126,11 +128,11 @@ def run(args: argparse.Namespace) -> int:
     context: dict = {}
     sections = [_paper_section(out)]
     failed = []
-    for title, module_name in SECTIONS:
+    for title, module in SECTIONS:
         start = time.perf_counter()
         print(f"demo: {title} ...", file=sys.stderr, flush=True)
         try:
-            section = importlib.import_module(module_name).demo_section(out, context)
+            section = module.demo_section(out, context)
         except Exception as exc:  # a failed stage is reported, and the demo exits non-zero
             failed.append(title)
             section = f"## {title}\n\n**FAILED**: {type(exc).__name__}: {exc}"

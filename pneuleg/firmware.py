@@ -38,14 +38,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import data.sensors as sensors
-
-from . import plant
-from .constants import U_MAX, U_MIN
-from .controller import chamber_energies
-from .flow import flow_law
-from .params import Gains, Params, Scenario, as_dict, check_gains, load_gains
-from .rollout import Trajectory
-from .settings import DEFAULT_SETTINGS, Settings
+from data.io import load_gains
+from pneuleg_jax import plant
+from pneuleg_jax.constants import U_MAX, U_MIN
+from pneuleg_jax.controller import chamber_energies
+from pneuleg_jax.flow import flow_law
+from pneuleg_jax.params import Gains, Params, Scenario, as_dict, check_gains
+from pneuleg_jax.rollout import Trajectory
+from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
 
 Q_MIN = 1
 Q_MAX = 30
@@ -88,7 +88,7 @@ def to_iq(value: float, q: int, name: str) -> int:
 
 # --- the gains file, strictly -----------------------------------------------------------------
 def read_gains_strict(path: str | Path, allow_unusual: bool = False) -> Gains:
-    """Read ``gains.json`` (CONTRACT.md) as every command does (``params.load_gains``): every
+    """Read ``gains.json`` (CONTRACT.md) as every command does (``data.io.load_gains``): every
     gain and ``Tc`` present (firmware must not run a default it was not given), numbers, finite,
     gains >= 0, ``Tc > 0`` (and plausible unless ``allow_unusual``); other keys ignored."""
     return load_gains(path, allow_unusual)
@@ -381,7 +381,7 @@ def provenance(
     scenario_file: str | Path | None = None,
 ) -> dict[str, Any]:
     """What an export was made from: the files and their SHA-256, the values, the version."""
-    from . import __version__
+    from pneuleg_jax import __version__
 
     prov: dict[str, Any] = {"pneuleg_version": __version__}
     for key, path in (("gains", gains_file), ("params", params_file), ("scenario", scenario_file)):

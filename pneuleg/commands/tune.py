@@ -17,19 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pneuleg_jax import (
-    PAPER_GAINS,
-    Gains,
-    Params,
-    Scenario,
-    Settings,
-    closed_loop,
-    io,
-    plots,
-    summarize,
-)
-from pneuleg_jax.cli import add_cache_dir, use_compilation_cache
-from pneuleg_jax.commands.common import (
+from data import io
+from pneuleg import plots
+from pneuleg.commands.common import (
     add_model,
     add_out,
     check_memory,
@@ -38,10 +28,19 @@ from pneuleg_jax.commands.common import (
     n_periods,
     seed,
 )
+from pneuleg.runtime import add_cache_dir, use_compilation_cache
+from pneuleg_jax import (
+    PAPER_GAINS,
+    Gains,
+    Params,
+    Scenario,
+    Settings,
+    closed_loop,
+    summarize,
+)
 from pneuleg_jax.params import check_scenario
-
-from . import bound, optimize, tuner
-from .objective import MARGIN_MM, Weights
+from tune import bound, optimize, tuner
+from tune.objective import MARGIN_MM, Weights
 
 T_FINAL = 0.4
 """Default tuning horizon [s]: the paper's move settles in ~0.12 s; 0.4 s covers its end."""
@@ -268,7 +267,7 @@ def exact_options(rounds: int, max_evals: int = 150) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pneuleg_jax.cli import CommandError
+    from pneuleg.runtime import CommandError
 
     p, g0, sc, st = load_model(args)
     check_request(p, sc, args)
@@ -350,7 +349,7 @@ def run(args: argparse.Namespace) -> int:
     report["tuned"] = {"gains": tuner.gains_dict(g), **tuned, "solver": _result_dict(res)}
     report["tuning_wall_s"] = wall
     if not args.no_casadi:
-        from . import crosscheck_run
+        from tune import crosscheck_run
 
         xc = crosscheck_run.run(p, g0, sc, n, st, w, shared, log=_log)
         # Robust mode too cross-checks the nominal problem: IPOPT over N vmapped plants is not
@@ -373,7 +372,7 @@ def run(args: argparse.Namespace) -> int:
 
 def check_converged(res: optimize.Result, max_evals: int) -> None:
     """A search the evaluation cap stopped has not converged: ``CommandError`` (exit 3)."""
-    from pneuleg_jax.cli import CommandError
+    from pneuleg.runtime import CommandError
 
     if res.evaluations >= max_evals:
         raise CommandError(
@@ -411,8 +410,8 @@ def demo_section(out: Path, context: dict) -> str:
     identified = context.get("params") is not None
     p = context["params"] if identified else Params()
     source = "the identified plant" if identified else "MODEL.md's default plant (not identified)"
-    params_file = Path(out) / "identify" / "params.json"
-    params_file = params_file if identified and params_file.exists() else None
+    found = Path(out) / "identify" / "params.json"
+    params_file = found if identified and found.exists() else None
     sc = Scenario()
     st = Settings()
     check_request(p, sc)

@@ -16,8 +16,15 @@ from typing import Any
 import numpy as np
 
 import data
-
-from .rollout import Trajectory
+from pneuleg_jax.params import (
+    Gains,
+    Params,
+    Scenario,
+    gains_from_dict,
+    params_from_dict,
+    scenario_from_dict,
+)
+from pneuleg_jax.rollout import Trajectory
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -80,3 +87,51 @@ def prepare_out(out: str | Path) -> Path:
     if not os.access(out, os.W_OK):
         raise ValueError(f"--out {out}: folder is not writable")
     return out
+
+
+# --- the parameter, gains and scenario files (CONTRACT.md) ---------------------------------
+def read_json_object(path: str | Path, what: str) -> dict[str, Any]:
+    """Read a flat JSON object from ``path``, refusing anything else with a ``ValueError``."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ValueError(f"{what} file {path}: cannot read ({exc.strerror})") from None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(
+            f"{what} file {path}: not valid JSON ({exc.msg}, line {exc.lineno})"
+        ) from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{what} file {path}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def _from_file(path: str | Path, what: str, build: Any) -> Any:
+    try:
+        return build(read_json_object(path, what))
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(
+            msg if msg.startswith(f"{what} file") else f"{what} file {path}: {msg}"
+        ) from None
+
+
+def load_params(path: str | Path, allow_unusual: bool = False) -> Params:
+    """Read ``params.json`` (CONTRACT.md): a flat object of SI values keyed by MODEL.md symbols;
+    a value outside :data:`pneuleg_jax.params.PLAUSIBLE` is refused unless ``allow_unusual``."""
+    return _from_file(path, "params", lambda d: params_from_dict(d, allow_unusual))
+
+
+def load_gains(path: str | Path, allow_unusual: bool = False) -> Gains:
+    """Read ``gains.json`` (CONTRACT.md): every gain and ``Tc`` given; other keys (the plant the
+    gains were tuned on, ``plant``; the firmware's dead band, ``dead_band_J``) ignored; a ``Tc``
+    outside :data:`pneuleg_jax.params.GAINS_PLAUSIBLE` refused unless ``allow_unusual``."""
+    return _from_file(path, "gains", lambda d: gains_from_dict(d, False, allow_unusual))
+
+
+def load_scenario(path: str | Path, params: Params) -> Scenario:
+    """Read a scenario JSON file (keys of :class:`pneuleg_jax.params.Scenario`, SI, gauge
+    pressures)."""
+    return _from_file(path, "scenario", lambda d: scenario_from_dict(d, params))

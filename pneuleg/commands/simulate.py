@@ -10,12 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import data
-
-from .. import io, plots
-from ..params import as_dict
-from ..rollout import Trajectory, closed_loop, open_loop
-from ..summary import nrmse, summarize
-from .common import (
+from data import io
+from pneuleg import plots
+from pneuleg.commands.common import (
     add_model,
     add_out,
     check_finite,
@@ -24,6 +21,9 @@ from .common import (
     n_periods,
     warn_if_other_plant,
 )
+from pneuleg_jax.params import as_dict
+from pneuleg_jax.rollout import Trajectory, closed_loop, open_loop
+from pneuleg_jax.summary import nrmse, summarize
 
 BYTES_PER_PERIOD = 1000
 """Memory a closed-loop run needs per controller period [bytes]: the peak RSS grew by 590 B per

@@ -15,21 +15,18 @@ from typing import Any
 
 import numpy as np
 
-from ..constants import P_ATM
-from ..params import (
+from data.io import load_gains, load_params, load_scenario, read_json_object
+from pneuleg_jax.constants import P_ATM
+from pneuleg_jax.params import (
     PAPER_GAINS,
     Gains,
     Params,
     Scenario,
     as_dict,
     check_scenario,
-    load_gains,
-    load_params,
-    load_scenario,
-    read_json_object,
     unusual,
 )
-from ..settings import FLOW_FORMS, Settings
+from pneuleg_jax.settings import FLOW_FORMS, Settings
 
 
 @contextmanager
@@ -183,7 +180,7 @@ def check_finite(traj: Any, params: Params, settings: Settings, gains: Gains | N
     """Refuse to report a simulation that diverged: NaN or infinity, or a chamber below vacuum
     (``CommandError``, exit 3), naming where and its likely cause: an implausible value let
     through by ``--allow-unusual``, or a step too coarse for the plant."""
-    from ..cli import CommandError
+    from pneuleg.runtime import CommandError
 
     first = {}
     for name in ("z", "v", "p1", "p2"):
@@ -231,7 +228,7 @@ def plant_record(
     checksum, and the params file (with the SHA-256 of its bytes) when one was given, recorded
     as ``name`` (default: the path as given; a file written beside the gains is better named
     relative to them than by the run's staging path)."""
-    from ..export import file_sha256
+    from pneuleg.firmware import file_sha256
 
     rec: dict[str, Any] = {"params": as_dict(p), "sha256": plant_sha256(p)}
     if params_file is None:

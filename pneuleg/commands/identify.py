@@ -16,14 +16,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from data import io
 from data.logs import read_log
-from pneuleg_jax import Settings, io
-from pneuleg_jax.cli import CommandError, add_cache_dir, use_compilation_cache
-from pneuleg_jax.commands.common import add_params, flag_names, load_plant, seed
+from identify import core, report
+from identify.fit import identify, parse_free
+from pneuleg.commands.common import add_params, flag_names, load_plant, seed
+from pneuleg.runtime import CommandError, add_cache_dir, use_compilation_cache
+from pneuleg_jax import Settings
 from pneuleg_jax.settings import FLOW_FORMS
-
-from . import core, report
-from .fit import identify, parse_free
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
