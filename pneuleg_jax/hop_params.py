@@ -1,0 +1,91 @@
+"""The hopping rig's own numbers (HOPPING.md, CONTRACT.md's ``hop.json``), as pytrees.
+
+- :class:`Body`: the second body of the rig (cylinder, payload, carriage on the guide) and the
+  leg's length; ``params.json`` may carry these keys beside MODEL.md's (CONTRACT.md).
+- :class:`Hop`: the hop controller's tunables and the switch, and the release height. Every
+  field is a float leaf (``jax.grad`` and ``vmap`` see it); the two discrete choices that fix
+  the program's shape, the thrust trigger and the switch's delay in whole periods, are
+  :class:`HopShape` (static: a change recompiles).
+
+Defaults are HOPPING.md's table (each an assumption of this project, the paper gives none).
+``p2f`` defaults to the flight equilibrium ``p1f + F_c / A`` (HOPPING.md: gravity drops out of
+the relative motion in flight), so it depends on the plant: :func:`hop_from_dict` fills it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+from .params import Params
+
+TRIGGERS = ("max_compression", "delay")
+"""When THRUST starts: at the first sample with ``z`` falling after touchdown (maximum
+compression), or ``t_d`` after the switch turned on."""
+
+
+class Body(NamedTuple):
+    """The rig's second body and the leg (HOPPING.md, "Bodies and coordinates"). SI."""
+
+    M: float = 10.0  # cylinder + payload + carriage [kg] (assumed; mass ratio near 8)
+    l_r: float = 0.35  # rod length piston -> sole [m] (an offset only)
+    F_gc: float = 0.0  # guide Coulomb friction [N]
+    B_g: float = 0.0  # guide viscous friction [N s/m]
+
+
+class Hop(NamedTuple):
+    """The hop controller, the touchdown switch and the release (HOPPING.md's defaults)."""
+
+    z_f: float = 0.05  # flight set point, piston position [m]
+    p1f: float = 0.25e6  # flight set point, upper chamber, gauge [Pa]
+    p2f: float = math.nan  # flight set point, lower chamber, gauge [Pa]; nan: p1f + Fc/A
+    a_T: float = 1.0  # thrust amplitude, 0 < a_T <= 1 (u = u0 +- 5 a_T)
+    T_T: float = 0.030  # thrust duration [s]
+    t_d: float = 0.0  # thrust delay after the switch [s] (trigger "delay")
+    h_on: float = 0.002  # switch on at or below this foot height [m]
+    h_hys: float = 0.0008  # switch hysteresis: off again above h_on + h_hys [m]
+    t_flight_min: float = 0.020  # minimum flight before COMPRESSION may start [s]
+    t_thrust_min: float = 0.005  # THRUST lasts at least this long [s]
+    h0: float = 0.05  # foot height at release [m]
+
+
+class HopShape(NamedTuple):
+    """The hop program's discrete choices (static under ``jit``)."""
+
+    trigger: str = "max_compression"  # one of TRIGGERS
+    n_d: int = 3  # periods the DSP sees the switch late
+
+
+HOP_KEYS = tuple(Hop._fields) + tuple(HopShape._fields)
+"""The keys of ``hop.json`` (CONTRACT.md)."""
+
+
+def flight_p2(p: Params, hop: Hop) -> float:
+    """``p2f`` [Pa gauge]: the given one, or the flight equilibrium ``p1f + F_c / A``."""
+    return hop.p1f + p.Fc / p.A if math.isnan(hop.p2f) else hop.p2f
+
+
+def hop_from_dict(values: Mapping[str, Any], p: Params) -> tuple[Hop, HopShape]:
+    """``(Hop, HopShape)`` from a (partial) ``hop.json`` mapping; missing keys take the
+    defaults, ``p2f`` the flight equilibrium of plant ``p``. Unknown keys, non-numbers and
+    values outside their physical range raise ``ValueError`` naming the field."""
+    unknown = sorted(set(values) - set(HOP_KEYS))
+    if unknown:
+        raise ValueError(f"unknown hop keys: {', '.join(unknown)} (known: {', '.join(HOP_KEYS)})")
+    nums: dict[str, float] = {}
+    for name in Hop._fields:
+        if name in values:
+            v = values[name]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number, got {v!r}")
+            nums[name] = float(v)
+    trigger = values.get("trigger", HopShape().trigger)
+    if trigger not in TRIGGERS:
+        raise ValueError(f"trigger = {trigger!r}: must be one of {', '.join(TRIGGERS)}")
+    n_d = values.get("n_d", HopShape().n_d)
+    if isinstance(n_d, bool) or not isinstance(n_d, int) or n_d < 0:
+        raise ValueError(f"n_d = {n_d!r}: must be a whole number of periods >= 0")
+    hop = Hop(**nums)
+    hop = hop._replace(p2f=flight_p2(p, hop))
+    return hop, HopShape(trigger=trigger, n_d=n_d)
