@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from pneuleg_jax.constants import P_ATM as P_ATM  # Pa; the gauge/absolute offset of MODEL.md
 from pneuleg_jax.constants import U_MAX, U_MIN
+from pneuleg_jax.loop import Sensor
 
 # --- cylinder ---------------------------------------------------------------------------------
 STROKE_M = 0.25  # m; DNCI-50-250: 250 mm stroke (MODEL.md parameter `s`)
@@ -77,3 +78,16 @@ def quantise(z, p1, p2):
         return PSE520_RATED_MIN_PA + code * PRESSURE_LSB_PA
 
     return jnp.round(z / ENCODER_RESOLUTION_M) * ENCODER_RESOLUTION_M, adc(p1), adc(p2)
+
+
+def _read_dsp(s, observed, noise):
+    z, p1, p2 = observed
+    if noise is not None:
+        p1, p2 = p1 + noise[0], p2 + noise[1]
+    return quantise(z, p1, p2), s
+
+
+DSP = Sensor(init=lambda: (), read=_read_dsp)
+"""The DSP's sensors as the closed loop (:func:`pneuleg_jax.loop.run`) reads them:
+:func:`quantise` of the rig's ``(z, p1, p2)`` (gauge), with the loop's per-sample input, where
+there is one, the pressure sensors' noise ``(2,)`` [Pa] added before the converter."""

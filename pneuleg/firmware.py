@@ -39,12 +39,12 @@ import numpy as np
 
 import data.sensors as sensors
 from data.io import load_gains
-from pneuleg_jax import plant
+from pneuleg_jax import loop, plant
 from pneuleg_jax.constants import U_MAX, U_MIN
-from pneuleg_jax.controller import chamber_energies
+from pneuleg_jax.controller import Controller, chamber_energies
 from pneuleg_jax.flow import flow_law
 from pneuleg_jax.params import Gains, Params, Scenario, as_dict, check_gains
-from pneuleg_jax.rollout import Trajectory
+from pneuleg_jax.rollout import Trajectory, row
 from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
 
 Q_MIN = 1
@@ -420,7 +420,7 @@ def to_q_input(x, q: int, lo: float, hi: float):
     return jnp.trunc(x * 2.0**q).astype(jnp.int64)
 
 
-def fixed_controller(spec: FirmwareSpec):
+def fixed_controller(spec: FirmwareSpec) -> Controller:
     """``(init, step)`` of the firmware's fixed-point controller: ``step(state, z_q, p1_q, p2_q)
     -> ((u1_q, u2_q), state)`` with the inputs in ``Q_z``/``Q_p`` and the commands in ``Q_u``
     (int64 arrays holding int32 values). Bit-exact with ``pneuleg_ctrl_q_step`` in C."""
@@ -459,7 +459,25 @@ def fixed_controller(spec: FirmwareSpec):
         u2 = command(e2, state.e2, state.started, "2")
         return (u1, u2), FixedState(e1, e2, jnp.ones((), bool))
 
-    return init, step
+    return Controller(init, step)
+
+
+def firmware_controller(spec: FirmwareSpec) -> Controller:
+    """The firmware as the loop sees it: :func:`fixed_controller` behind its input conversion
+    (:func:`to_q_input`, the clamps of ``spec.inputs``) and its output scaling, so
+    ``step(state, z, p1, p2)`` takes the measured position [m] and gauge pressures [Pa] and
+    commands volts, as ``pneuleg_ctrl_q_step_f`` does."""
+    init, step = fixed_controller(spec)
+    qz, qp, qu = spec.q["z"], spec.q["p"], spec.q["u"]
+    bz, bp = spec.inputs["z"], spec.inputs["p"]
+
+    def step_f(c, z, p1, p2):
+        (u1q, u2q), c = step(
+            c, to_q_input(z, qz, *bz), to_q_input(p1, qp, *bp), to_q_input(p2, qp, *bp)
+        )
+        return (u1q / 2.0**qu, u2q / 2.0**qu), c
+
+    return Controller(init, step_f)
 
 
 def run_fixed_controller(spec: FirmwareSpec, z_q, p1_q, p2_q) -> tuple[np.ndarray, np.ndarray]:
@@ -543,48 +561,28 @@ def cosimulate(
 ) -> CoSimulation:
     """The paper's loop with the firmware's fixed-point controller (``spec``'s Q formats and
     constants; its ``TC`` the period) in place of the float64 one; with ``quantise_sensors`` the
-    controller reads the encoder and the 12-bit converter (:func:`measure`) instead of the true
-    state. The plant is :func:`pneuleg_jax.plant.period`, one ``lax.scan`` over periods."""
-    init, step = fixed_controller(spec)
+    controller reads the encoder and the 12-bit converter (``data.sensors.DSP``) instead of the
+    true state. The loop is :func:`pneuleg_jax.loop.run` on the clamped rig."""
     Tc = spec.constants["TC"].value
-    qz, qp, qu = spec.q["z"], spec.q["p"], spec.q["u"]
-    bz, bp = spec.inputs["z"], spec.inputs["p"]
     law = flow_law(p, st.flow, st.pr_lam)
-    return _cosim(p, sc, Tc, n_periods, st, law, init, step, qz, qp, qu, bz, bp, quantise_sensors)
-
-
-def _cosim(p, sc, Tc, n, st, law, init, step, qz, qp, qu, bz, bp, quantise):
     zero = jnp.zeros(())
     y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, zero, zero, p)
-
-    def control(y, c):
-        z, p1, p2 = y.x.z, plant.gauge(y.x.p1), plant.gauge(y.x.p2)
-        zm, p1m, p2m = measure(z, p1, p2) if quantise else (z, p1, p2)
-        (u1q, u2q), c = step(
-            c, to_q_input(zm, qz, *bz), to_q_input(p1m, qp, *bp), to_q_input(p2m, qp, *bp)
-        )
-        return (u1q / 2.0**qu, u2q / 2.0**qu), (zm, p1m, p2m), c
+    ctrl = firmware_controller(spec)
+    sensor = sensors.DSP if quantise_sensors else loop.IDEAL
 
     @jax.jit
-    def run(y0, c0):
-        def body(carry, _):
-            y, c = carry
-            (u1, u2), meas, c = control(y, c)
-            row = (y.x.z, y.x.v, plant.gauge(y.x.p1), plant.gauge(y.x.p2), y.x.xv1, y.x.xv2)
-            return (plant.period(y, u1, u2, Tc, p, st, law), c), (*row, u1, u2, y.stuck, *meas)
+    def run(y0):
+        return loop.run(
+            plant.clamped_rig(y0, Tc, p, st, law),
+            ctrl,
+            n_periods,
+            sensor=sensor,
+            record=lambda y, u, measured: (*row(y, *u), *measured),
+        ).rows
 
-        (y, c), rows = jax.lax.scan(body, (y0, c0), length=n)
-        (u1, u2), meas, _ = control(y, c)
-        last = (y.x.z, y.x.v, plant.gauge(y.x.p1), plant.gauge(y.x.p2), y.x.xv1, y.x.xv2)
-        last = (*last, u1, u2, y.stuck, *meas)
-        return tuple(
-            jnp.concatenate([r, jnp.asarray(v)[None]]) for r, v in zip(rows, last, strict=True)
-        )
-
-    cols = run(y0, init())
-    t = jnp.arange(n + 1) * Tc
-    traj = Trajectory(t, *cols[:9])
-    return CoSimulation(traj, *cols[9:])
+    rows = run(y0)
+    traj = Trajectory(jnp.arange(n_periods + 1) * Tc, *rows[:9])
+    return CoSimulation(traj, *rows[9:])
 
 
 __all__ = [
@@ -600,6 +598,7 @@ __all__ = [
     "switchings_per_s",
     "export_json",
     "firmware_spec",
+    "firmware_controller",
     "fixed_controller",
     "measure",
     "provenance",

@@ -68,6 +68,37 @@ class LoopResult(NamedTuple):
     final: tuple
 
 
+def sample(observe, controller, sensor: Sensor, y, c, s, x) -> tuple:
+    """One sample of the loop in state ``y`` (controller state ``c``, sensor state ``s``, input
+    ``x``): the sensors read, the controller answers. Returns ``(u, measured, c', s')``."""
+    measured, s = sensor.read(s, observe(y), x)
+    u, c = controller.step(c, *measured)
+    return u, measured, c, s
+
+
+def body(
+    period: Callable[..., Any],
+    observe: Callable[[Any], tuple],
+    controller,
+    sensor: Sensor = IDEAL,
+    record: Callable[[Any, tuple, tuple], Any] = default_record,
+) -> Callable[[tuple, Any], tuple[tuple, Any]]:
+    """The loop's one period as a scan body ``(carry, x) -> (carry', row)``, ``carry = (y,
+    controller state, sensor state)``: sample (:func:`sample`), hold the commands for the rig's
+    ``period``, record ``record(y, u, measured)`` of the period's start.
+
+    :func:`run` scans it; the smoothed loop of the cross-check (:mod:`tune.smooth`) evaluates it
+    by ``lax.scan`` and, on CasADi symbols, by ``mapaccum``: the body makes no JAX call itself,
+    so it runs on whatever the parts run on."""
+
+    def f(carry: tuple, x: Any) -> tuple[tuple, Any]:
+        y, c, s = carry
+        u, measured, c, s = sample(observe, controller, sensor, y, c, s, x)
+        return (period(y, *u), c, s), record(y, u, measured)
+
+    return f
+
+
 def run(
     rig: Rig,
     controller,
@@ -79,33 +110,23 @@ def run(
     checkpoint: bool = False,
 ) -> LoopResult:
     """``n_periods`` controller periods of the closed loop (module docstring), as one
-    ``lax.scan``; pure, so ``jit``, ``vmap`` and ``grad`` go through it.
+    ``lax.scan`` of :func:`body`; pure, so ``jit``, ``vmap`` and ``grad`` go through it.
 
     ``xs``: a pytree of per-sample inputs for the sensors with leading axis ``n_periods + 1``
     (one per recorded row, the last for the final sample), or ``None``. ``checkpoint`` wraps
     the period in ``jax.checkpoint`` (reverse mode recomputes a period instead of storing its
     substeps)."""
-
-    def sample(y, c, s, x):
-        measured, s = sensor.read(s, rig.observe(y), x)
-        u, c = controller.step(c, *measured)
-        return u, measured, c, s
-
-    def body(carry, x):
-        y, c, s = carry
-        u, measured, c, s = sample(y, c, s, x)
-        return (rig.period(y, *u), c, s), record(y, u, measured)
-
-    body_ = jax.checkpoint(body) if checkpoint else body
+    f = body(rig.period, rig.observe, controller, sensor, record)
+    f = jax.checkpoint(f) if checkpoint else f
     carry0 = (rig.init, controller.init(), sensor.init())
     if xs is None:
-        (y, c, s), rows = jax.lax.scan(body_, carry0, None, length=n_periods)
+        (y, c, s), rows = jax.lax.scan(f, carry0, None, length=n_periods)
         x_last = None
     else:
         head = jax.tree.map(lambda a: a[:n_periods], xs)
-        (y, c, s), rows = jax.lax.scan(body_, carry0, head)
+        (y, c, s), rows = jax.lax.scan(f, carry0, head)
         x_last = jax.tree.map(lambda a: a[n_periods], xs)
-    u, measured, _, _ = sample(y, c, s, x_last)
+    u, measured, _, _ = sample(rig.observe, controller, sensor, y, c, s, x_last)
     last = record(y, u, measured)
     rows = jax.tree.map(lambda r, lr: jnp.concatenate([r, jnp.asarray(lr)[None]]), rows, last)
     return LoopResult(rows, (y, c, s))

@@ -40,7 +40,9 @@ class Trajectory(NamedTuple):
     stuck: jnp.ndarray  # bool
 
 
-def _sample(y: plant.PlantState, u1, u2) -> tuple:
+def row(y: plant.PlantState, u1, u2) -> tuple:
+    """A :class:`Trajectory` row but ``t``: the state ``y`` (gauge pressures), the commands held
+    from there, the friction mode."""
     x = y.x
     return (x.z, x.v, plant.gauge(x.p1), plant.gauge(x.p2), x.xv1, x.xv2, u1, u2, y.stuck)
 
@@ -77,7 +79,7 @@ def closed_loop(
         plant.clamped_rig(y0, g.Tc, p, st),
         energy_pd(p, g, sc),
         n_periods,
-        record=lambda y, u, _: _sample(y, *u),
+        record=lambda y, u, _: row(y, *u),
         checkpoint=_checkpointed(st),
     )
     return Trajectory(jnp.arange(n_periods + 1) * g.Tc, *res.rows)
@@ -107,7 +109,7 @@ def open_loop(
     y0 = plant.initial_state(z0, p10, p20, xv10, xv20, p)
 
     def body(y, u):
-        return plant.period(y, u[0], u[1], Tc, p, st, law), _sample(y, u[0], u[1])
+        return plant.period(y, u[0], u[1], Tc, p, st, law), row(y, u[0], u[1])
 
     y, rows = jax.lax.scan(_maybe_checkpoint(body, st), y0, (u1[:-1], u2[:-1]))
-    return _trajectory(Tc, rows, _sample(y, u1[-1], u2[-1]))
+    return _trajectory(Tc, rows, row(y, u1[-1], u2[-1]))
