@@ -42,10 +42,10 @@ import numpy as np
 from data import sensors
 from data.io import write_json
 from data.logs import RigLog, make_log, write_log
-from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, plant
+from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, loop, plant
 from pneuleg_jax.constants import P_ATM
-from pneuleg_jax.controller import energy_pd
-from pneuleg_jax.flow import flow_law
+from pneuleg_jax.controller import Controller, energy_pd
+from pneuleg_jax.loop import Rig
 from pneuleg_jax.params import as_dict
 
 __all__ = [
@@ -53,7 +53,10 @@ __all__ = [
     "LEAK_CONDUCTANCE",
     "TRUTH",
     "Experiment",
+    "experiment",
     "generate",
+    "leak_period",
+    "leaky_rig",
     "main",
     "simulate_experiment",
 ]
@@ -129,55 +132,71 @@ EXPERIMENTS: tuple[Experiment, ...] = (
 )
 
 
-def _measure(z, p1g, p2g, noise):
-    """Sensor readings of the true ``z`` [m] and gauge pressures [Pa]; ``noise`` (2,) [Pa]."""
-    return sensors.quantise(z, p1g + noise[0], p2g + noise[1])
-
-
-def _leak(y: plant.PlantState, p: Params, G: float) -> plant.PlantState:
-    """The unmodelled chamber leaks over one period ``TC`` (operator splitting)."""
+def leak_period(y: plant.PlantState, p: Params, G, Tc) -> plant.PlantState:
+    """The unmodelled chamber leaks of conductance ``G`` [kg/(s Pa)] over one period ``Tc`` [s]
+    (operator splitting, after the plant's period): eq. 3 with the leak as the only flow, out
+    at the chamber's temperature, the volume held."""
     x = y.x
     V1, V2 = chamber.volumes(x.z, p)
 
     def leaked(p_i, V_i):
-        # eq. 3 with the leak as the only flow (out, at the chamber's temperature), volume held
         q_out = G * (p_i - P_ATM)
-        return p_i + TC * chamber.pressure_rate(
+        return p_i + Tc * chamber.pressure_rate(
             p_i, V_i, 0.0, 0.0, q_out, chamber.sqrt_temperature(p_i, p), p
         )
 
     return y._replace(x=x._replace(p1=leaked(x.p1, V1), p2=leaked(x.p2, V2)))
 
 
+def leaky_rig(rig: Rig, p: Params, G, Tc) -> Rig:
+    """``rig`` with :func:`leak_period` after each of its periods."""
+    return rig._replace(period=lambda y, u1, u2: leak_period(rig.period(y, u1, u2), p, G, Tc))
+
+
 def _dac(u):
     return jnp.round(jnp.clip(u, sensors.U_MIN_V, sensors.U_MAX_V) / DAC_STEP_V) * DAC_STEP_V
 
 
-@partial(jax.jit, static_argnames=("closed", "st"))
-def _run_truth(p, sc, noise, u_open, active, leak, closed: bool, st: Settings):
-    """The true plant's scan: sensors, controller (closed loop) or given voltages, the plant's
-    period, the leak. Returns the logged and the true columns, one row per period."""
-    ctrl = energy_pd(p, Gains(Tc=TC), sc)
-    law = flow_law(p, st.flow, st.pr_lam)
-    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, 0.0, 0.0, p)
+def experiment(ctrl: Controller, u0, pre: int, u_open, closed: bool, dac=_dac) -> Controller:
+    """An experiment's program on the DSP as a controller: for the first ``pre`` periods the
+    valves at their null ``u0`` [V] (``ctrl`` not yet running: its state held), then ``ctrl``
+    (``closed``) or the recorded voltages ``u_open`` ``(n, 2)`` [V] of period ``k``; every
+    command through the ``dac`` (rounded, and what drives the valves)."""
 
-    def body(carry, inp):
-        y, c = carry
-        nz, uo, on = inp
-        zm, p1m, p2m = _measure(y.x.z, plant.gauge(y.x.p1), plant.gauge(y.x.p2), nz)
+    def init():
+        return jnp.zeros((), int), ctrl.init()
+
+    def step(state, z, p1, p2):
+        k, c = state
+        on = k >= pre
         if closed:
-            (u1, u2), c_next = ctrl.step(c, zm, p1m, p2m)
-            u1 = jnp.where(on, u1, p.u0)
-            u2 = jnp.where(on, u2, p.u0)
+            (u1, u2), c_next = ctrl.step(c, z, p1, p2)
+            u1 = jnp.where(on, u1, u0)
+            u2 = jnp.where(on, u2, u0)
             c = jax.tree_util.tree_map(lambda a, b: jnp.where(on, a, b), c_next, c)
         else:
-            u1, u2 = uo[0], uo[1]
-        u1, u2 = _dac(u1), _dac(u2)
-        y_next = _leak(plant.period(y, u1, u2, TC, p, st, law), p, leak)
-        row = (zm, p1m, p2m, u1, u2, y.x.z, y.x.v, plant.gauge(y.x.p1), plant.gauge(y.x.p2))
-        return (y_next, c), row
+            u1, u2 = u_open[k, 0], u_open[k, 1]
+        return (dac(u1), dac(u2)), (k + 1, c)
 
-    return jax.lax.scan(body, (y0, ctrl.init()), (noise, u_open, active))[1]
+    return Controller(init, step)
+
+
+@partial(jax.jit, static_argnames=("closed", "st"))
+def _run_truth(p, sc, noise, u_open, G, closed: bool, st: Settings):
+    """The true plant in the loop (:func:`pneuleg_jax.loop.run`): the DSP's sensors with the
+    pre-drawn pressure noise, the experiment's program, the plant's period with the leak.
+    Returns the logged and the true columns, one row per sample (``noise``'s length)."""
+    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, 0.0, 0.0, p)
+    program = experiment(energy_pd(p, Gains(Tc=TC), sc), p.u0, PRE_TRIGGER, u_open, closed)
+    res = loop.run(
+        leaky_rig(plant.clamped_rig(y0, TC, p, st), p, G, TC),
+        program,
+        noise.shape[0] - 1,
+        sensor=sensors.DSP,
+        xs=noise,
+        record=lambda y, u, m: (*m, *u, y.x.z, y.x.v, plant.gauge(y.x.p1), plant.gauge(y.x.p2)),
+    )
+    return res.rows
 
 
 def simulate_experiment(
@@ -203,13 +222,11 @@ def simulate_experiment(
         u_open[PRE_TRIGGER:, 1] = p.u0 - ex.prbs_amplitude * s
     else:
         u_open = np.full((n, 2), np.nan)
-    active = np.arange(n) >= PRE_TRIGGER
     rows = _run_truth(
         p,
         sc,
         jnp.asarray(noise),
         jnp.asarray(u_open),
-        jnp.asarray(active),
         jnp.asarray(leak, dtype=float),
         ex.kind == "closed",
         st,
