@@ -24,11 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from data.generate_logs import experiment, leaky_rig
 from data.logs import RigLog, make_log
-from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, plant
-from pneuleg_jax.constants import P_ATM
+from pneuleg_jax import Gains, Params, Scenario, Settings, loop, plant
 from pneuleg_jax.controller import energy_pd
-from pneuleg_jax.flow import flow_law
 
 TC = 1e-3  # s
 N_SUB = 6  # substeps per period of the truth's integration (the identifier: Settings().n_sub)
@@ -152,55 +151,58 @@ def _dead_band(x, width):
     return jnp.sign(x) * jnp.maximum(jnp.abs(x) - 0.5 * width, 0.0)
 
 
-@partial(jax.jit, static_argnames=("closed",))
-def _scan(rig_p, nulls, sensors, effect, sc, noise, u_open, active, closed: bool):
-    """The true rig over ``n`` periods: sensors (lag, noise, converter, encoder), controller or
-    recorded voltages, the valves (own null, dead band), the plant, the leak."""
-    p = rig_p
-    ctrl = energy_pd(p, Gains(Tc=TC), sc)
-    law = flow_law(p, SETTINGS.flow, SETTINGS.pr_lam)
-    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, 0.0, 0.0, p)  # spools at null
-    sigma_lsb, count = sensors[0], sensors[1]
-    leak, width, lag = effect[0], effect[1], effect[2]
+def _dac(u):
+    return jnp.round(jnp.clip(u, 0, 10) * 1e4) * 1e-4
+
+
+def _sensors(s_lsb, count, lag, p10, p20) -> loop.Sensor:
+    """The rig's sensors: the pressure sensors a first-order lag (time constant ``lag``, 0:
+    none; state: the lagged gauge pressures, from the start's) plus the period's noise ``x``,
+    through a converter of step ``s_lsb`` [Pa]; the encoder's count ``count`` [m]."""
     decay = jnp.where(lag > 0, jnp.exp(-TC / jnp.maximum(lag, 1e-9)), 0.0)
 
-    def body(carry, inp):
-        y, c, ps = carry
-        nz, uo, on = inp
-        # The pressure sensors see a first-order lag of the true gauge pressure.
-        true = jnp.stack([plant.gauge(y.x.p1), plant.gauge(y.x.p2)])
-        ps = decay * ps + (1.0 - decay) * true
-        pm = jnp.round((ps + nz) / sigma_lsb) * sigma_lsb
-        zm = jnp.round(y.x.z / count) * count
-        if closed:
-            (u1, u2), c_next = ctrl.step(c, zm, pm[0], pm[1])
-            u1, u2 = jnp.where(on, u1, p.u0), jnp.where(on, u2, p.u0)
-            c = jax.tree_util.tree_map(lambda a, b: jnp.where(on, a, b), c_next, c)
-        else:
-            u1, u2 = uo[0], uo[1]
-        u1, u2 = (
-            jnp.round(jnp.clip(u1, 0, 10) * 1e4) * 1e-4,
-            jnp.round(jnp.clip(u2, 0, 10) * 1e4) * 1e-4,
-        )
-        # The valve's own null and dead band: the plant's valve (null p.u0) gets the command
-        # that moves its spool as this valve's would.
+    def read(ps, observed, nz):
+        z, p1, p2 = observed
+        ps = decay * ps + (1.0 - decay) * jnp.stack([p1, p2])
+        pm = jnp.round((ps + nz) / s_lsb) * s_lsb
+        return (jnp.round(z / count) * count, pm[0], pm[1]), ps
+
+    return loop.Sensor(lambda: jnp.stack([jnp.asarray(p10, float), jnp.asarray(p20, float)]), read)
+
+
+def _valves(period, p: Params, nulls, width):
+    """The rig's own valves: null ``nulls`` [V] and a dead band of full ``width`` [V]; the
+    plant's valve (null ``p.u0``) gets the command that moves its spool as this valve's would."""
+
+    def period_(y, u1, u2):
         e1 = p.u0 + _dead_band(u1 - nulls[0], width)
         e2 = p.u0 + _dead_band(u2 - nulls[1], width)
-        y_next = plant.period(y, e1, e2, TC, p, SETTINGS, law)
-        x = y_next.x
-        V1, V2 = chamber.volumes(x.z, p)
-        q1, q2 = leak * (x.p1 - P_ATM), leak * (x.p2 - P_ATM)
-        p1 = x.p1 + TC * chamber.pressure_rate(
-            x.p1, V1, 0.0, 0.0, q1, chamber.sqrt_temperature(x.p1, p), p
-        )
-        p2 = x.p2 + TC * chamber.pressure_rate(
-            x.p2, V2, 0.0, 0.0, q2, chamber.sqrt_temperature(x.p2, p), p
-        )
-        y_next = y_next._replace(x=x._replace(p1=p1, p2=p2))
-        return (y_next, c, ps), (zm, pm[0], pm[1], u1, u2)
+        return period(y, e1, e2)
 
-    ps0 = jnp.stack([jnp.asarray(sc.p10, float), jnp.asarray(sc.p20, float)])
-    return jax.lax.scan(body, (y0, ctrl.init(), ps0), (noise, u_open, active))[1]
+    return period_
+
+
+@partial(jax.jit, static_argnames=("closed",))
+def _scan(rig_p, nulls, sensors, effect, sc, noise, u_open, pre, closed: bool):
+    """The true rig over ``n`` samples (``noise``'s length) as :func:`pneuleg_jax.loop.run`:
+    sensors (lag, noise, converter, encoder), the experiment's program (controller or recorded
+    voltages, :func:`data.generate_logs.experiment`), the valves (own null, dead band), the
+    plant, the leak (:func:`data.generate_logs.leak_period`)."""
+    p = rig_p
+    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, 0.0, 0.0, p)  # spools at null
+    leak, width, lag = effect[0], effect[1], effect[2]
+    rig = plant.clamped_rig(y0, TC, p, SETTINGS)
+    rig = leaky_rig(rig._replace(period=_valves(rig.period, p, nulls, width)), p, leak, TC)
+    program = experiment(energy_pd(p, Gains(Tc=TC), sc), p.u0, pre, u_open, closed, _dac)
+    res = loop.run(
+        rig,
+        program,
+        noise.shape[0] - 1,
+        sensor=_sensors(sensors[0], sensors[1], lag, sc.p10, sc.p20),
+        xs=noise,
+        record=lambda y, u, m: (*m, *u),
+    )
+    return res.rows
 
 
 def simulate(rig: Rig, run: Run, rng: np.random.Generator) -> RigLog:
@@ -208,7 +210,6 @@ def simulate(rig: Rig, run: Run, rng: np.random.Generator) -> RigLog:
     noise = rng.normal(0.0, rig.sigma_p, size=(run.n, 2))
     u_open = np.full((run.n, 2), 5.0)
     u_open[run.n - len(run.u_open) :] = run.u_open
-    active = np.arange(run.n) >= run.pre
     rows = _scan(
         rig.p,
         jnp.array([rig.u0_1, rig.u0_2]),
@@ -217,7 +218,7 @@ def simulate(rig: Rig, run: Run, rng: np.random.Generator) -> RigLog:
         run.sc,
         jnp.asarray(noise),
         jnp.asarray(u_open),
-        jnp.asarray(active),
+        run.pre,
         run.closed,
     )
     z, p1, p2, u1, u2 = (np.asarray(r, float)[run.skip :] for r in rows)
