@@ -38,7 +38,7 @@ from pneuleg.commands.common import (
     seed,
     warn_if_other_plant,
 )
-from pneuleg_jax import montecarlo, plant
+from pneuleg_jax import loop, montecarlo, plant
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.controller import energy_pd
 from pneuleg_jax.params import PAPER_GAINS, PAPER_SCENARIO, Gains, Params, Scenario, as_dict
@@ -838,16 +838,14 @@ def closed_loop_absolute_energy(
     ctrl = energy_pd(p, g, sc._replace(p1d=sc.p1d + P_ATM, p2d=sc.p2d + P_ATM))
     zero = jnp.zeros_like(jnp.asarray(sc.z0, dtype=jnp.result_type(float)))
     y0 = plant.initial_state(zero + sc.z0, zero + sc.p10, zero + sc.p20, zero, zero, p)
-
-    def body(carry, _):
-        y, c = carry
-        (u1, u2), c = ctrl.step(c, y.x.z, y.x.p1, y.x.p2)  # absolute pressures fed as measured
-        return (plant.period(y, u1, u2, g.Tc, p, st), c), y.x.z
-
-    (y, _), z = jax.lax.scan(body, (y0, ctrl.init()), length=n)
+    rig = plant.clamped_rig(y0, g.Tc, p, st)
+    # The rig's pressure sensors read absolute pressures: the controller gets them as measured.
+    rig = rig._replace(observe=lambda y: (y.x.z, y.x.p1, y.x.p2))
+    res = loop.run(rig, ctrl, n, record=lambda y, u, m: y.x.z)
+    y = res.final[0]
     return {
         "final_error_mm": (y.x.z - sc.zd) * 1e3,
-        "overshoot_mm": jnp.maximum(jnp.max(jnp.append(z, y.x.z)) - sc.zd, 0.0) * 1e3,
+        "overshoot_mm": jnp.maximum(jnp.max(res.rows) - sc.zd, 0.0) * 1e3,
         "final_p1_error_MPa": (plant.gauge(y.x.p1) - sc.p1d) * 1e-6,
         "final_p2_error_MPa": (plant.gauge(y.x.p2) - sc.p2d) * 1e-6,
     }
