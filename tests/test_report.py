@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from pneuleg.commands import export as export_cmd
-from pneuleg.commands import montecarlo as mc_cmd
+from pneuleg.commands import section3 as s3_cmd
+from pneuleg.commands import section3_report as mc_cmd
 from pneuleg.commands import tune as tune_cli
 
 NUM = r"([-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?)"
@@ -341,9 +342,9 @@ def test_a_changed_prose_number_fails_the_check(tmp_path, old, new):
 def test_report_sections_computed_on_small_studies(tmp_path, monkeypatch):
     from pneuleg_jax import PAPER_GAINS, Params
 
-    monkeypatch.setattr(mc_cmd, "N_FACTOR", 5)
-    monkeypatch.setattr(mc_cmd, "N_GRID", 3)
-    monkeypatch.setattr(mc_cmd, "N_MC", 16)
+    monkeypatch.setattr(s3_cmd, "N_FACTOR", 5)
+    monkeypatch.setattr(s3_cmd, "N_GRID", 3)
+    monkeypatch.setattr(s3_cmd, "N_MC", 16)
     context = {
         "params": Params(Fc=13.0, Fs=16.0, Bv=140.0),
         "gains": PAPER_GAINS._replace(Kp1=0.05, Kp2=0.05, dE1=0.15, dE2=-0.38),
