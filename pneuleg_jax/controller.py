@@ -12,8 +12,9 @@ at its null). The derivative is the backward difference over one period, 0 at th
 The output is saturated to 0..10 V, as on the rig's DAC.
 
 The law's pieces (:func:`chamber_energies`, :func:`setpoint_energies`, :func:`energy_errors`,
-:func:`pd_command`) are plain arithmetic, so the smoothed loop of the cross-check
-(:mod:`tune.smooth`) evaluates the same functions on CasADi symbols.
+:func:`pd_command`) are plain arithmetic, and :func:`energy_pd` takes an array namespace, so
+the smoothed loop of the cross-check (:mod:`tune.smooth`) runs the same controller on CasADi
+symbols.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import jax.numpy as jnp
 
 from .params import Gains, Params, Scenario
 from .valve import saturate
+from .xp import JNP
 
 
 def chamber_energies(
@@ -83,8 +85,14 @@ class Controller(NamedTuple):
     step: Callable[..., tuple[tuple[jnp.ndarray, jnp.ndarray], ControllerState]]
 
 
-def energy_pd(p: Params, g: Gains, sc: Scenario) -> Controller:
-    """The paper's controller for plant ``p``, gains ``g`` and set points ``sc``."""
+def energy_pd(p: Params, g: Gains, sc: Scenario, *, xp=JNP, saturated: bool = True) -> Controller:
+    """The paper's controller for plant ``p``, gains ``g`` and set points ``sc``.
+
+    ``xp``: the array namespace its step runs on (:mod:`pneuleg_jax.xp`; the smoothed loop of
+    the cross-check steps it on CasADi symbols, with a state it builds itself: ``init`` is
+    ``jax.numpy``'s). ``saturated=False``: the commands before the DAC's clip (that loop's
+    saturation penalty needs them; the rig's valve amplifier clips them anyway,
+    :func:`pneuleg_jax.plant.period`)."""
     E1d, E2d = setpoint_energies(p, g, sc)
 
     def init() -> ControllerState:
@@ -93,11 +101,14 @@ def energy_pd(p: Params, g: Gains, sc: Scenario) -> Controller:
 
     def step(state: ControllerState, z, p1, p2):
         e1, e2 = energy_errors((E1d, E2d), z, p1, p2, p)
-        de1 = jnp.where(state.started, (e1 - state.e1) / g.Tc, 0.0)
-        de2 = jnp.where(state.started, (e2 - state.e2) / g.Tc, 0.0)
-        u1 = saturate(pd_command(e1, de1, g.Kp1, g.Kd1, p))
-        u2 = saturate(pd_command(e2, de2, g.Kp2, g.Kd2, p))
-        return (u1, u2), ControllerState(e1, e2, jnp.ones_like(state.started))
+        de1 = xp.where(state.started, (e1 - state.e1) / g.Tc, 0.0)
+        de2 = xp.where(state.started, (e2 - state.e2) / g.Tc, 0.0)
+        u1 = pd_command(e1, de1, g.Kp1, g.Kd1, p)
+        u2 = pd_command(e2, de2, g.Kp2, g.Kd2, p)
+        if saturated:
+            u1, u2 = saturate(u1, xp), saturate(u2, xp)
+        started = jnp.ones_like(state.started) if xp is JNP else True
+        return (u1, u2), ControllerState(e1, e2, started)
 
     return Controller(init, step)
 

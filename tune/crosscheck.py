@@ -2,8 +2,9 @@
 optax (JAX, ``lax.scan``) and by IPOPT (CasADi, ``Function.mapaccum`` over the same period
 function), from the same start, with the same objective, constraint rows and RK4 steps.
 
-The period is one source, :func:`tune.smooth.period`, evaluated with the ``jax.numpy`` shim in one
-solver and with CasADi SX symbols in the other; IPOPT gets exact first and second derivatives
+The period is one source, :func:`tune.smooth.period` (the closed loop's own body,
+:func:`pneuleg_jax.loop.body`, on the smoothed rig), evaluated with ``jax.numpy`` in one solver
+and with CasADi SX symbols in the other; IPOPT gets exact first and second derivatives
 (CasADi's AD; :func:`build_casadi` says why not a limited-memory Hessian). optax runs with
 :data:`tune.crosscheck_run.SMOOTH_OPTIONS`.
 """

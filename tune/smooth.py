@@ -8,7 +8,9 @@ other equation is the exact model's own function, called with an array namespace
 (:mod:`pneuleg_jax.chamber`, eq. 3, 5), the valves and their flow in the form the exact model is
 run with (:mod:`pneuleg_jax.valve`, :mod:`pneuleg_jax.flow`, ``Smoothing.flow`` and ``pr_lam``
 as in :class:`pneuleg_jax.Settings`), the applied force (:mod:`pneuleg_jax.mechanics`) and the
-energy-PD law with its clip (:mod:`pneuleg_jax.controller`, eq. 9-16).
+energy-PD law with its clip (:mod:`pneuleg_jax.controller`, eq. 9-16). The closed loop is the
+exact one's too: one period is :func:`pneuleg_jax.loop.body` (sample, command, hold) with the
+smoothed rig and :func:`~pneuleg_jax.controller.energy_pd` on ``xp``.
 
 What differs, and only here:
 - friction ``F_f = F_c tanh(v / v_eps) + B_v v``: below ``|v| ~ v_eps`` a stiff viscous
@@ -30,10 +32,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, mechanics, valve
+from pneuleg_jax import Gains, Params, Scenario, Settings, chamber, loop, mechanics, valve
 from pneuleg_jax.constants import P_ATM
+from pneuleg_jax.controller import ControllerState, energy_pd, setpoint_energies
 from pneuleg_jax.controller import energy_errors as _energy_errors
-from pneuleg_jax.controller import pd_command, setpoint_energies
 from pneuleg_jax.flow import flow_law
 from pneuleg_jax.settings import DEFAULT_SETTINGS
 from pneuleg_jax.xp import JNP
@@ -98,28 +100,46 @@ def energy_errors(z, p1_abs, p2_abs, p: Params, g: Gains, sc: Scenario):
     return _energy_errors(setpoint_energies(p, g, sc), z, p1_abs - P_ATM, p2_abs - P_ATM, p)
 
 
+def _rig_period(p: Params, g: Gains, sm: Smoothing, xp):
+    """The smoothed rig's period: the commands clipped (the valve amplifier, as in
+    :func:`pneuleg_jax.plant.period`) and held for ``n_sub`` RK4 steps of ``Tc / n_sub``."""
+    h = g.Tc / sm.n_sub
+
+    def period(x, u1, u2):
+        u1, u2 = valve.saturate(u1, xp), valve.saturate(u2, xp)
+        for _ in range(sm.n_sub):
+            x = _rk4(x, u1, u2, h, p, sm, xp)
+        return x
+
+    return period
+
+
+def observe(x) -> tuple:
+    """What the rig's ideal sensors read of the smoothed state: ``(z [m], p1, p2 gauge [Pa])``."""
+    return x[0], x[2] - P_ATM, x[3] - P_ATM
+
+
 def period(carry, wts, p: Params, g: Gains, sc: Scenario, sm: Smoothing, w: Weights, xp=JNP):
-    """One controller period of the smoothed closed loop.
+    """One controller period of the smoothed closed loop: the loop's own body
+    (:func:`pneuleg_jax.loop.body`) with the smoothed rig and the energy-PD controller
+    (:func:`pneuleg_jax.controller.energy_pd` on ``xp``, its commands taken before the clip for
+    the saturation penalty), plus the period's objective terms.
 
     ``carry = (z, v, p1, p2, xv1, xv2, e1_prev, e2_prev)``; ``wts`` the period's 4 objective
-    weights (:func:`tune.objective.period_weights`). Returns ``(carry', (cost_n, c_n))``: the
-    weighted stage cost and the constraint row [mm] of the state at the period's end."""
-    x = tuple(carry[:6])
-    e1p, e2p = carry[6], carry[7]
-    e1, e2 = energy_errors(x[0], x[2], x[3], p, g, sc)
-    # The previous errors start equal to the first ones (initial_carry): the rate is 0 there.
-    u1raw = pd_command(e1, (e1 - e1p) / g.Tc, g.Kp1, g.Kd1, p)
-    u2raw = pd_command(e2, (e2 - e2p) / g.Tc, g.Kp2, g.Kd2, p)
-    u1 = valve.saturate(u1raw, xp)
-    u2 = valve.saturate(u2raw, xp)
-    h = g.Tc / sm.n_sub
-    for _ in range(sm.n_sub):
-        x = _rk4(x, u1, u2, h, p, sm, xp)
+    weights (:func:`tune.objective.period_weights`). Returns ``(carry', (cost_n, c_n, z_n))``:
+    the weighted stage cost, the constraint row [mm] and the position of the state at the
+    period's end."""
+    # The previous errors start equal to the first ones (initial_carry): the rate is 0 there, so
+    # the controller's memory always counts as started.
+    state = ControllerState(carry[6], carry[7], True)
+    ctrl = energy_pd(p, g, sc, xp=xp, saturated=False)
+    body = loop.body(_rig_period(p, g, sm, xp), observe, ctrl, record=lambda y, u, m: u)
+    (x, state, _), (u1raw, u2raw) = body((tuple(carry[:6]), state, ()), None)
     dz, dp = scales(sc)
     parts = stage_parts(x[0], x[2] - P_ATM, x[3] - P_ATM, u1raw, u2raw, sc, w, dz, dp, xp)
     cost = wts[0] * parts[0] + wts[1] * parts[1] + wts[2] * parts[2] + wts[3] * parts[3]
     c = constraint_mm(x[0], sc, direction(sc))
-    return (*x, e1, e2), (cost, c, x[0])
+    return (*x, state.e1, state.e2), (cost, c, x[0])
 
 
 def initial_carry(p: Params, g: Gains, sc: Scenario):
