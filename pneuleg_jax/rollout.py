@@ -1,11 +1,15 @@
-"""Rollouts: the closed loop (plant + energy-PD controller) and the open loop (plant driven by
-recorded voltages), each one ``lax.scan`` over controller periods.
+"""Rollouts: the closed loop (plant + energy-PD controller, :func:`pneuleg_jax.loop.run`) and the
+open loop (plant driven by recorded voltages), each one ``lax.scan`` over controller periods.
 
 Both are pure functions of pytrees of numbers, so ``jax.jit``, ``jax.vmap`` and ``jax.grad`` go
 through them with respect to every parameter and gain; only the period count and the
-:class:`Settings` are static. The scan body is wrapped in ``jax.checkpoint`` (unless the settings
-say otherwise): reverse mode then stores one plant state per period and recomputes the substeps,
-so a 5 s log costs kilobytes of gradient memory, not gigabytes.
+:class:`Settings` are static. How reverse mode gets through a period is ``Settings.ad``'s choice:
+by default (``"jacobian"``) each period's derivative is its forward-mode Jacobian, so reverse
+mode stores per period the state and that 6 x 33 Jacobian (about 1.6 kB in float64: a 5 s log
+of 5000 periods keeps about 8 MB) and never walks back through the substeps; the scan body is
+not checkpointed. With ``ad="native"`` JAX differentiates the substeps, and ``Settings.checkpoint``
+(default on) then wraps the body in ``jax.checkpoint``, so only one plant state per period is
+stored and the substeps are recomputed.
 """
 
 from __future__ import annotations

@@ -76,11 +76,10 @@ def build_casadi(
     fg = ca.Function("fg", [X], [J, cons])
     # The exact Hessian of the Lagrangian (CasADi's forward-over-adjoint AD through the
     # mapaccum: a few directions, the NLP has only 4 or 6 unknowns). With IPOPT's
-    # limited-memory quasi-Newton approximation instead, measured at 400 periods: shared gains
-    # stopped 11 % off in Kd after 241 iterations (143 s), separate gains ended in
-    # Infeasible_Problem_Detected at a feasible point (its restoration phase failed on the
-    # poor curvature model of 400 nearly active rows); exact: Solve_Succeeded in 32
-    # iterations, 12 s (shared).
+    # limited-memory quasi-Newton approximation instead, at 400 periods: shared gains stopped
+    # 11 % off in Kd after 241 iterations, separate gains ended in Infeasible_Problem_Detected
+    # at a feasible point (its restoration phase failed on the poor curvature model of 400
+    # nearly active rows); exact: Solve_Succeeded in 32 iterations (shared).
     opts = {
         "ipopt.hessian_approximation": "exact",
         "ipopt.tol": 1e-10,

@@ -49,8 +49,8 @@ BYTES_PER_SAMPLE = 1000
 their summaries, so the memory does not grow with the periods."""
 
 SAMPLE_PERIODS_PER_S_PER_CORE = 1.5e7
-"""A generous rate [sample-periods/s per core]: ten times the batched rate measured on this
-project's 2-core machine (1024 rollouts of 1000 periods in 0.34 s, bench.compare)."""
+"""A generous rate [sample-periods/s per core]: about ten times the batched rate on this project's
+2-core machine (``jax_batch`` in ``bench/results.json``, written by ``python -m bench.compare``)."""
 
 LONGEST_S = 30 * 86400.0
 """A study that would take longer than this [s] even at the generous rate is refused."""
