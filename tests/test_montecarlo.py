@@ -279,10 +279,37 @@ def test_cli_writes_montecarlo_json(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_demo_section_reports_the_paper_rows(tmp_path):
+def test_demo_section_reports_the_computed_friction_row(tmp_path, monkeypatch):
+    from pneuleg.commands import section3
     from pneuleg.commands.montecarlo import demo_section
 
+    monkeypatch.setattr(section3, "N_FACTOR", 5)
+    monkeypatch.setattr(section3, "N_GRID", 3)
+    monkeypatch.setattr(section3, "N_MC", 16)
     md = demo_section(tmp_path, {})
-    assert "| friction +-20 % | <= 0.18 mm |" in md
     for name in ("fig3_friction_position.png", "fig7_both.png", "montecarlo.json"):
         assert (tmp_path / name).exists()
+    # The friction row's model columns, recomputed here one plant at a time (Fc, Fs, Bv scaled
+    # together by each factor of the sweep, 1 s of the paper's step): the largest final error
+    # and overshoot are those of the printed row and of the JSON it is written from.
+    base, st = Params(), Settings()
+    runs = [
+        summarize(
+            closed_loop(
+                base._replace(Fc=base.Fc * f, Fs=base.Fs * f, Bv=base.Bv * f),
+                PAPER_GAINS,
+                PAPER_SCENARIO,
+                1000,
+                st,
+            ),
+            PAPER_SCENARIO,
+        )
+        for f in np.linspace(0.8, 1.2, 5)
+    ]
+    err = max(abs(float(r["final_error_mm"])) for r in runs)
+    over = max(float(r["overshoot_mm"]) for r in runs)
+    row = json.loads((tmp_path / "section3_paper_plant.json").read_text())["rows"]["friction"]
+    assert row["max_abs_final_error_mm"] == pytest.approx(err, rel=1e-9)
+    assert row["max_overshoot_mm"] == pytest.approx(over, rel=1e-9, abs=1e-12)
+    assert err > 0.05  # the friction moves the rest point: a row that could not be all zeros
+    assert f"| friction +-20 % | <= 0.18 mm | {err:.3f} mm | {over:.3f} mm |" in md
