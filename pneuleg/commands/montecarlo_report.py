@@ -117,7 +117,25 @@ def perr(s: dict[str, np.ndarray]) -> np.ndarray:
     return np.maximum(np.abs(s["final_p1_error_MPa"]), np.abs(s["final_p2_error_MPa"]))
 
 
+def _line_figure(path: Path, x, lines, xlabel: str, ylabel: str, title: str) -> None:
+    """One small figure of ``lines`` (``(y, style, label)``) against ``x``."""
+    plt = plots.plt
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for y, style, label in lines:
+        ax.plot(x, y, style, ms=3, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def sweep_figures(out: Path, res: dict[str, Any], base: Params, sc: Scenario) -> None:
+    """Figs. 3 to 7: final position and pressure errors against the friction and the supply
+    factor, and both together on the grid."""
     plt = plots.plt
     f = res["factor"]
     k_e = energy_stiffness(base, sc)
@@ -126,35 +144,21 @@ def sweep_figures(out: Path, res: dict[str, Any], base: Params, sc: Scenario) ->
         ("supply", ("fig5_supply_position.png", "fig6_supply_pressure.png"), "ps"),
     ):
         s = res[case]
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(f, s["final_error_mm"], "o-", ms=3, label="final z - z_d")
-        ax.plot(f, s["overshoot_mm"], "s--", ms=3, label="overshoot")
+        lines = [
+            (s["final_error_mm"], "o-", "final z - z_d"),
+            (s["overshoot_mm"], "s--", "overshoot"),
+        ]
         if case == "friction":
-            ax.plot(
-                f,
-                -(f - 1.0) * base.Fc / k_e * 1e3,
-                "k:",
-                label=f"-dF_c / {k_e:.0f} N/m (energy stiffness)",
-            )
-        ax.set_xlabel(f"{xlabel} / nominal")
-        ax.set_ylabel("[mm]")
-        ax.set_title(f"position error against the {case} fluctuation (t = 1 s)")
-        ax.grid(alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(out / zfig, dpi=100)
-        plt.close(fig)
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(f, s["final_p1_error_MPa"] * 1e3, "o-", ms=3, label="p1 - p1d")
-        ax.plot(f, s["final_p2_error_MPa"] * 1e3, "s-", ms=3, label="p2 - p2d")
-        ax.set_xlabel(f"{xlabel} / nominal")
-        ax.set_ylabel("final pressure error [kPa]")
-        ax.set_title(f"pressure error against the {case} fluctuation (t = 1 s)")
-        ax.grid(alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(out / pfig, dpi=100)
-        plt.close(fig)
+            label = f"-dF_c / {k_e:.0f} N/m (energy stiffness)"
+            lines.append((-(f - 1.0) * base.Fc / k_e * 1e3, "k:", label))
+        title = f"position error against the {case} fluctuation (t = 1 s)"
+        _line_figure(out / zfig, f, lines, f"{xlabel} / nominal", "[mm]", title)
+        lines = [(s["final_p1_error_MPa"] * 1e3, "o-", "p1 - p1d"),
+                 (s["final_p2_error_MPa"] * 1e3, "s-", "p2 - p2d")]  # fmt: skip
+        title = f"pressure error against the {case} fluctuation (t = 1 s)"
+        _line_figure(
+            out / pfig, f, lines, f"{xlabel} / nominal", "final pressure error [kPa]", title
+        )
     fg = res["grid_factor"]
     s = res["both"]
     k = len(fg)
