@@ -54,12 +54,19 @@ from pneuleg_jax import Params, Scenario, chamber
 from pneuleg_jax.constants import P_ATM
 
 
+def _spring(p: Params, sc: Scenario, p1, p2) -> float:
+    """``A^2 (p1/V1 + p2/V2)`` [N/m] at ``z_d``: the force slope of two chambers whose ``p_i V_i``
+    are held, for the pressures ``p1 p2`` [Pa] in whichever reference the products are held."""
+    V1, V2 = chamber.volumes(sc.zd, p)
+    return float(p.A**2 * (p1 / V1 + p2 / V2))
+
+
 def pneumatic_stiffness(p: Params, sc: Scenario, p1d=None, p2d=None) -> float:
-    """``K = k A^2 (p1/V1 + p2/V2)`` [N/m] at ``z_d`` and the set pressures (absolute inside)."""
+    """``K = k A^2 (p1/V1 + p2/V2)`` [N/m] at ``z_d`` and the set pressures (absolute inside):
+    closed adiabatic chambers hold ``p_i V_i^k``, ``k`` times the slope at fixed ``p_i V_i``."""
     p1 = (sc.p1d if p1d is None else p1d) + P_ATM
     p2 = (sc.p2d if p2d is None else p2d) + P_ATM
-    V1, V2 = chamber.volumes(sc.zd, p)
-    return float(p.k * p.A**2 * (p1 / V1 + p2 / V2))
+    return float(p.k) * _spring(p, sc, p1, p2)
 
 
 def energy_stiffness(p: Params, sc: Scenario, absolute: bool = False) -> float:
@@ -68,8 +75,7 @@ def energy_stiffness(p: Params, sc: Scenario, absolute: bool = False) -> float:
     ``absolute=True``: the same with absolute pressures in the energies (the gas's physical
     internal energy), the diagnostic of the demo's section-3 study."""
     off = P_ATM if absolute else 0.0
-    V1, V2 = chamber.volumes(sc.zd, p)
-    return float(p.A**2 * ((sc.p1d + off) / V1 + (sc.p2d + off) / V2))
+    return _spring(p, sc, sc.p1d + off, sc.p2d + off)
 
 
 def compare(limits: dict, on_samples: dict, on_fresh: dict) -> dict:
