@@ -143,3 +143,31 @@ def test_controller_law_agrees():
         return e1, e2, raw, valve.saturate(raw, **kw)
 
     _agree(f, lambda *a: f(*a, xp=CA), z, p1, p2, e_prev)
+
+
+@pytest.mark.parametrize("saturated", [True, False])
+def test_energy_pd_controller_steps_on_both_backends(saturated):
+    # The controller itself (not only its pieces) on CasADi symbols: the step from a started
+    # state (as the smoothed loop carries it), commands both inside and beyond 0..10 V.
+    rng = np.random.default_rng(6)
+    n = 12
+    z = rng.uniform(0.0, P.s, n)
+    p1 = rng.uniform(0.1e6, 0.5e6, n)
+    p2 = rng.uniform(0.1e6, 0.5e6, n)
+    e1p, e2p = rng.uniform(-20.0, 20.0, n), rng.uniform(-20.0, 20.0, n)
+    g, sc = Gains(), Scenario()
+    ctrl_j = controller.energy_pd(P, g, sc, saturated=saturated)
+    ctrl_c = controller.energy_pd(P, g, sc, xp=CA, saturated=saturated)
+
+    def step(ctrl, started):
+        def f(zz, a, b, ep1, ep2):
+            (u1, u2), st = ctrl.step(controller.ControllerState(ep1, ep2, started), zz, a, b)
+            return u1, u2, st.e1, st.e2
+
+        return f
+
+    ref = _on_jnp(step(ctrl_j, jnp.ones(n, bool)), z, p1, p2, e1p, e2p)
+    assert np.any((ref[:, :2] < 0.0) | (ref[:, :2] > 10.0)) != saturated  # both sides visited
+    sx, dm = _on_casadi(step(ctrl_c, True), z, p1, p2, e1p, e2p)
+    np.testing.assert_allclose(sx, ref, rtol=RTOL, atol=0.0)
+    np.testing.assert_allclose(dm, ref, rtol=RTOL, atol=0.0)
