@@ -7,19 +7,24 @@ Every closed loop of the project is this function with different parts:
   controller period with the commands held, and ``observe(y)``, what perfect sensors would read
   (for the clamped cylinder of MODEL.md ``(z, p1, p2)``, gauge pressures). The clamped cylinder
   is :func:`pneuleg_jax.plant.clamped_rig`; another set of mechanics (the hopping rig) is
-  another :class:`Rig`, not another loop.
+  another :class:`Rig`, not another loop. Effects outside the model compose into the period
+  (the log generator's chamber leak, the benchmark rig's own valves).
 - the **controller** (:class:`pneuleg_jax.controller.Controller`): ``init() -> c`` and
   ``step(c, *measured) -> ((u1, u2), c)``, once per period: the float energy-PD
-  (:func:`~pneuleg_jax.controller.energy_pd`), the firmware's fixed-point one
-  (:func:`pneuleg.firmware.fixed_controller` behind its input conversion), the log
-  generator's scheduled experiment.
+  (:func:`~pneuleg_jax.controller.energy_pd`), the firmware's fixed-point one behind its input
+  conversion (:func:`pneuleg.firmware.firmware_controller`), an experiment's program around
+  either (:func:`data.generate_logs.experiment`: pre-trigger, recorded voltages, the DAC).
 - the **sensors** (:class:`Sensor`, default :data:`IDEAL`): ``read(s, observed, x) ->
-  (measured, s)`` between the rig and the controller: quantisers, noise (drawn outside and
-  fed in as the per-period input ``x``), delays (carried in ``s``).
+  (measured, s)`` between the rig and the controller: quantisers (:data:`data.sensors.DSP`),
+  noise (drawn outside and fed in as the per-sample input ``x``), lags and delays (carried in
+  ``s``).
 
 Timing (the DSP's): at the start of each period the controller samples, its commands are held
 for the whole period, then the rig advances. The last sample (the final state) is read and
 answered as well, so a run of ``n`` periods records ``n + 1`` rows.
+
+One period is :func:`body`; :func:`run` scans it, and the smoothed loop of the solver
+cross-check (:mod:`tune.smooth`) evaluates the same body on CasADi symbols.
 """
 
 from __future__ import annotations
