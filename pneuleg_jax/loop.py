@@ -7,19 +7,24 @@ Every closed loop of the project is this function with different parts:
   controller period with the commands held, and ``observe(y)``, what perfect sensors would read
   (for the clamped cylinder of MODEL.md ``(z, p1, p2)``, gauge pressures). The clamped cylinder
   is :func:`pneuleg_jax.plant.clamped_rig`; another set of mechanics (the hopping rig) is
-  another :class:`Rig`, not another loop.
+  another :class:`Rig`, not another loop. Effects outside the model compose into the period
+  (the log generator's chamber leak, the benchmark rig's own valves).
 - the **controller** (:class:`pneuleg_jax.controller.Controller`): ``init() -> c`` and
   ``step(c, *measured) -> ((u1, u2), c)``, once per period: the float energy-PD
-  (:func:`~pneuleg_jax.controller.energy_pd`), the firmware's fixed-point one
-  (:func:`pneuleg.firmware.fixed_controller` behind its input conversion), the log
-  generator's scheduled experiment.
+  (:func:`~pneuleg_jax.controller.energy_pd`), the firmware's fixed-point one behind its input
+  conversion (:func:`pneuleg.firmware.firmware_controller`), an experiment's program around
+  either (:func:`data.generate_logs.experiment`: pre-trigger, recorded voltages, the DAC).
 - the **sensors** (:class:`Sensor`, default :data:`IDEAL`): ``read(s, observed, x) ->
-  (measured, s)`` between the rig and the controller: quantisers, noise (drawn outside and
-  fed in as the per-period input ``x``), delays (carried in ``s``).
+  (measured, s)`` between the rig and the controller: quantisers (:data:`data.sensors.DSP`),
+  noise (drawn outside and fed in as the per-sample input ``x``), lags and delays (carried in
+  ``s``).
 
 Timing (the DSP's): at the start of each period the controller samples, its commands are held
 for the whole period, then the rig advances. The last sample (the final state) is read and
 answered as well, so a run of ``n`` periods records ``n + 1`` rows.
+
+One period is :func:`body`; :func:`run` scans it, and the smoothed loop of the solver
+cross-check (:mod:`tune.smooth`) evaluates the same body on CasADi symbols.
 """
 
 from __future__ import annotations
@@ -68,6 +73,37 @@ class LoopResult(NamedTuple):
     final: tuple
 
 
+def sample(observe, controller, sensor: Sensor, y, c, s, x) -> tuple:
+    """One sample of the loop in state ``y`` (controller state ``c``, sensor state ``s``, input
+    ``x``): the sensors read, the controller answers. Returns ``(u, measured, c', s')``."""
+    measured, s = sensor.read(s, observe(y), x)
+    u, c = controller.step(c, *measured)
+    return u, measured, c, s
+
+
+def body(
+    period: Callable[..., Any],
+    observe: Callable[[Any], tuple],
+    controller,
+    sensor: Sensor = IDEAL,
+    record: Callable[[Any, tuple, tuple], Any] = default_record,
+) -> Callable[[tuple, Any], tuple[tuple, Any]]:
+    """The loop's one period as a scan body ``(carry, x) -> (carry', row)``, ``carry = (y,
+    controller state, sensor state)``: sample (:func:`sample`), hold the commands for the rig's
+    ``period``, record ``record(y, u, measured)`` of the period's start.
+
+    :func:`run` scans it; the smoothed loop of the cross-check (:mod:`tune.smooth`) evaluates it
+    by ``lax.scan`` and, on CasADi symbols, by ``mapaccum``: the body makes no JAX call itself,
+    so it runs on whatever the parts run on."""
+
+    def f(carry: tuple, x: Any) -> tuple[tuple, Any]:
+        y, c, s = carry
+        u, measured, c, s = sample(observe, controller, sensor, y, c, s, x)
+        return (period(y, *u), c, s), record(y, u, measured)
+
+    return f
+
+
 def run(
     rig: Rig,
     controller,
@@ -79,33 +115,23 @@ def run(
     checkpoint: bool = False,
 ) -> LoopResult:
     """``n_periods`` controller periods of the closed loop (module docstring), as one
-    ``lax.scan``; pure, so ``jit``, ``vmap`` and ``grad`` go through it.
+    ``lax.scan`` of :func:`body`; pure, so ``jit``, ``vmap`` and ``grad`` go through it.
 
     ``xs``: a pytree of per-sample inputs for the sensors with leading axis ``n_periods + 1``
     (one per recorded row, the last for the final sample), or ``None``. ``checkpoint`` wraps
     the period in ``jax.checkpoint`` (reverse mode recomputes a period instead of storing its
     substeps)."""
-
-    def sample(y, c, s, x):
-        measured, s = sensor.read(s, rig.observe(y), x)
-        u, c = controller.step(c, *measured)
-        return u, measured, c, s
-
-    def body(carry, x):
-        y, c, s = carry
-        u, measured, c, s = sample(y, c, s, x)
-        return (rig.period(y, *u), c, s), record(y, u, measured)
-
-    body_ = jax.checkpoint(body) if checkpoint else body
+    f = body(rig.period, rig.observe, controller, sensor, record)
+    f = jax.checkpoint(f) if checkpoint else f
     carry0 = (rig.init, controller.init(), sensor.init())
     if xs is None:
-        (y, c, s), rows = jax.lax.scan(body_, carry0, None, length=n_periods)
+        (y, c, s), rows = jax.lax.scan(f, carry0, None, length=n_periods)
         x_last = None
     else:
         head = jax.tree.map(lambda a: a[:n_periods], xs)
-        (y, c, s), rows = jax.lax.scan(body_, carry0, head)
+        (y, c, s), rows = jax.lax.scan(f, carry0, head)
         x_last = jax.tree.map(lambda a: a[n_periods], xs)
-    u, measured, _, _ = sample(y, c, s, x_last)
+    u, measured, _, _ = sample(rig.observe, controller, sensor, y, c, s, x_last)
     last = record(y, u, measured)
     rows = jax.tree.map(lambda r, lr: jnp.concatenate([r, jnp.asarray(lr)[None]]), rows, last)
     return LoopResult(rows, (y, c, s))

@@ -1,11 +1,15 @@
-"""Rollouts: the closed loop (plant + energy-PD controller) and the open loop (plant driven by
-recorded voltages), each one ``lax.scan`` over controller periods.
+"""Rollouts: the closed loop (plant + energy-PD controller, :func:`pneuleg_jax.loop.run`) and the
+open loop (plant driven by recorded voltages), each one ``lax.scan`` over controller periods.
 
 Both are pure functions of pytrees of numbers, so ``jax.jit``, ``jax.vmap`` and ``jax.grad`` go
 through them with respect to every parameter and gain; only the period count and the
-:class:`Settings` are static. The scan body is wrapped in ``jax.checkpoint`` (unless the settings
-say otherwise): reverse mode then stores one plant state per period and recomputes the substeps,
-so a 5 s log costs kilobytes of gradient memory, not gigabytes.
+:class:`Settings` are static. How reverse mode gets through a period is ``Settings.ad``'s choice:
+by default (``"jacobian"``) each period's derivative is its forward-mode Jacobian, so reverse
+mode stores per period the state and that 6 x 33 Jacobian (about 1.6 kB in float64: a 5 s log
+of 5000 periods keeps about 8 MB) and never walks back through the substeps; the scan body is
+not checkpointed. With ``ad="native"`` JAX differentiates the substeps, and ``Settings.checkpoint``
+(default on) then wraps the body in ``jax.checkpoint``, so only one plant state per period is
+stored and the substeps are recomputed.
 """
 
 from __future__ import annotations
@@ -40,7 +44,9 @@ class Trajectory(NamedTuple):
     stuck: jnp.ndarray  # bool
 
 
-def _sample(y: plant.PlantState, u1, u2) -> tuple:
+def row(y: plant.PlantState, u1, u2) -> tuple:
+    """A :class:`Trajectory` row but ``t``: the state ``y`` (gauge pressures), the commands held
+    from there, the friction mode."""
     x = y.x
     return (x.z, x.v, plant.gauge(x.p1), plant.gauge(x.p2), x.xv1, x.xv2, u1, u2, y.stuck)
 
@@ -77,7 +83,7 @@ def closed_loop(
         plant.clamped_rig(y0, g.Tc, p, st),
         energy_pd(p, g, sc),
         n_periods,
-        record=lambda y, u, _: _sample(y, *u),
+        record=lambda y, u, _: row(y, *u),
         checkpoint=_checkpointed(st),
     )
     return Trajectory(jnp.arange(n_periods + 1) * g.Tc, *res.rows)
@@ -107,7 +113,7 @@ def open_loop(
     y0 = plant.initial_state(z0, p10, p20, xv10, xv20, p)
 
     def body(y, u):
-        return plant.period(y, u[0], u[1], Tc, p, st, law), _sample(y, u[0], u[1])
+        return plant.period(y, u[0], u[1], Tc, p, st, law), row(y, u[0], u[1])
 
     y, rows = jax.lax.scan(_maybe_checkpoint(body, st), y0, (u1[:-1], u2[:-1]))
-    return _trajectory(Tc, rows, _sample(y, u1[-1], u2[-1]))
+    return _trajectory(Tc, rows, row(y, u1[-1], u2[-1]))

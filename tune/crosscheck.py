@@ -2,8 +2,9 @@
 optax (JAX, ``lax.scan``) and by IPOPT (CasADi, ``Function.mapaccum`` over the same period
 function), from the same start, with the same objective, constraint rows and RK4 steps.
 
-The period is one source, :func:`tune.smooth.period`, evaluated with the ``jax.numpy`` shim in one
-solver and with CasADi SX symbols in the other; IPOPT gets exact first and second derivatives
+The period is one source, :func:`tune.smooth.period` (the closed loop's own body,
+:func:`pneuleg_jax.loop.body`, on the smoothed rig), evaluated with ``jax.numpy`` in one solver
+and with CasADi SX symbols in the other; IPOPT gets exact first and second derivatives
 (CasADi's AD; :func:`build_casadi` says why not a limited-memory Hessian). optax runs with
 :data:`tune.crosscheck_run.SMOOTH_OPTIONS`.
 """
@@ -75,11 +76,10 @@ def build_casadi(
     fg = ca.Function("fg", [X], [J, cons])
     # The exact Hessian of the Lagrangian (CasADi's forward-over-adjoint AD through the
     # mapaccum: a few directions, the NLP has only 4 or 6 unknowns). With IPOPT's
-    # limited-memory quasi-Newton approximation instead, measured at 400 periods: shared gains
-    # stopped 11 % off in Kd after 241 iterations (143 s), separate gains ended in
-    # Infeasible_Problem_Detected at a feasible point (its restoration phase failed on the
-    # poor curvature model of 400 nearly active rows); exact: Solve_Succeeded in 32
-    # iterations, 12 s (shared).
+    # limited-memory quasi-Newton approximation instead, at 400 periods: shared gains stopped
+    # 11 % off in Kd after 241 iterations, separate gains ended in Infeasible_Problem_Detected
+    # at a feasible point (its restoration phase failed on the poor curvature model of 400
+    # nearly active rows); exact: Solve_Succeeded in 32 iterations (shared).
     opts = {
         "ipopt.hessian_approximation": "exact",
         "ipopt.tol": 1e-10,
