@@ -83,9 +83,9 @@ def prepare_out(out: str | Path) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+        raise ValueError(f"output folder {out}: cannot create it ({exc.strerror})") from None
     if not os.access(out, os.W_OK):
-        raise ValueError(f"--out {out}: folder is not writable")
+        raise ValueError(f"output folder {out}: not writable")
     return out
 
 

@@ -327,7 +327,7 @@ def test_robust_without_spread_prints_the_default_it_takes(monkeypatch, tmp_path
         raise Stop
 
     monkeypatch.setattr(tc.tuner, "robust_problem", stop)
-    monkeypatch.setattr(tc, "_evaluate", lambda *a: {})
+    monkeypatch.setattr(tc.api, "evaluate", lambda *a: {})
     with pytest.raises(Stop):
         main([*TUNE, "--robust", "4", "--t-final", "0.002", "--out", str(tmp_path / "o")])
     assert "+-0.2 (the default; --spread X to choose)" in capsys.readouterr().err
@@ -336,12 +336,18 @@ def test_robust_without_spread_prints_the_default_it_takes(monkeypatch, tmp_path
 
 def test_tune_stopped_by_max_evals_has_not_converged():
     from pneuleg.cli import CommandError
-    from pneuleg.commands.tune import check_converged
+    from pneuleg.commands.tune import command_error
+    from tune.api import NotConverged, check_converged
     from tune.optimize import Result
 
     res = Result(np.zeros(2), 1.0, -1.0, True, 2, 8, 1, 0.1, [])
-    with pytest.raises(CommandError, match=r"stopped at --max-evals 3 \(8 evaluations\) before"):
+    with pytest.raises(NotConverged, match=r"stopped at max_evals = 3 \(8 evaluations\) before"):
+        check_converged(res, 3)  # the library in its own terms, the command in its flags:
+    with pytest.raises(NotConverged) as caught:
         check_converged(res, 3)
+    err = command_error(caught.value)
+    assert isinstance(err, CommandError)
+    assert "stopped at --max-evals 3 (8 evaluations) before it converged; no gains" in str(err)
     check_converged(res._replace(evaluations=5), 150)
 
 
@@ -450,8 +456,8 @@ def test_tune_failing_keeps_the_earlier_set_whole(tmp_path, monkeypatch, capsys)
     out = tmp_path / "o"
     _earlier_run(out, ["gains.json", "tuning.json", "response.png"])
     stopped = Result(np.zeros(2), 1.0, -1.0, True, 2, 8, 1, 0.1, [])
-    monkeypatch.setattr(tc, "tune_nominal", lambda *a, **k: (PAPER_GAINS, stopped))
-    monkeypatch.setattr(tc, "_evaluate", lambda *a: {})
+    monkeypatch.setattr(tc.api, "tune_nominal", lambda *a, **k: (PAPER_GAINS, stopped))
+    monkeypatch.setattr(tc.api, "evaluate", lambda *a: {})
     argv = ["tune", "--t-final", "0.002", "--max-evals", "3", "--no-casadi", "--out", str(out)]
     assert main(argv) == 3
     assert "before it converged; no gains written" in capsys.readouterr().err

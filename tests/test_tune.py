@@ -334,10 +334,10 @@ def test_demo_section_tunes_the_identified_plant(tmp_path, monkeypatch):
         s |= {"final_p2_error_MPa": -1e-5, "settling_time_s": 0.07 if g is nominal else 0.116}
         return {"objective": 0.5 if g is nominal else 1.27, "feasible": True, "summary": s}
 
-    monkeypatch.setattr(tune_cli, "tune_nominal", fake_tune)
-    monkeypatch.setattr(tune_cli, "tune_robust", fake_robust)
-    monkeypatch.setattr(tune_cli, "robust_check", fake_check)
-    monkeypatch.setattr(tune_cli, "_evaluate", fake_evaluate)
+    monkeypatch.setattr(tune_cli.api, "tune_nominal", fake_tune)
+    monkeypatch.setattr(tune_cli.api, "tune_robust", fake_robust)
+    monkeypatch.setattr(tune_cli.api, "robust_check", fake_check)
+    monkeypatch.setattr(tune_cli.api, "evaluate", fake_evaluate)
     monkeypatch.setattr(tune_cli, "figure", lambda *a, **k: None)
     context = {"params": identified}
     md = tune_cli.demo_section(tmp_path, context)
@@ -380,12 +380,12 @@ def test_tuning_is_continuous_in_the_plant():
     point energies): the kept optimum does not jump between local optima. (From the paper's
     gains alone they had tuned to Kp 0.09586 and 0.09476; measured with both starts: 0.109595
     and 0.109599.)"""
-    from pneuleg.commands import tune as tune_cli
     from pneuleg_jax.controller import setpoint_energies
+    from tune import api
 
     plants = [P._replace(**IDENTIFIED_A), P._replace(**IDENTIFIED_B)]
     tuned = [
-        tune_cli.tune_nominal_starts(p, PAPER_GAINS, Scenario(), 400, Settings(), Weights(), True)
+        api.tune_nominal_starts(p, PAPER_GAINS, Scenario(), 400, Settings(), Weights(), True)
         for p in plants
     ]
     (ga, _, ra), (gb, _, rb) = tuned

@@ -25,13 +25,9 @@ SMOOTH_OPTIONS = {
 }
 """optax's settings on the smoothed problem: every augmented-Lagrangian round solved to
 convergence, feasibility to 1e-7 mm (IPOPT ends at 1e-8). The smoothed objective has no event
-kinks, so the tight tolerances are reachable (the exact model's
-:func:`pneuleg.commands.tune.exact_options` are looser). Measured, paper's start: with the
-tuner's defaults (20 iterations a round,
-``ftol`` 1e-9, ``c_tol`` 1e-4 mm) the first round stopped early, its multipliers sent the
-search to a worse feasible point (120 periods, shared: J 1.285 against IPOPT's 1.193, Kd 74 %
-off) or left it short (400 periods, separate: Kd1 38 % off); with these, both agree with IPOPT
-to 1e-3 in every gain (400 periods, separate: 360 evaluations, 58 s on one core)."""
+kinks, so the tight tolerances are reachable (the exact model's :func:`tune.api.exact_options`
+are looser); with the exact model's looser ones the first round stopped early and its
+multipliers sent the search to a worse feasible point than IPOPT's."""
 
 
 def _ipopt_line(r) -> str:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from data import io
 from data.io import load_gains, load_params, load_scenario, read_json_object
 from pneuleg_jax.constants import P_ATM
 from pneuleg_jax.params import (
@@ -42,6 +43,22 @@ def flag_names(flags: Mapping[str, str]) -> Iterator[None]:
             for sep, to in ((" = ", " "), (": ", ": ")):
                 if text.startswith(name + sep):
                     raise ValueError(flag + to + text[len(name + sep) :]) from None
+        raise
+
+
+def prepare_out(out: str | Path) -> Path:
+    """``data.io.prepare_out`` with its refusal naming ``--out``."""
+    try:
+        return io.prepare_out(out)
+    except ValueError as exc:
+        text = str(exc)
+        for what, flag_text in ((": cannot create it", ": cannot create the folder"),
+                                (": not writable", ": folder is not writable")):  # fmt: skip
+            head, sep, tail = text.partition(what)
+            if sep and head.startswith("output folder "):
+                raise ValueError(
+                    f"--out {head[len('output folder ') :]}{flag_text}{tail}"
+                ) from None
         raise
 
 

@@ -16,11 +16,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from data import io
 from data.logs import read_log
 from identify import core, report
 from identify.fit import identify, parse_free
-from pneuleg.commands.common import add_params, flag_names, load_plant, seed
+from pneuleg.commands.common import add_params, flag_names, load_plant, prepare_out, seed
 from pneuleg.runtime import CommandError, add_cache_dir, use_compilation_cache
 from pneuleg_jax import Settings
 from pneuleg_jax.settings import FLOW_FORMS
@@ -81,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     hnames = [_stem(f) for f in args.heldout]
     if len(set(names + hnames)) != len(names) + len(hnames):
         raise ValueError("two logs share a file name; their figures would collide")
-    out = io.prepare_out(args.out)
+    out = prepare_out(args.out)
     use_compilation_cache(args.cache_dir)
     flags = {"starts": "--starts", "search_iters": "--search-iters", "iters": "--iters"}
     result = flag_names(flags)(identify)(  # the library's argument names as our flags

@@ -10,12 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from functools import partial
 from pathlib import Path
-
-import jax
-import jax.numpy as jnp
-import numpy as np
 
 from data import io
 from pneuleg import plots
@@ -23,40 +18,30 @@ from pneuleg.commands.common import (
     add_model,
     add_out,
     check_memory,
+    flag_names,
     gains_with_plant,
     load_model,
     n_periods,
+    prepare_out,
     seed,
 )
-from pneuleg.runtime import add_cache_dir, use_compilation_cache
-from pneuleg_jax import (
-    PAPER_GAINS,
-    Gains,
-    Params,
-    Scenario,
-    Settings,
-    closed_loop,
-    summarize,
-)
-from pneuleg_jax.params import check_scenario
-from tune import bound, optimize, tuner
-from tune.objective import MARGIN_MM, Weights
-
-T_FINAL = 0.4
-"""Default tuning horizon [s]: the paper's move settles in ~0.12 s; 0.4 s covers its end."""
-
-N_FRESH = 1000
-"""Fresh samples the robust gains are checked on (never seen by the tuner)."""
-
-SPREAD = 0.2
-"""Default ``--spread`` of ``--robust`` (+-20 %, the paper's fluctuations)."""
-
-ALPHA = 0.9
-"""Default ``--alpha``: the mean of the worst 10 %."""
+from pneuleg.runtime import CommandError, add_cache_dir, use_compilation_cache
+from pneuleg_jax import PAPER_GAINS, Params, Scenario, Settings, closed_loop
+from tune import api, tuner
+from tune.api import ALPHA, SPREAD, T_FINAL
+from tune.objective import Weights
 
 BYTES_PER_PERIOD = 4000
 """Memory per controller period and plant of a tuning run [bytes]: the reverse pass keeps one
-small Jacobian per period (README: 8 MB for a 5 s log, 1.6 kB per period), doubled for the rest."""
+small Jacobian per period (README: 1.6 kB per period), doubled for the rest."""
+
+FLAGS = {
+    "spread": "--spread",
+    "alpha": "--alpha",
+    "rounds": "--rounds",
+    "max_evals": "--max-evals",
+}
+"""The library's argument names (``tune.api``) as this command's flags."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -92,23 +77,9 @@ def _log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def check_request(p: Params, sc: Scenario, args: argparse.Namespace | None = None) -> None:
-    """Refuse requests no gains can satisfy, and options that would do nothing, before any solve
-    (``ValueError``); fill in the robust options' defaults."""
-    check_scenario(sc, p)
-    for name in ("z0", "zd"):
-        v = float(getattr(sc, name))
-        if not 0.0 < v < p.s:
-            raise ValueError(f"scenario {name} = {v:g} m: outside the stroke (0, {p.s:g}) m")
-    for name in ("p10", "p20"):
-        v = float(getattr(sc, name))
-        if v > p.ps:
-            raise ValueError(
-                f"scenario {name} = {v * 1e-6:g} MPa: above the supply pressure ps = "
-                f"{p.ps * 1e-6:g} MPa (gauge); no valve opening can reach it"
-            )
-    if args is None:
-        return
+def robust_spec(args: argparse.Namespace) -> api.Robust | None:
+    """The robust options as the library's :class:`tune.api.Robust` (None: nominal); refuses
+    options that would do nothing and values out of range, in the flags' terms."""
     if args.robust < 0 or args.robust == 1:
         raise ValueError(f"--robust {args.robust}: must be 0 (nominal) or >= 2 samples")
     robust_only = {"--spread": args.spread, "--alpha": args.alpha, "--seed": args.seed}
@@ -117,160 +88,33 @@ def check_request(p: Params, sc: Scenario, args: argparse.Namespace | None = Non
         for flag, value in robust_only.items():
             if value is not None:
                 raise ValueError(f"{flag}: has no effect without --robust N (nominal tuning)")
-    args.spread_default = args.spread is None
-    args.spread = SPREAD if args.spread is None else args.spread
-    args.alpha = ALPHA if args.alpha is None else args.alpha
-    args.seed = 0 if args.seed is None else args.seed
-    if not 0.0 <= args.spread < 1.0:
-        raise ValueError(f"--spread {args.spread:g}: must be in [0, 1)")
-    if not 0.0 <= args.alpha < 1.0:
-        raise ValueError(f"--alpha {args.alpha:g}: must be in [0, 1)")
-    if args.rounds < 1:
-        raise ValueError(f"--rounds {args.rounds}: must be >= 1")
-    if args.max_evals < 2:
-        raise ValueError(f"--max-evals {args.max_evals}: must be >= 2")
+        return None
+    with flag_names(FLAGS):
+        return api.Robust(
+            samples=args.robust,
+            spread=SPREAD if args.spread is None else args.spread,
+            alpha=ALPHA if args.alpha is None else args.alpha,
+            seed=0 if args.seed is None else args.seed,
+            corners=not args.no_corners,
+        )
 
 
-def _summary(p, g, sc, n, st) -> dict:
-    return {k: float(v) for k, v in summarize(closed_loop(p, g, sc, n, st), sc).items()}
-
-
-def _evaluate(p, g, sc, n, st, w) -> dict:
-    ch = tuner.check_exact(p, g, sc, n, st, w)
-    return {
-        "objective": ch.J,
-        "parts": dict(zip(("track", "final", "settle", "saturation"), ch.parts, strict=True)),
-        "max_excursion_past_zd_mm": ch.c_max_mm,
-        "feasible": ch.feasible,
-        "summary": ch.summary,
-    }
-
-
-def _result_dict(res: optimize.Result) -> dict:
-    return {
-        "objective_regularized": res.J,
-        "max_constraint_mm": res.c_max,
-        "feasible": res.feasible,
-        "iterations": res.iterations,
-        "evaluations": res.evaluations,
-        "rounds": res.outer,
-        "wall_s": res.wall_s,
-        "history": [{"J": h[0], "max_c_mm": h[1], "rho": h[2]} for h in res.history],
-    }
-
-
-def _batch_summary(pp, g, sc, n, st):
-    s = summarize(closed_loop(pp, g, sc, n, st), sc)
-    return s["overshoot_mm"], s["final_error_mm"], s["final_p1_error_MPa"], s["final_p2_error_MPa"]
-
-
-@partial(jax.jit, static_argnames=("n", "st"))
-def _batch_summaries(samples, g, sc, n, st):
-    return jax.vmap(lambda pp: _batch_summary(pp, g, sc, n, st))(samples)
-
-
-def robust_check(p, g, sc, n, st, params_samples) -> dict:
-    """Overshoot and final errors of ``g`` over a batch of plants (exact model); compiled once
-    per batch size and horizon, whatever the gains."""
-    g = Gains(*(jnp.asarray(v, dtype=float) for v in g))
-    sc = Scenario(*(jnp.asarray(v, dtype=float) for v in sc))
-    over, ez, e1, e2 = (np.asarray(a) for a in _batch_summaries(params_samples, g, sc, n=n, st=st))
-    return {
-        "N": int(over.size),
-        "n_overshoot": int(np.sum(over > 1e-3)),
-        "n_any_excursion": int(np.sum(over > 0.0)),
-        "max_overshoot_mm": float(over.max()),
-        "worst_abs_final_error_mm": float(np.max(np.abs(ez))),
-        "p99_abs_final_error_mm": float(np.percentile(np.abs(ez), 99)),
-        "final_error_mm": {"min": float(ez.min()), "max": float(ez.max())},
-        "worst_abs_final_p_error_MPa": float(max(np.max(np.abs(e1)), np.max(np.abs(e2)))),
-    }
-
-
-def tune_nominal(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150, ref=None):
-    """Nominal tuning on the exact model from ``g0``, regularised towards ``ref`` (default
-    ``g0``); returns ``(gains, result)``."""
-    x_ref = optimize.from_gains(g0 if ref is None else ref, shared)
-    fc = optimize.regularized(tuner.nominal_problem(p, sc, n, st, w, shared, float(g0.Tc)), x_ref)
-    return tuner.tune(fc, g0, shared, log=log, **exact_options(rounds, max_evals))
-
-
-DISTINCT_REL = 0.01
-"""Two optima whose gains differ by more than 1 % (relative, any gain) are distinct."""
-
-
-def tune_nominal_starts(p, g0, sc, n, st, w, shared, rounds=6, log=_log, max_evals=150):
-    """Nominal tuning from two starts, ``g0`` and ``g0`` with Kp and Kd doubled, keeping the
-    feasible optimum of lowest (regularised) objective; both starts solve the same problem
-    (regularised towards ``g0``), and neither depends on the plant.
-
-    Why: the stick-slip objective has many local optima, and one start lands in either of two
-    from plants 7e-7 apart. Measured on two identifications of the bundled logs (the logs in
-    opposite orders; ``tests/test_tune.py``), from the paper's gains: Kp 0.09586 and 0.09476
-    (objective 1.017 and 1.083); from the doubled gains: Kp 0.109595 and 0.109599 (0.86924 on
-    both), the better optimum on both plants. A continuation start (the paper's plant's
-    optimum) gave 0.09777 and 0.09514 (0.986, 1.025) and was dropped: it cost a solve and
-    helped neither. Returns ``(gains, result, starts)``, ``starts`` a JSON-ready record of every
-    start (its gains, optimum, objective, feasibility), which was kept, and whether the feasible
-    optima are distinct (:data:`DISTINCT_REL`)."""
-    doubled = g0._replace(Kp1=2 * g0.Kp1, Kp2=2 * g0.Kp2, Kd1=2 * g0.Kd1, Kd2=2 * g0.Kd2)
-    starts = [("given gains", g0), ("given gains, Kp and Kd doubled", doubled)]
-    runs = []
-    for name, start in starts:
-        log(f"tune: start '{name}'")
-        g, res = tune_nominal(p, start, sc, n, st, w, shared, rounds, log, max_evals, ref=g0)
-        runs.append((name, start, g, res))
-    feasible = [r for r in runs if r[3].feasible]
-    best = min(feasible or runs, key=lambda r: r[3].J)
-    opt = [np.array(list(tuner.gains_dict(r[2]).values())) for r in feasible]
-    distinct = any(
-        np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-12)) > DISTINCT_REL
-        for i, a in enumerate(opt)
-        for b in opt[:i]
-    )
-    record = {
-        "starts": [
-            {"start": name, "start_gains": tuner.gains_dict(start), "gains": tuner.gains_dict(g),
-             "objective_regularized": res.J, "feasible": res.feasible}
-            for name, start, g, res in runs
-        ],
-        "kept": best[0],
-        "distinct_optima": distinct,
-        "distinct_rel": DISTINCT_REL,
-    }  # fmt: skip
-    if distinct:
-        log(f"tune: the starts found distinct optima; kept the best ('{best[0]}')")
-    return best[2], best[3], record
-
-
-def tune_robust(
-    p, g0, sc, n, st, w, shared, N, spread, seed=0, alpha=0.9, corners=True, rounds=6,
-    max_evals=150, log=_log,
-):  # fmt: skip
-    """Robust tuning on ``N`` plants with ``Fc Fs Bv ps`` within ``+-spread`` (the box's corners
-    among them with ``corners``): minimises the tail mean of their objectives under no overshoot
-    in any. Returns ``(gains, result, samples, key for fresh samples)``."""
-    k_tune, k_fresh = jax.random.split(jax.random.PRNGKey(seed))
-    samples = tuner.sample_params(p, N, spread, k_tune, corners=corners)
-    x_ref = optimize.from_gains(g0, shared)
-    fc = optimize.regularized(
-        tuner.robust_problem(samples, sc, n, st, w, shared, float(g0.Tc), alpha), x_ref
-    )
-    g, res = tuner.tune(fc, g0, shared, log=log, **exact_options(rounds, max_evals))
-    return g, res, samples, k_fresh
-
-
-def exact_options(rounds: int, max_evals: int = 150) -> dict:
-    """Solver options for the exact (stick-slip) model: its objective is continuous but has
-    kinks at the 1e-7 level (events), so the inner loops stop at a looser tolerance."""
-    return {"n_outer": rounds, "n_inner": 15, "ftol": 1e-7, "xtol": 1e-5, "max_evals": max_evals}
+def command_error(exc: api.TuningError) -> CommandError:
+    """The library's verdict on a failed search as this command's one line (exit 3)."""
+    if isinstance(exc, api.NotConverged):
+        return CommandError(
+            f"tuning stopped at --max-evals {exc.max_evals} ({exc.result.evaluations}"
+            " evaluations) before it converged; no gains written"
+        )
+    return CommandError(f"{exc}; no gains written")
 
 
 def run(args: argparse.Namespace) -> int:
-    from pneuleg.runtime import CommandError
-
     p, g0, sc, st = load_model(args)
-    check_request(p, sc, args)
+    api.check_request(p, sc)
+    robust = robust_spec(args)
+    with flag_names(FLAGS):
+        api.check_options(args.rounds, args.max_evals)
     use_compilation_cache(args.cache_dir)
     n = n_periods(args.t_final, g0.Tc)
     plants = max(1, args.robust)
@@ -278,107 +122,33 @@ def run(args: argparse.Namespace) -> int:
         f"--t-final {args.t_final:g} ({n} periods) x {plants} plant(s)",
         n * plants * BYTES_PER_PERIOD,
     )
-    out = io.prepare_out(args.out)
-    w = Weights()
-    shared = bool(args.shared)
-    report: dict = {
-        "scenario": dict(zip(Scenario._fields, map(float, sc), strict=True)),
-        "horizon_s": n * g0.Tc,
-        "periods": n,
-        "mode": "robust" if args.robust else "nominal",
-        "shared": shared,
-        "weights": w._asdict(),
-        "margin_mm": MARGIN_MM,
-        "regularization": {"w_reg": optimize.W_REG, "towards": tuner.gains_dict(g0)},
-        "start_gains": tuner.gains_dict(g0),
-    }
-    report["paper_gains"] = {
-        "gains": tuner.gains_dict(PAPER_GAINS._replace(Tc=g0.Tc)),
-        **_evaluate(p, PAPER_GAINS._replace(Tc=g0.Tc), sc, n, st, w),
-    }
-    t0 = time.perf_counter()
-    if args.robust:
-        corners = not args.no_corners
+    out = prepare_out(args.out)
+    if robust:
         _log(
-            f"tune: robust, {args.robust} samples of Fc Fs Bv ps +-{args.spread:g}"
-            f"{' (the default; --spread X to choose)' if args.spread_default else ''}"
-            f"{' (16 corners among them)' if corners else ''}, {n} periods"
+            f"tune: robust, {robust.samples} samples of Fc Fs Bv ps +-{robust.spread:g}"
+            f"{' (the default; --spread X to choose)' if args.spread is None else ''}"
+            f"{' (16 corners among them)' if robust.corners else ''}, {n} periods"
         )
-        g, res, samples, k_fresh = tune_robust(
-            p, g0, sc, n, st, w, shared, args.robust, args.spread, args.seed, args.alpha,
-            corners, args.rounds, args.max_evals,
+    try:
+        t = api.tune_gains(
+            p, sc, g0, settings=st, periods=n, shared=bool(args.shared), robust=robust,
+            crosscheck=not args.no_casadi, rounds=args.rounds, max_evals=args.max_evals,
+            progress=_log,
         )  # fmt: skip
-        check_converged(res, args.max_evals)
-        seen = robust_check(p, g, sc, n, st, samples)
-        if not res.feasible or seen["n_any_excursion"] > 0:
-            raise CommandError(
-                f"robust tuning ended infeasible: {seen['n_any_excursion']} of {args.robust} "
-                f"samples pass z_d (max {seen['max_overshoot_mm']:.4g} mm); no gains written"
-            )
-        fresh = tuner.sample_params(p, N_FRESH, args.spread, k_fresh)
-        _log(f"tune: checking on {N_FRESH} fresh samples")
-        on_fresh = robust_check(p, g, sc, n, st, fresh)
-        limits = bound.worst_case_error_bound(p, sc, args.spread)
-        report["robust"] = {
-            "N": args.robust,
-            "spread": args.spread,
-            "seed": args.seed,
-            "alpha": args.alpha,
-            "corners_in_samples": corners,
-            "varied": list(tuner.ROBUST_FIELDS),
-            "tuned_on_samples": seen,
-            "paper_on_samples": robust_check(p, PAPER_GAINS, sc, n, st, samples),
-            "tuned_on_fresh": on_fresh,
-            "paper_on_fresh": robust_check(p, PAPER_GAINS, sc, n, st, fresh),
-            "bound": limits,
-            "versus_bound": bound.compare(limits, seen, on_fresh),
-        }
-    else:
-        _log(f"tune: nominal, {'shared' if shared else 'separate'} gains, {n} periods")
-        g, res, report["multistart"] = tune_nominal_starts(
-            p, g0, sc, n, st, w, shared, args.rounds, max_evals=args.max_evals
-        )
-        check_converged(res, args.max_evals)
-    wall = time.perf_counter() - t0
-    tuned = _evaluate(p, g, sc, n, st, w)
-    if not res.feasible or not tuned["feasible"]:
-        raise CommandError(
-            "tuning ended infeasible: the piston passes z_d by "
-            f"{tuned['max_excursion_past_zd_mm']:.4g} mm on the exact model; no gains written"
-        )
-    report["tuned"] = {"gains": tuner.gains_dict(g), **tuned, "solver": _result_dict(res)}
-    report["tuning_wall_s"] = wall
-    if not args.no_casadi:
-        from tune import crosscheck_run
-
-        xc = crosscheck_run.run(p, g0, sc, n, st, w, shared, log=_log)
-        # Robust mode too cross-checks the nominal problem: IPOPT over N vmapped plants is not
-        # what the check is for (the solvers' agreement on one problem); the robust search
-        # differs from the nominal one only in its objective (a tail mean over the samples).
-        report["crosscheck"] = {"problem": "nominal, smoothed plant", **xc}
-    io.write_json(out / "gains.json", gains_with_plant(g, p, args.params))
+    except api.TuningError as exc:
+        raise command_error(exc) from None
+    io.write_json(out / "gains.json", gains_with_plant(t.gains, p, args.params))
     figure(
         out / "response.png",
         p,
-        {"paper gains": PAPER_GAINS._replace(Tc=g0.Tc), "tuned": g},
+        {"paper gains": PAPER_GAINS._replace(Tc=g0.Tc), "tuned": t.gains},
         sc,
         st,
         max(n, round(1.0 / g0.Tc)),
     )
-    io.write_json(out / "tuning.json", report)
+    io.write_json(out / "tuning.json", t.report)
     _log(f"tune: wrote {out / 'gains.json'}, {out / 'tuning.json'}, {out / 'response.png'}")
     return 0
-
-
-def check_converged(res: optimize.Result, max_evals: int) -> None:
-    """A search the evaluation cap stopped has not converged: ``CommandError`` (exit 3)."""
-    from pneuleg.runtime import CommandError
-
-    if res.evaluations >= max_evals:
-        raise CommandError(
-            f"tuning stopped at --max-evals {max_evals} ({res.evaluations} evaluations) before"
-            " it converged; no gains written"
-        )
 
 
 def figure(path: Path, p: Params, runs: dict, sc: Scenario, st: Settings, n: int) -> None:
@@ -392,11 +162,8 @@ def figure(path: Path, p: Params, runs: dict, sc: Scenario, st: Settings, n: int
 
 
 DEMO_ROBUST_N = 32
-"""Plants the demo's robust tuning runs on (the box's 16 corners and 16 random ones).
-Measured on the 2-core machine, default plant, ``tune --robust 32 --spread 0.2 --shared``:
-65 s for the whole command with a cold compile cache (the tuning 52 s), 0 of 1000 fresh
-samples past z_d at 0.4 s and 0 of 1024 in ``montecarlo`` at 1 s; N = 64 (the README's) takes
-about twice as long for the same verdict."""
+"""Plants the demo's robust tuning runs on (the box's 16 corners and 16 random ones): the
+same verdict on fresh plants as 64 (the README's) in about half the time."""
 
 DEMO_SPREAD = 0.2
 
@@ -414,24 +181,24 @@ def demo_section(out: Path, context: dict) -> str:
     params_file = found if identified and found.exists() else None
     sc = Scenario()
     st = Settings()
-    check_request(p, sc)
+    api.check_request(p, sc)
     w = Weights()
     n = round(T_FINAL / PAPER_GAINS.Tc)
     t0 = time.perf_counter()
-    g_nom, res_nom, starts = tune_nominal_starts(p, PAPER_GAINS, sc, n, st, w, True, 6, _log)
+    g_nom, res_nom, starts = api.tune_nominal_starts(p, PAPER_GAINS, sc, n, st, w, True, 6, _log)
     wall_nom = time.perf_counter() - t0
     _log(
         f"tune: robust, {DEMO_ROBUST_N} plants, +-{DEMO_SPREAD:g} of"
         f" {' '.join(tuner.ROBUST_FIELDS)}"
     )
     t0 = time.perf_counter()
-    g_rob, res_rob, samples, _ = tune_robust(
-        p, PAPER_GAINS, sc, n, st, w, True, DEMO_ROBUST_N, DEMO_SPREAD
+    g_rob, res_rob, samples, _ = api.tune_robust(
+        p, PAPER_GAINS, sc, n, st, w, True, DEMO_ROBUST_N, DEMO_SPREAD, log=_log
     )
     wall_rob = time.perf_counter() - t0
-    evals = {name: _evaluate(p, g, sc, n, st, w) for name, g in
+    evals = {name: api.evaluate(p, g, sc, n, st, w) for name, g in
              (("paper", PAPER_GAINS), ("nominal", g_nom), ("robust", g_rob))}  # fmt: skip
-    on_samples = {name: robust_check(p, g, sc, n, st, samples) for name, g in
+    on_samples = {name: api.robust_check(p, g, sc, n, st, samples) for name, g in
                   (("paper", PAPER_GAINS), ("nominal", g_nom), ("robust", g_rob))}  # fmt: skip
     nominal_ok = res_nom.feasible and evals["nominal"]["feasible"]
     robust_ok = res_rob.feasible and on_samples["robust"]["n_any_excursion"] == 0
