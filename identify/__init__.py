@@ -8,6 +8,7 @@ Levenberg-Marquardt finish and a ``scipy.optimize.least_squares`` second opinion
 from .fit import Identification as Identification
 from .fit import identify as identify
 from .fit import parse_free as parse_free
+from .record import IdentificationReport as IdentificationReport
 from .report import demo_section as demo_section
 
-__all__ = ["Identification", "demo_section", "identify", "parse_free"]
+__all__ = ["Identification", "IdentificationReport", "demo_section", "identify", "parse_free"]

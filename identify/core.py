@@ -49,12 +49,11 @@ so ``Kv`` and ``Kva`` stay at their given values and ``Cd`` carries the product.
 
 Derivatives. The Jacobian of every residual with respect to the global parameters and to each
 segment's four local variables is built from forward differences of batched (vmapped)
-rollouts: on this (shared, loaded) 2-core CPU a reverse-mode gradient of 90 segments x 100
-periods took 400 ms against 12 ms for the forward pass, after 175 s of compilation, and
-``jax.jacfwd`` of the same had not finished compiling after 8 minutes; a batched forward pass
-compiles in ~7 s. Each segment's locals touch only that
-segment's residuals, so the 4 local columns cost 4 rollouts for all segments together. The
-curvature at the optimum, computed once, uses forward-mode AD instead (:func:`_jacobian_ad`).
+rollouts: on a CPU a reverse-mode gradient of the segments' rollouts cost tens of forward
+passes and ``jax.jacfwd`` of them compiled for minutes, a batched forward pass in seconds.
+Each segment's locals touch only that segment's residuals, so the 4 local columns cost 4
+rollouts for all segments together. The curvature at the optimum, computed once, uses
+forward-mode AD instead (:func:`_jacobian_ad`).
 
 Solvers: ``search`` runs several starts under ``vmap`` with ``optax.adam`` on the globals (the
 gradient ``J^T r`` exact from the Jacobian) and a Gauss-Newton step on each segment's locals per

@@ -24,6 +24,7 @@ from pneuleg_jax.params import as_dict, check_params
 from pneuleg_jax.summary import nrmse
 
 from . import core, initial, noise
+from .record import IdentificationReport
 from .verdict import adequacy, excitation, residual_stats, status_of
 
 CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
@@ -34,10 +35,9 @@ POOR_REL_STD = 0.05
 ``POOR_NULL_V``."""
 POOR_NULL_V = 0.02  # V
 SEGMENT = 50
-"""Default segment length [periods] of the multiple shooting. Measured on the bundled logs
-(1 kHz): with 100-period segments the stick-slip segments' locals have several basins and the
-fit from the search's best start ended in poorer optima (cost 8.1e3 to 1.1e4, not converged);
-with 50 it converged at 7.3e3, every parameter within 0.2 % of the generator's truth."""
+"""Default segment length [periods] of the multiple shooting: with twice as long segments the
+stick-slip segments' locals have several basins and fits from the search's best start ended in
+poorer optima on the bundled logs."""
 LOWER_COST_TOL = 1e-3
 """A second-solver cost below the first fit's by more than this (relative) is reported."""
 AGREE_TOL = 0.01  # the second solver must agree within 1 % on every parameter
@@ -62,8 +62,8 @@ STAGES = (
     ("second opinion", 0.1),
     ("curvature and fit quality", 0.05),
 )
-"""The stages and their typical shares of the time after compilation (the bundled logs:
-search 2.6 s, Levenberg-Marquardt 14 s, scans 25 s, second opinion 4.2 s of 41 s)."""
+"""The stages and their typical shares of the time after compilation (the bundled logs; the
+stages' seconds are in ``bench/identify_results.json``, ``stages_last_run_s``)."""
 
 
 class Progress:
@@ -111,31 +111,32 @@ class Identification:
     """What ``identify`` found."""
 
     params: Params  # the plant with the identified values
-    report: dict[str, Any]  # identification.json
+    report: IdentificationReport  # identification.json (``report.to_json()``)
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # per log, SI
     ok: bool = True  # converged, inside the bounds, cost reduced, second opinion agrees
     problems: list[str] = field(default_factory=list)
 
 
 def parse_free(text: str | None) -> tuple[str, ...]:
-    """The ``--free`` list (comma or space separated); refuses unknown or unfittable names."""
+    """The list of free parameters (comma or space separated); refuses unknown or unfittable
+    names (``ValueError`` naming ``free``)."""
     if text is None:
         return core.DEFAULT_FREE
     names = [n for n in text.replace(",", " ").split() if n]
     if not names:
-        raise ValueError("--free: empty list")
+        raise ValueError("free: empty list")
     for n in names:
         if n in ("Kv", "Kva"):
             raise ValueError(
-                f"--free {n}: Cd, Kv and Kva enter the model only as the product Cd Kv Kva;"
+                f"free = {n}: Cd, Kv and Kva enter the model only as the product Cd Kv Kva;"
                 " free Cd (the flow gain) instead"
             )
         if n == "u0":
-            raise ValueError("--free u0: the valves' nulls are fitted per valve, as u0_1 u0_2")
+            raise ValueError("free = u0: the valves' nulls are fitted per valve, as u0_1 u0_2")
         if n not in core.BOUNDS:
-            raise ValueError(f"--free {n}: not a fittable parameter; choose from {_fittable()}")
+            raise ValueError(f"free = {n}: not a fittable parameter; choose from {_fittable()}")
     if len(set(names)) != len(names):
-        raise ValueError(f"--free {text!r}: a parameter is named twice")
+        raise ValueError(f"free = {text!r}: a parameter is named twice")
     return tuple(names)
 
 
@@ -285,8 +286,8 @@ def identify(
         heldout: logs for validation only (not fitted).
         second_opinion: also solve with ``scipy.optimize.least_squares`` from ``base``.
         refine_starts: how many starts Levenberg-Marquardt finishes: the equation-error one
-            and the search's best others (measured on the bundled logs with one CPU device:
-            four took 53 s of a 70 s identification, two 18 s of 66 s).
+            and the search's best others (two: four cost three times the fit's time for the
+            same optimum on the bundled logs).
         stream: where the progress (one line per stage, :class:`Progress`) goes; None for
             silence.
 
@@ -644,7 +645,7 @@ def identify(
     timing["total"] = time.perf_counter() - t0
     status = status_of(problems, adequate["adequate"], not not_determined)
     problems += verdicts
-    report = {
+    report = IdentificationReport(**{
         "status": status,
         "problems": problems,
         "free": list(free),
@@ -760,14 +761,13 @@ def identify(
         "second_opinion": second,
         "timing_s": timing,
         "params": as_dict(p_fit),
-    }
+    })  # fmt: skip
     if any(n.startswith("u0_") for n in free):
-        report["params_note"] = (
+        report.params_note = (
             "params.json has one valve null u0; it holds the mean of the fitted u0_1 and u0_2"
         )
-    if any(n.startswith("u0_") for n in free):
         p_fit = p_fit._replace(
             u0=float(np.mean([values.get("u0_1", base.u0), values.get("u0_2", base.u0)]))
         )
-        report["params"] = as_dict(p_fit)
+        report.params = as_dict(p_fit)
     return Identification(p_fit, report, traces, ok=not problems, problems=problems)

@@ -45,10 +45,8 @@ def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
 def _over_devices(segs: Segments, deltas, rest):
     """The segments (and the starts' locals (B, S, 6) and modes (B, S)) laid out
     over every device JAX sees: given the globals the segments are independent rollouts, so
-    each device runs its share (XLA pads an uneven split). One device: unchanged. Measured on
-    the bundled logs (125 segments, 2 CPU devices on 2 cores, against 1): 9 starts' local
-    Jacobians 172 -> 123 ms, one start's Jacobian 52 -> 32 ms (one device already spreads the
-    larger batches' loops over both cores in part)."""
+    each device runs its share (XLA pads an uneven split). One device: unchanged. On 2 CPU
+    devices the local Jacobians of the bundled logs take about two thirds of one device's time."""
     devices = jax.devices()
     if len(devices) == 1:
         return segs, deltas, rest

@@ -1,19 +1,21 @@
-"""Figures and Markdown for an identification (matplotlib stays out of the numerical core)."""
+"""Figures and Markdown for an identification (matplotlib stays out of the numerical core).
+
+The figures are drawn on ``matplotlib.figure.Figure`` objects, not through ``pyplot``: no
+backend is chosen or switched here (importing ``identify`` leaves the user's as it was).
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
 from data import io
 from pneuleg_jax.params import as_dict
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 _CHANNELS = (("z", 1e3, "z [mm]"), ("p1", 1e-6, "p1 [MPa gauge]"), ("p2", 1e-6, "p2 [MPa gauge]"))
 
@@ -24,7 +26,8 @@ def fit_figure(path: str | Path, name: str, trace: dict[str, Any]) -> None:
     (the whole log open loop from its first row)."""
     log = trace["log"]
     t = trace["t"]
-    fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
+    fig = Figure(figsize=(14, 6.5))
+    axes = fig.subplots(2, 3, sharex=True)
     for j, (c, scale, label) in enumerate(_CHANNELS):
         meas = np.asarray(getattr(log, c))
         ax = axes[0, j]
@@ -47,7 +50,6 @@ def fit_figure(path: str | Path, name: str, trace: dict[str, Any]) -> None:
     fig.suptitle(f"{name}{role}: measured - simulated")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def write_results(out: Path, result) -> dict[str, str]:
@@ -60,7 +62,7 @@ def write_results(out: Path, result) -> dict[str, str]:
         fit_figure(tmp, name, trace)
         tmp.replace(out / fname)
         figures[name] = fname
-    doc = dict(result.report)
+    doc = result.report.to_json()
     doc["figures"] = figures
     io.write_json(out / "identification.json", doc)
     # A fit that did not pass keeps its best point under a name no script mistakes for a result.
@@ -69,7 +71,7 @@ def write_results(out: Path, result) -> dict[str, str]:
     return figures
 
 
-def value_lines(report: dict[str, Any]) -> list[str]:
+def value_lines(report: Mapping[str, Any]) -> list[str]:
     """The fitted values with their 95 % intervals, one line each (the CLI's closing lines)."""
     out = []
     for n, r in report["parameters"].items():
@@ -87,7 +89,7 @@ def _fmt(x: float) -> str:
     return f"{x:.5g}" if math.isfinite(x) else "-"
 
 
-def markdown(report: dict[str, Any], figures: dict[str, str], truth: dict | None = None) -> str:
+def markdown(report: Mapping[str, Any], figures: dict[str, str], truth: dict | None = None) -> str:
     """The parameter table with intervals, the identifiability verdict and the fits."""
     lines = []
     head = "| parameter | value | 95 % interval | rel. std | start |"

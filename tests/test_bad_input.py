@@ -414,9 +414,13 @@ def test_export_replaces_the_other_format(tmp_path, files):
 
 def _fake_identification(ok: bool):
     from identify.fit import Identification
+    from identify.record import IdentificationReport
 
     fs = {"value": 16.0, "unit": "N", "ci95": [15.9, 16.1]}
-    report = {"status": "ok" if ok else "failed", "parameters": {"Fs": fs}}
+    empty = {f: {} for f in IdentificationReport.__dataclass_fields__ if f != "params_note"}
+    report = IdentificationReport(
+        **{**empty, "status": "ok" if ok else "failed", "parameters": {"Fs": fs}}
+    )
     return Identification(params=Params(), report=report, ok=ok, problems=["stalled"])
 
 

@@ -389,3 +389,26 @@ def test_first_segments_carry_the_initial_spools_and_padding_is_empty(tiny_log):
     np.testing.assert_array_equal(segs.log_index, [0, 0, 0, 1, 1, 1, -1, -1])
     assert np.all(np.asarray(segs.mask)[6:] == 0) and core.n_real_segments(segs) == 6
     np.testing.assert_allclose(np.asarray(segs.weight)[3], [5e4, 1 / 3e3, 1 / 4e3])
+
+
+def test_importing_identify_leaves_the_matplotlib_backend_alone():
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('svg'); import identify, identify.report, tune;"
+        " print(matplotlib.get_backend())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "svg"
+
+
+def test_the_report_record_is_the_json_it_replaces():
+    from identify.record import IdentificationReport
+
+    keys = [f for f in IdentificationReport.__dataclass_fields__ if f != "params_note"]
+    rec = IdentificationReport(**{k: [k] for k in keys})
+    assert list(rec.to_json()) == keys and dict(rec) == rec.to_json()
+    assert rec["free"] == ["free"] and "params_note" not in rec
+    rec.params_note = "note"
+    assert list(rec.to_json())[-1] == "params_note" and rec["params_note"] == "note"

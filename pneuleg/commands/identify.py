@@ -61,7 +61,8 @@ def _stem(path: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     base = load_plant(args)
-    free = parse_free(args.free)
+    with flag_names({"free": "--free"}):
+        free = parse_free(args.free)
     if args.n_sub < 1:
         raise ValueError(f"--n-sub {args.n_sub}: must be >= 1")
     logs = [read_log(f, stroke=base.s) for f in args.logs]
