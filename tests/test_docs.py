@@ -68,3 +68,15 @@ def test_the_readme_links_the_docs():
     for page in DOCS.glob("*.md"):
         assert f"docs/{page.name}" in readme, page.name
     assert "../shared" not in readme  # the repository is self-contained
+
+
+def test_the_tuning_api_is_documented_with_its_arguments():
+    import inspect
+
+    from tune import tune_gains
+
+    section = (DOCS / "commands.md").read_text().split("### Tuning (`tune`)", 1)[1]
+    named = set(re.findall(r"^\| `(\w+)`(?:, `(\w+)`)? \|", section, flags=re.M))
+    documented = {n for pair in named for n in pair if n}
+    keywords = set(inspect.signature(tune_gains).parameters) - {"params", "scenario", "weights"}
+    assert documented == keywords

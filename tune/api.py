@@ -200,8 +200,11 @@ def tune_nominal(p, g0, sc, n, st, w, shared, rounds=6, log=_quiet, max_evals=15
     return tuner.tune(fc, g0, shared, log=log, **exact_options(rounds, max_evals))
 
 
-def tune_nominal_starts(p, g0, sc, n, st, w, shared, rounds=6, log=_quiet, max_evals=150):
-    """Nominal tuning from two starts, ``g0`` and ``g0`` with Kp and Kd doubled, keeping the
+def tune_nominal_starts(
+    p, g0, sc, n, st, w, shared, rounds=6, log=_quiet, max_evals=150, multistart=True
+):
+    """Nominal tuning from two starts, ``g0`` and ``g0`` with Kp and Kd doubled (only ``g0``
+    without ``multistart``), keeping the
     feasible optimum of lowest (regularised) objective; both starts solve the same problem
     (regularised towards ``g0``), and neither depends on the plant.
 
@@ -212,6 +215,7 @@ def tune_nominal_starts(p, g0, sc, n, st, w, shared, rounds=6, log=_quiet, max_e
     kept, and whether the feasible optima are distinct (:data:`DISTINCT_REL`)."""
     doubled = g0._replace(Kp1=2 * g0.Kp1, Kp2=2 * g0.Kp2, Kd1=2 * g0.Kd1, Kd2=2 * g0.Kd2)
     starts = [("given gains", g0), ("given gains, Kp and Kd doubled", doubled)]
+    starts = starts if multistart else starts[:1]
     runs = []
     for name, start in starts:
         log(f"tune: start '{name}'")
@@ -298,6 +302,7 @@ def tune_gains(
     crosscheck: bool = True,
     rounds: int = 6,
     max_evals: int = 150,
+    multistart: bool = True,
     weights: Weights | None = None,
     progress: Log | None = None,
 ) -> Tuning:
@@ -307,6 +312,8 @@ def tune_gains(
     (default :data:`T_FINAL`).
 
     ``robust`` (a :class:`Robust`): tune over sampled plants instead of the nominal one;
+    ``multistart``: the nominal search also starts from ``start`` with Kp and Kd doubled
+    (:func:`tune_nominal_starts`; one start without it);
     ``crosscheck``: also solve the nominal problem on the smoothed plant with optax and IPOPT
     and compare (:mod:`tune.crosscheck_run`); ``progress``: called with one line per stage.
 
@@ -347,7 +354,7 @@ def tune_gains(
     else:
         log(f"tune: nominal, {'shared' if shared else 'separate'} gains, {n} periods")
         g, res, report["multistart"] = tune_nominal_starts(
-            p, g0, sc, n, st, w, shared, rounds, log, max_evals
+            p, g0, sc, n, st, w, shared, rounds, log, max_evals, multistart
         )
         check_converged(res, max_evals)
     wall = time.perf_counter() - t0
