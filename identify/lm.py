@@ -27,10 +27,9 @@ LAM_MAX = 1e10  # largest damping (relative to the diagonal)
 LAM_FLAT = 1e2  # a decrease below ftol at a damping above this is not convergence
 CHI2_TOL = 0.01
 """Least decrease of the cost (half chi-square) over ``CHI2_WINDOW`` accepted steps that is
-still progress. Measured on the bundled logs: a Levenberg-Marquardt run at a kink spent the
-last 20 of its 55 iterations on decreases below 1e-4 each, with the damping too high for
-``ftol``'s test; with this test it stopped after 32, at the same cost to 3e-7 relative (its
-time only fell from 14.9 s to 13.2 s: the late iterations are the cheap ones)."""
+still progress: on the bundled logs a run at a kink spent its last third on decreases below
+1e-4 each, with the damping too high for ``ftol``'s test; with this one it stops there, at the
+same cost to 3e-7 relative."""
 CHI2_WINDOW = 5
 
 

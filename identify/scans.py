@@ -28,10 +28,10 @@ SCAN: dict[str, tuple[float, ...]] = {
 null (1.0 and 0.0: the locals refitted at the fit's own globals, the reference). The friction
 terms act through stick-slip events and get the coarse factors; ``tau_v`` and ``Cd`` shape
 every pressure trace and are known to 0.1 %, so they get the fine ones. Every list has the
-same length: one compiled batch for all. Measured on the bundled logs: eleven entries (0.85
-to 1.15, 0.98 to 1.02) cost 2.1 s a scan; seven (0.9 0.95 0.98 ... 1.1) 1.3 s, but without the
-steps 0.97 and 0.985 the fit from the equation-error start ended at cost 7732 instead of 7365;
-nine (these) give the eleven's results on all ten random guesses of bench.identify_starts."""
+same length: one compiled batch for all. Nine: without the steps 0.97 and 0.985 the fit from
+the equation-error start ended in a poorer optimum on the bundled logs, and more entries gave
+the same results on all ten random guesses of ``bench.identify_starts`` (``identify_starts.json``)
+at more cost a scan."""
 
 
 def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, iters: int = 8):

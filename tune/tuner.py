@@ -66,10 +66,9 @@ def batched_settings(st: Settings) -> Settings:
 
     Why: the default ``ad="jacobian"`` (a period's forward-mode Jacobian over ~35 input
     directions, stored and transposed in reverse mode) is the cheaper one for a single rollout,
-    but under ``vmap`` its reverse pass collapses: measured on one core, 400 periods, shared
-    gains, the value-and-gradient of 8 vmapped samples took 135-175 s per call (compile 158 s),
-    against 0.4-0.5 s per call for 64 samples with ``ad="native"`` (compile 50 s). That, not
-    the horizon, is what kept ``--robust 64`` from finishing."""
+    but under ``vmap`` its reverse pass collapses: 8 vmapped samples took hundreds of times
+    longer per call than 64 with ``ad="native"``; that, not the horizon, kept 64 robust samples
+    from finishing."""
     return dataclasses.replace(st, ad="native", checkpoint=True)
 
 
