@@ -8,7 +8,6 @@ everything is computed.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -19,21 +18,25 @@ import jax.numpy as jnp
 import numpy as np
 
 from data.logs import RigLog
-from pneuleg_jax import Params, Settings, open_loop, valve
+from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
-from pneuleg_jax.summary import nrmse
 
 from . import core, initial, noise
+from .progress import STAGES as STAGES
+from .progress import Progress
 from .record import IdentificationReport
+from .table import (  # noqa: F401 (the table's thresholds, as before)
+    CORRELATION_FLAG,
+    POOR_NULL_V,
+    POOR_REL_STD,
+    REL_STD_FLAG,
+    Z95,
+    parameter_table,
+)
+from .traces import _fit_quality, _segment_traces
+from .traces import free_run as free_run
 from .verdict import adequacy, excitation, residual_stats, status_of
 
-CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not separable
-REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
-POOR_REL_STD = 0.05
-"""Relative standard deviation above which a determined parameter is "poorly determined" (its
-95 % interval wider than about +-10 %); for a valve null, a 95 % half-width above
-``POOR_NULL_V``."""
-POOR_NULL_V = 0.02  # V
 SEGMENT = 50
 """Default segment length [periods] of the multiple shooting: with twice as long segments the
 stick-slip segments' locals have several basins and fits from the search's best start ended in
@@ -41,7 +44,6 @@ poorer optima on the bundled logs."""
 LOWER_COST_TOL = 1e-3
 """A second-solver cost below the first fit's by more than this (relative) is reported."""
 AGREE_TOL = 0.01  # the second solver must agree within 1 % on every parameter
-Z95 = 1.959963984540054  # two-sided 95 % quantile of the normal distribution
 INTERVAL_SCOPE = (
     "the noise at this optimum only. The stick-slip events give the cost several local optima"
     " close in cost, and which one a fit reaches is not in the intervals: on the bundled logs,"
@@ -54,54 +56,6 @@ SEGMENT_PAD = 8
 """The segment count is padded to a multiple of this (empty segments), and the free runs' length
 to a multiple of ``FREE_RUN_PAD`` rows, so that log sets of similar length share compilations."""
 FREE_RUN_PAD = 1000
-STAGES = (
-    ("equation-error start", 0.005),
-    ("search", 0.06),
-    ("Levenberg-Marquardt", 0.34),
-    ("scans", 0.6),
-    ("second opinion", 0.1),
-    ("curvature and fit quality", 0.05),
-)
-"""The stages and their typical shares of the time after compilation (the bundled logs; the
-stages' seconds are in ``bench/identify_results.json``, ``stages_last_run_s``)."""
-
-
-class Progress:
-    """One line per stage on ``stream``: its name, the time elapsed and an estimate of what is
-    left, not one line per iteration. The estimate scales the time of the stages since the
-    search (which holds most of the compilation) by the typical shares of the rest
-    (:data:`STAGES`); before that there is none."""
-
-    def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = ()):
-        self.stream = stream
-        self.stages = [(n, w) for n, w in STAGES if n not in skip]
-        self.total = sum(w for _, w in self.stages)
-        self.done = 0.0
-        self.t0 = time.perf_counter()
-        self.mark: tuple[float, float] | None = None  # (time, share done) after the search
-        self.k = 0
-
-    def start(self, name: str) -> None:
-        if self.stream is None:
-            return
-        now = time.perf_counter()
-        left = ""
-        if self.mark is not None and self.done > self.mark[1]:
-            rate = (now - self.mark[0]) / (self.done - self.mark[1])
-            left = f", about {rate * (self.total - self.done):.0f} s left"
-        self.k += 1
-        print(
-            f"identify [{self.k}/{len(self.stages)}] {name} (elapsed {now - self.t0:.0f} s{left})",
-            file=self.stream,
-            flush=True,
-        )
-
-    def finish(self, name: str) -> None:
-        self.done += dict(self.stages).get(name, 0.0)
-        if name == "search":
-            self.mark = (time.perf_counter(), self.done)
-
-
 _DEFAULT_PARAMS = Params()
 _DEFAULT_SETTINGS = Settings()
 
@@ -182,69 +136,6 @@ def _check_logs(logs: list[RigLog], base: Params) -> float:
         if np.any(log.z > base.s + 1e-3):
             raise ValueError(f"{log.source}: positions beyond the stroke s = {base.s:g} m")
     return Tc
-
-
-def _segment_traces(w, deltas, segs: core.Segments, base, cfg, n_logs, lengths):
-    """Per log: the multiple-shooting prediction (each segment from its fitted start), from the
-    residuals (the same compiled function as the fit)."""
-    r = np.asarray(core.residuals_b(*core._one(w, deltas, segs), core._arrays(segs), base, cfg)[0])
-    L = segs.z.shape[1]
-    weight = np.asarray(segs.weight)
-    out = []
-    for i in range(n_logs):
-        n = lengths[i]
-        cols = {}
-        for k, name in enumerate(("z", "p1", "p2")):
-            a = np.full(n, np.nan)
-            meas = np.asarray(getattr(segs, name))
-            for s in np.flatnonzero(segs.log_index == i):
-                k0 = int(segs.start[s])
-                m = min(n - k0, L)
-                a[k0 : k0 + m] = r[s, k * L : k * L + m] / weight[s, k] + meas[s, :m]
-            cols[name] = a
-        out.append(cols)
-    return out, r
-
-
-def _initial_spools(log: RigLog, p: Params, du1: float, du2: float, spools: str):
-    """The spools [m] at a log's first row: at rest for its first voltages, at null, or (a
-    pair of voltage equivalents [V]) as the fit estimated them."""
-    if isinstance(spools, str) and spools == "null":
-        return 0.0, 0.0
-    xv = [float(valve.spool_rest(u[0] - du, p)) for u, du in ((log.u1, du1), (log.u2, du2))]
-    if not isinstance(spools, str):
-        xv = [x + p.Kv * float(e) for x, e in zip(xv, spools, strict=True)]
-    return tuple(xv)
-
-
-def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
-             spools="rest"):  # fmt: skip
-    """The whole log replayed open loop (``pneuleg_jax.open_loop``), from its first row at rest,
-    spools at rest for the first voltages (CONTRACT's ``simulate --open-loop``), at null
-    (``spools="null"``) or offset by the fit's estimate (``spools``: two voltage equivalents).
-    Padded to ``n_max`` rows so every log shares one compilation."""
-    n = len(log)
-    pad = n_max - n
-    u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
-    u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
-    xv1, xv2 = _initial_spools(log, p, du1, du2, spools)
-    tr = open_loop(
-        p, jnp.asarray(u1), jnp.asarray(u2), log.Tc, log.z[0], log.p1[0], log.p2[0], st,
-        jnp.asarray(xv1), jnp.asarray(xv2),
-    )  # fmt: skip
-    return {k: np.asarray(getattr(tr, k))[:n] for k in ("z", "p1", "p2")}
-
-
-def _fit_quality(names, logs, seg_traces, free_traces):
-    out = {}
-    for name, log, seg, fr in zip(names, logs, seg_traces, free_traces, strict=True):
-        q = {"free_run": {c: nrmse(fr[c], np.asarray(getattr(log, c))) for c in ("z", "p1", "p2")}}
-        if seg is not None:
-            q["multiple_shooting"] = {
-                c: nrmse(seg[c], np.asarray(getattr(log, c))) for c in ("z", "p1", "p2")
-            }
-        out[name] = q
-    return out
 
 
 def identify(
@@ -442,109 +333,9 @@ def identify(
     not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free
                                                    if n.startswith("u0_")})  # fmt: skip
 
-    # Parameter table with intervals.
-    std = np.sqrt(np.maximum(np.diag(cv.cov_xi), 0.0))
-    std_gn = np.sqrt(np.maximum(np.diag(cv.cov_gn), 0.0))
-    with np.errstate(invalid="ignore"):  # an unseen parameter's correlations are undefined
-        corr = cv.cov_xi / np.outer(std, std)
-    table = {}
-    for i, n in enumerate(free):
-        b = core.BOUNDS[n]
-        xi = core.values_to_xi(values, (n,))[0]
-        if b.log:
-            ci = [math.exp(xi - Z95 * std[i]), math.exp(xi + Z95 * std[i])]
-            rel = float(std[i])
-        else:
-            ci = [xi - Z95 * std[i], xi + Z95 * std[i]]
-            rel = float(std[i] / abs(values[n]))
-        table[n] = {
-            "value": values[n],
-            "unit": b.unit,
-            "initial": core.initial_values(base, (n,))[n],
-            "ci95": ci,
-            "std_relative": rel,
-            "std_relative_gauss_newton": float(std_gn[i] if b.log else std_gn[i] / abs(values[n])),
-            "bounds": (
-                [core.FS_RATIO.lo * values["Fc"], core.FS_RATIO.hi * values["Fc"]]
-                if core.coordinate_bound(n, free) is core.FS_RATIO
-                else [b.lo, b.hi]
-            ),
-            "at_bound": n in at_bound,
-        }
-        if n not in not_determined and not rel <= REL_STD_FLAG:
-            not_determined[n] = (
-                f"the logs hardly constrain it (relative standard deviation {rel:.3g} > "
-                f"{REL_STD_FLAG:g})"
-            )
-    for n, why in not_determined.items():
-        table[n].update(determined=False, reason=why, ci95=None)
-    for i, n in enumerate(free):
-        table[n].setdefault("determined", True)
-        poor = (
-            Z95 * std[i] > POOR_NULL_V
-            if n.startswith("u0_")
-            else table[n]["std_relative"] > POOR_REL_STD
-        )
-        table[n]["poorly_determined"] = bool(table[n]["determined"] and poor)
-    poor_list = [n for n in free if table[n]["poorly_determined"]]
-
-    # Identifiability verdict.
-    pairs = []
-    for i in range(len(free)):
-        for j in range(i + 1, len(free)):
-            if abs(corr[i, j]) > CORRELATION_FLAG:
-                pairs.append({"pair": [free[i], free[j]], "correlation": float(corr[i, j])})
-    poorly = [n for n in free if not table[n]["determined"]]
-    verdict_lines = [
-        "Cd, Kv and Kva enter the model only as the product Cd Kv Kva (MODEL.md): no log can"
-        " tell them apart. Kv and Kva are held at their given values and the fitted Cd carries"
-        " the product (the flow gain)."
-    ]
-    if pairs:
-        verdict_lines.append(
-            "Not separable by these logs (|correlation| > "
-            f"{CORRELATION_FLAG}): "
-            + "; ".join(
-                f"{a}-{b} ({c:+.3f})"
-                for (a, b), c in ((q["pair"], q["correlation"]) for q in pairs)
-            )
-            + "."
-        )
-    elif not poorly and not poor_list:
-        verdict_lines.append(
-            f"Checked: no other pair of free parameters is correlated beyond |r| ="
-            f" {CORRELATION_FLAG}, every one is excited by the logs and has a relative standard"
-            f" deviation below {REL_STD_FLAG:.0%}: each is identifiable from these logs."
-        )
-    if poorly:
-        verdict_lines.append(
-            "Not determined by these logs: "
-            + "; ".join(f"{n} ({table[n]['reason']})" for n in poorly)
-            + "."
-        )
-    if poor_list:
-        verdict_lines.append(
-            "Poorly determined (95 % interval wider than +-10 %, a valve null's than"
-            f" +-{POOR_NULL_V:g} V): " + ", ".join(poor_list) + "."
-        )
-    if "Fs" in free and "Fc" in free and values["Fs"] <= values["Fc"]:
-        verdict_lines.append(
-            "Fs <= Fc: the break-away force is max(Fs, Fc), so Fs has no effect and is not"
-            " identified."
-        )
-
-    flow_gain = {
-        "product": "Cd Kv Kva",
-        "value_m2_per_V": p_fit.Cd * p_fit.Kv * p_fit.Kva,
-        "Kv_held": p_fit.Kv,
-        "Kva_held": p_fit.Kva,
-    }
-    if "Cd" in free:
-        k = free.index("Cd")
-        flow_gain["ci95_m2_per_V"] = (
-            [v * p_fit.Kv * p_fit.Kva for v in table["Cd"]["ci95"]] if table["Cd"]["ci95"] else None
-        )
-        flow_gain["std_relative"] = float(std[k])
+    pt = parameter_table(cv, values, free, base, p_fit, at_bound, not_determined)
+    table, corr, pairs, poorly, poor_list = pt.table, pt.corr, pt.pairs, pt.poorly, pt.poor_list
+    verdict_lines, flow_gain, not_determined = pt.verdict_lines, pt.flow_gain, pt.not_determined
 
     # Fit quality, the figures' traces.
     t = time.perf_counter()
