@@ -11,6 +11,8 @@ with the predictions below.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax.numpy as jnp
 
 from .params import Params
@@ -36,10 +38,11 @@ def break_force(p: Params) -> jnp.ndarray:
 
 
 def sliding_acceleration(
-    F_app: jnp.ndarray, v: jnp.ndarray, d: jnp.ndarray, p: Params
+    F_app: jnp.ndarray, v: jnp.ndarray, d: jnp.ndarray, p: Params, m_eff: Any = None
 ) -> jnp.ndarray:
-    """``dv/dt`` [m/s^2] while sliding in direction ``d``: ``(F_app - F_c d - B_v v) / m``."""
-    return (F_app - p.Fc * d - p.Bv * v) / p.m
+    """``dv/dt`` [m/s^2] while sliding in direction ``d``: ``(F_app - F_c d - B_v v) / m_eff``
+    with the phase's effective mass (default ``m``: the clamped cylinder; HOPPING.md's table)."""
+    return (F_app - p.Fc * d - p.Bv * v) / (p.m if m_eff is None else m_eff)
 
 
 def at_rest_mode(
@@ -88,8 +91,117 @@ def time_to_stop(
     """Predicted time [s] until a piston sliding in direction ``d`` reaches the stop ahead of it,
     from ``z + v t + a t^2 / 2`` (the root taken in its cancellation-free form)."""
     gap = jnp.where(d > 0.0, p.s - z, -z)  # signed distance to the stop, sign d
+    return time_to_reach(gap, v, a, d)
+
+
+def time_to_reach(gap: jnp.ndarray, v: jnp.ndarray, a: jnp.ndarray, d) -> jnp.ndarray:
+    """Predicted time [s] until a point moving at ``v`` with acceleration ``a`` (constant) has
+    covered the signed distance ``gap`` (sign ``d``, the direction it must cross in), from
+    ``v t + a t^2 / 2 = gap``; 0 if it is already past, ``inf`` if it does not get there."""
     disc = v * v + 2.0 * a * gap
     reaches = disc > 0.0
     den = v + d * jnp.sqrt(jnp.where(reaches, disc, 1.0))
     t = _safe_div(2.0 * gap, den, reaches & (d * den > 0.0))
     return jnp.maximum(t, 0.0)
+
+
+# The piston's stick-slip rule, shared by every set of mechanics: each gives it the phase's
+# effective mass (through the acceleration ``k1.v``) and applied force (HOPPING.md's table).
+
+
+class PistonEvents(NamedTuple):
+    """The piston's predicted events (:func:`piston_events`)."""
+
+    t: jnp.ndarray  # time to the first of them [s]
+    d_break: jnp.ndarray  # direction a stuck piston breaks away in
+    t_rest: jnp.ndarray  # time until a sliding piston comes to rest [s]
+    t_stop: jnp.ndarray  # time until a sliding piston reaches the stop ahead [s]
+
+
+def piston_events(
+    x: Any, k1: Any, stuck: jnp.ndarray, d: jnp.ndarray, F_app, dF_app, p: Params
+) -> PistonEvents:
+    """Break-away (stuck, under ``F_app`` [N] changing at ``dF_app`` [N/s]), rest or stop
+    (sliding in direction ``d`` with acceleration ``k1.v``) predicted from ``x``."""
+    t_break, d_break = time_to_break(F_app, dF_app, x.z, p)
+    t_rest = time_to_rest(x.v, k1.v, d)
+    t_stop = time_to_stop(x.z, x.v, k1.v, d, p)
+    t = jnp.where(stuck, t_break, jnp.minimum(t_rest, t_stop))
+    return PistonEvents(t, d_break, t_rest, t_stop)
+
+
+def piston_switch(x_a, ev: PistonEvents, stuck, d, event, F_app_a, p: Params):
+    """The piston's mode after its predicted event (where ``event``): a break-away slides in
+    ``d_break``; a stop puts it on the stop, stuck; a rest sticks or reverses under the applied
+    force ``F_app_a`` at the event. Returns ``(z, v, stuck, d, hits_stop)``."""
+    hits_stop = ~stuck & (ev.t_stop <= ev.t_rest)
+    stop_z = jnp.where(d > 0.0, p.s, 0.0)
+    z_a = jnp.where(event & hits_stop, stop_z, x_a.z)
+    v_a = jnp.where(event & ~stuck, 0.0, x_a.v)
+    rest_stuck, rest_d = at_rest_mode(F_app_a, z_a, d, p)
+    stuck_a = jnp.where(event, jnp.where(stuck, False, hits_stop | rest_stuck), stuck)
+    d_a = jnp.where(event, jnp.where(stuck, ev.d_break, jnp.where(hits_stop, d, rest_d)), d)
+    return z_a, v_a, stuck_a, d_a, hits_stop
+
+
+def piston_repair(x_b, stuck, d, F_app_of, p: Params):
+    """A missed piston event at a substep's end: a sign change of ``v`` (the piston rests, then
+    sticks or slides back under ``F_app_of(z)``), or a position past a stop (put back on it,
+    stuck). Returns ``(z, v, stuck, d, reversed, past)``."""
+    reversed_ = ~stuck & (d * x_b.v < 0.0)
+    past = (x_b.z < 0.0) | (x_b.z > p.s)
+    z_b = jnp.clip(x_b.z, 0.0, p.s)
+    v_b = jnp.where(reversed_ | past, 0.0, x_b.v)
+    miss_stuck, miss_d = at_rest_mode(F_app_of(z_b), z_b, d, p)
+    stuck_b = jnp.where(past, True, jnp.where(reversed_, miss_stuck, stuck))
+    d_b = jnp.where(reversed_ & ~past, miss_d, d)
+    return z_b, v_b, stuck_b, d_b, reversed_, past
+
+
+# The hopping rig's second body (HOPPING.md, "Equations of motion"): the cylinder, payload and
+# carriage of mass ``M`` on the guide. ``F_p = (p2 - p1) A`` acts up on the leg and down on the
+# body, the piston friction on the leg against ``v`` and on the body the opposite way.
+
+
+def pressure_force(p1: jnp.ndarray, p2: jnp.ndarray, p: Params) -> jnp.ndarray:
+    """``F_p = (p2 - p1) A`` [N], upward on the leg (gauge or absolute alike)."""
+    return (p2 - p1) * p.A
+
+
+def reduced_mass(p: Params, M: Any) -> jnp.ndarray:
+    """``mu = m M / (m + M)`` [kg]: the effective mass of the relative motion in flight."""
+    return p.m * M / (p.m + M)
+
+
+def guide_friction(w: jnp.ndarray, F_gc: Any, B_g: Any) -> jnp.ndarray:
+    """``F_g(w) = F_gc sign(w) + B_g w`` [N] on the body moving at ``w`` (0 at rest). Not
+    located as an event: its sign change at the apex is smooth enough at the defaults (0)."""
+    return F_gc * jnp.sign(w) + B_g * w
+
+
+def flight_applied_force(F_p: jnp.ndarray, F_g: jnp.ndarray, p: Params, M: Any) -> jnp.ndarray:
+    """Flight's ``F_app = F_p + (mu / M) F_g(w)`` [N] (gravity drops out of the relative
+    motion)."""
+    return F_p + p.m / (p.m + M) * F_g
+
+
+def stance_applied_force(F_p: jnp.ndarray, F_g: jnp.ndarray, p: Params, M: Any) -> jnp.ndarray:
+    """Stance's ``F_app = F_p + M g + F_g(-v)`` [N] (the foot at rest on the ground, ``w = -v``)."""
+    return F_p + M * p.g + F_g
+
+
+def ground_force(F_p: jnp.ndarray, F_f: jnp.ndarray, p: Params) -> jnp.ndarray:
+    """``lambda = m g + F_f - F_p`` [N], the ground's force on the resting foot (stance)."""
+    return p.m * p.g + F_f - F_p
+
+
+def flight_stop_velocity(w: jnp.ndarray, v: jnp.ndarray, p: Params, M: Any) -> jnp.ndarray:
+    """Body velocity after the piston hits a stop in flight, momentum kept:
+    ``w+ = w- + m v- / (M + m)`` (and ``v+ = 0``)."""
+    return w + p.m * v / (M + p.m)
+
+
+def full_extension_velocity(w: jnp.ndarray, p: Params, M: Any) -> jnp.ndarray:
+    """Velocity of the whole rig after a lift-off at full extension, momentum kept:
+    ``w+ = M w- / (M + m)`` (and ``v+ = 0``); it loses ``mu w-^2 / 2``."""
+    return M * w / (M + p.m)

@@ -10,13 +10,21 @@ Because the event time is a smooth function of the state, the rollout stays cont
 parameters and its gradients carry the events' sensitivities. A prediction that misses (the
 event lands after a substep although it was not foreseen) is repaired at the substep's end:
 the velocity is zeroed where it changed sign, a position past a stop is put back on it.
+
+The substep (:func:`hybrid_substep`) is written once for every set of mechanics: a
+:class:`Mechanics` says what the rate of the state is in its current mode, predicts the next event
+inside the substep, switches the mode there and repairs a missed event. The clamped cylinder of
+MODEL.md is :func:`clamped_mechanics`; the hopping rig's flight and stance
+(:mod:`pneuleg_jax.hopping_plant`) are another :class:`Mechanics` over a larger state, sharing the
+piston's stick-slip rule with the phase's ``(m_eff, F_app)`` (HOPPING.md).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -67,6 +75,22 @@ def initial_state(
     return PlantState(x, stuck, d)
 
 
+def pneumatic_rates(
+    x: Any, v: jnp.ndarray, u1: jnp.ndarray, u2: jnp.ndarray, p: Params, law: FlowLaw, st: Settings
+) -> tuple[jnp.ndarray, ...]:
+    """``(dp1/dt, dp2/dt, dx_v1/dt, dx_v2/dt, q_in,1, q_in,2)`` of a state ``x`` with fields
+    ``z p1 p2 xv1 xv2`` and the piston's velocity ``v`` relative to the cylinder (0 while stuck):
+    MODEL.md's valves, flow and chambers, the same for every set of mechanics."""
+    V1, V2 = chamber.volumes(x.z, p)
+    sT1 = chamber.sqrt_temperature(x.p1, p)
+    sT2 = chamber.sqrt_temperature(x.p2, p)
+    qi1, qo1 = valve.port_flows(x.xv1, x.p1, sT1, p, law, st.flow)
+    qi2, qo2 = valve.port_flows(x.xv2, x.p2, sT2, p, law, st.flow)
+    dp1 = chamber.pressure_rate(x.p1, V1, -p.A * v, qi1, qo1, sT1, p)
+    dp2 = chamber.pressure_rate(x.p2, V2, p.A * v, qi2, qo2, sT2, p)
+    return dp1, dp2, valve.spool_rate(x.xv1, u1, p), valve.spool_rate(x.xv2, u2, p), qi1, qi2
+
+
 def rhs(
     x: Continuous,
     stuck: jnp.ndarray,
@@ -79,27 +103,10 @@ def rhs(
 ) -> Continuous:
     """Time derivative of ``x`` in the given friction mode, valves commanded to ``u1 u2`` [V]
     (already saturated); ``law`` is :func:`flow_law` of ``p`` (computed once per rollout)."""
-    V1, V2 = chamber.volumes(x.z, p)
     v = jnp.where(stuck, 0.0, x.v)
-    sT1 = chamber.sqrt_temperature(x.p1, p)
-    sT2 = chamber.sqrt_temperature(x.p2, p)
-    qi1, qo1 = valve.port_flows(x.xv1, x.p1, sT1, p, law, st.flow)
-    qi2, qo2 = valve.port_flows(x.xv2, x.p2, sT2, p, law, st.flow)
-    dp1 = chamber.pressure_rate(x.p1, V1, -p.A * v, qi1, qo1, sT1, p)
-    dp2 = chamber.pressure_rate(x.p2, V2, p.A * v, qi2, qo2, sT2, p)
+    dp1, dp2, dxv1, dxv2, _, _ = pneumatic_rates(x, v, u1, u2, p, law, st)
     acc = mechanics.sliding_acceleration(mechanics.applied_force(x.p1, x.p2, p), v, d, p)
-    return Continuous(
-        z=v,
-        v=jnp.where(stuck, 0.0, acc),
-        p1=dp1,
-        p2=dp2,
-        xv1=valve.spool_rate(x.xv1, u1, p),
-        xv2=valve.spool_rate(x.xv2, u2, p),
-    )
-
-
-def _axpy(a: jnp.ndarray, dx: Continuous, x: Continuous) -> Continuous:
-    return Continuous(*(xi + a * di for xi, di in zip(x, dx, strict=True)))
+    return Continuous(z=v, v=jnp.where(stuck, 0.0, acc), p1=dp1, p2=dp2, xv1=dxv1, xv2=dxv2)
 
 
 def _phi123(z: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
@@ -159,19 +166,20 @@ def _etdrk4(x: Continuous, k1: Continuous, h: jnp.ndarray, f, lam: tuple) -> Con
     def N(y, fy):
         return [fi if li is None else fi - li * yi for fi, li, yi in zip(fy, lam, y, strict=True)]
 
+    S = type(x)
     n0 = N(x, k1)
-    a = Continuous(*(e * xi + q * ni for e, xi, q, ni in zip(Eh, x, qh, n0, strict=True)))
+    a = S(*(e * xi + q * ni for e, xi, q, ni in zip(Eh, x, qh, n0, strict=True)))
     na = N(a, f(a))
-    b = Continuous(*(e * xi + q * ni for e, xi, q, ni in zip(Eh, x, qh, na, strict=True)))
+    b = S(*(e * xi + q * ni for e, xi, q, ni in zip(Eh, x, qh, na, strict=True)))
     nb = N(b, f(b))
-    c = Continuous(
+    c = S(
         *(
             e * ai + q * (2.0 * nbi - n0i)
             for e, ai, q, nbi, n0i in zip(Eh, a, qh, nb, n0, strict=True)
         )
     )
     nc = N(c, f(c))
-    return Continuous(
+    return S(
         *(
             e * xi + c1 * u + c2 * (v + w) + c4 * y
             for e, xi, c1, c2, c4, u, v, w, y in zip(E, x, b1, b23, b4, n0, na, nb, nc, strict=True)
@@ -179,17 +187,90 @@ def _etdrk4(x: Continuous, k1: Continuous, h: jnp.ndarray, f, lam: tuple) -> Con
     )
 
 
-_PRESSURES = Continuous(*(0.0, 0.0, 1.0, 1.0, 0.0, 0.0))
+_STIFF = ("p1", "p2")  # the state's fields with a stiff linear part (the chamber pressures)
 
 
-def _stiff_part(x: Continuous, f) -> tuple[Continuous, tuple]:
+def _stiff_part(x: Any, f) -> tuple[Any, tuple]:
     """``f(x)`` and the diagonal stiff linear part for :func:`_etdrk4`: each chamber's
     ``d(dp_i/dt)/dp_i`` (one forward-mode pass: ``dp_1/dt`` does not depend on ``p_2`` nor the
     reverse), clipped to <= 0; ``None`` (no linear part) for the others, which are not stiff
-    at a step of ``Tc/2`` (the spool lag has ``h/tau_v`` of about 0.1)."""
-    tangent = Continuous(*(jnp.full_like(xi, ti) for xi, ti in zip(x, _PRESSURES, strict=True)))
+    at a step of ``Tc/2`` (the spool lag has ``h/tau_v`` of about 0.1). ``x`` is any state
+    NamedTuple with fields ``p1 p2``."""
+    tangent = type(x)(
+        *(
+            jnp.full_like(xi, 1.0 if f in _STIFF else 0.0)
+            for f, xi in zip(x._fields, x, strict=True)
+        )
+    )
     fx, d = jax.jvp(f, (x,), (tangent,))
-    return fx, (None, None, jnp.minimum(d.p1, 0.0), jnp.minimum(d.p2, 0.0), None, None)
+    return fx, tuple(
+        jnp.minimum(getattr(d, name), 0.0) if name in _STIFF else None for name in x._fields
+    )
+
+
+class Mechanics(NamedTuple):
+    """One rig's mechanics as the substep sees them (all closures over the rig's parameters).
+
+    - ``field(y, u1, u2) -> f``: the rate ``f(x) = dx/dt`` of the continuous state in ``y``'s mode.
+    - ``predict(y, k1) -> (t_event, info)``: the time [s] to the next event from ``y`` with rate
+      ``k1 = f(y.x)`` (``inf`` if none is foreseen), and what ``switch`` needs to know about it.
+    - ``switch(y, x_a, info, event) -> y_a``: the state at the event (``x_a`` integrated up to
+      it) in its new mode, with the event's reset applied where ``event``; ``y``'s mode elsewhere.
+    - ``repair(y) -> y``: the end of a substep, where an event that was not foreseen is caught.
+    """
+
+    field: Callable[..., Callable[[Any], Any]]
+    predict: Callable[[Any, Any], tuple[jnp.ndarray, Any]]
+    switch: Callable[[Any, Any, Any, jnp.ndarray], Any]
+    repair: Callable[[Any], Any]
+
+
+def hybrid_substep(y: Any, u1: jnp.ndarray, u2: jnp.ndarray, h: jnp.ndarray, mech: Mechanics):
+    """Advance ``y`` (a NamedTuple with the continuous state in ``x`` and the mode in its other
+    fields) by ``h`` [s] with the commands ``u1 u2`` held, splitting at the event ``mech``
+    predicts inside the substep (module docstring)."""
+    f_a = mech.field(y, u1, u2)
+    k1, lam = _stiff_part(y.x, f_a)
+    t_event, info = mech.predict(y, k1)
+    event = t_event <= h
+    h_a = jnp.where(event, t_event, h)
+
+    # First segment, up to the event (or the whole substep); the mode switch there.
+    y_a = mech.switch(y, _etdrk4(y.x, k1, h_a, f_a, lam), info, event)
+
+    # Second segment, the rest of the substep in the new mode (zero length without an event).
+    # Skipped when there is no event (unbatched); under vmap both branches run, as a select.
+    def second_segment(y_a):
+        f_b = mech.field(y_a, u1, u2)
+        return y_a._replace(x=_etdrk4(y_a.x, f_b(y_a.x), h - h_a, f_b, lam))
+
+    return mech.repair(jax.lax.cond(event, second_segment, lambda y_a: y_a, y_a))
+
+
+def clamped_mechanics(p: Params, law: FlowLaw, st: Settings) -> Mechanics:
+    """MODEL.md's mechanics (the cylinder clamped to the frame) over :class:`PlantState`: the
+    stick-slip rule with ``(m_eff, F_app) = (m, (p2 - p1) A - m g)`` and inelastic stops."""
+
+    def field(y: PlantState, u1, u2):
+        return lambda xx: rhs(xx, y.stuck, y.d, u1, u2, p, law, st)
+
+    def predict(y: PlantState, k1: Continuous):
+        F0 = mechanics.applied_force(y.x.p1, y.x.p2, p)
+        ev = mechanics.piston_events(y.x, k1, y.stuck, y.d, F0, (k1.p2 - k1.p1) * p.A, p)
+        return ev.t, ev
+
+    def switch(y: PlantState, xa: Continuous, ev: mechanics.PistonEvents, event) -> PlantState:
+        F_a = mechanics.applied_force(xa.p1, xa.p2, p)
+        z_a, v_a, stuck_a, d_a, _ = mechanics.piston_switch(xa, ev, y.stuck, y.d, event, F_a, p)
+        return PlantState(xa._replace(z=z_a, v=v_a), stuck_a, d_a)
+
+    def repair(y: PlantState) -> PlantState:
+        xb = y.x
+        F_b = mechanics.applied_force(xb.p1, xb.p2, p)
+        z_b, v_b, stuck_b, d_b, _, _ = mechanics.piston_repair(xb, y.stuck, y.d, lambda z: F_b, p)
+        return PlantState(xb._replace(z=z_b, v=v_b), stuck_b, d_b)
+
+    return Mechanics(field, predict, switch, repair)
 
 
 def substep(
@@ -202,58 +283,15 @@ def substep(
     st: Settings,
 ) -> PlantState:
     """Advance ``y`` by ``h`` [s] with the commands ``u1 u2`` held, splitting at a friction or
-    stop event if one is predicted inside the substep."""
-    x = y.x
-
-    def f_in(stuck, d):
-        return lambda xx: rhs(xx, stuck, d, u1, u2, p, law, st)
-
-    k1, lam = _stiff_part(x, f_in(y.stuck, y.d))
-    F0 = mechanics.applied_force(x.p1, x.p2, p)
-    t_break, d_break = mechanics.time_to_break(F0, (k1.p2 - k1.p1) * p.A, x.z, p)
-    t_rest = mechanics.time_to_rest(x.v, k1.v, y.d)
-    t_stop = mechanics.time_to_stop(x.z, x.v, k1.v, y.d, p)
-    t_event = jnp.where(y.stuck, t_break, jnp.minimum(t_rest, t_stop))
-    event = t_event <= h
-    h_a = jnp.where(event, t_event, h)
-
-    # First segment, up to the event (or the whole substep).
-    xa = _etdrk4(x, k1, h_a, f_in(y.stuck, y.d), lam)
-
-    # The mode switch at the event.
-    hits_stop = ~y.stuck & (t_stop <= t_rest)
-    stop_z = jnp.where(y.d > 0.0, p.s, 0.0)
-    z_a = jnp.where(event & hits_stop, stop_z, xa.z)
-    v_a = jnp.where(event & ~y.stuck, 0.0, xa.v)
-    rest_stuck, rest_d = mechanics.at_rest_mode(
-        mechanics.applied_force(xa.p1, xa.p2, p), z_a, y.d, p
-    )
-    stuck_a = jnp.where(event, jnp.where(y.stuck, False, hits_stop | rest_stuck), y.stuck)
-    d_a = jnp.where(event, jnp.where(y.stuck, d_break, jnp.where(hits_stop, y.d, rest_d)), y.d)
-    xa = xa._replace(z=z_a, v=v_a)
-
-    # Second segment, the rest of the substep in the new mode (zero length without an event).
-    # Skipped when there is no event (unbatched); under vmap both branches run, as a select.
-    def second_segment(xa):
-        f_b = f_in(stuck_a, d_a)
-        return _etdrk4(xa, f_b(xa), h - h_a, f_b, lam)
-
-    xb = jax.lax.cond(event, second_segment, lambda xa: xa, xa)
-
-    # Repair a missed event: a sign change of v, or a position past a stop.
-    reversed_ = ~stuck_a & (d_a * xb.v < 0.0)
-    past = (xb.z < 0.0) | (xb.z > p.s)
-    z_b = jnp.clip(xb.z, 0.0, p.s)
-    v_b = jnp.where(reversed_ | past, 0.0, xb.v)
-    miss_stuck, miss_d = mechanics.at_rest_mode(
-        mechanics.applied_force(xb.p1, xb.p2, p), z_b, d_a, p
-    )
-    stuck_b = jnp.where(past, True, jnp.where(reversed_, miss_stuck, stuck_a))
-    d_b = jnp.where(reversed_ & ~past, miss_d, d_a)
-    return PlantState(xb._replace(z=z_b, v=v_b), stuck_b, d_b)
+    stop event if one is predicted inside the substep (the clamped cylinder)."""
+    return hybrid_substep(y, u1, u2, h, clamped_mechanics(p, law, st))
 
 
 _MAX_UNROLL = 16  # substeps per period written out inline; more run as a loop (compile time)
+
+
+def _clamped(p: Params, law: FlowLaw, st: Settings) -> Mechanics:
+    return clamped_mechanics(p, law, st)
 
 
 def period(
@@ -275,46 +313,57 @@ def period(
     walks back through the substeps. With ``"native"`` JAX differentiates the substeps itself."""
     if law is None:
         law = flow_law(p, st.flow, st.pr_lam)
+    return hybrid_period(y, u1, u2, Tc, p, st, _clamped, law)
+
+
+def hybrid_period(y, u1, u2, Tc, args, st: Settings, build, law: FlowLaw):
+    """:func:`period` for any mechanics: ``build(args, law, st) -> Mechanics`` (a module-level
+    function: it is a static argument) with the rig's parameters ``args`` (a pytree, e.g.
+    ``Params`` or ``(Params, Body)``), differentiated as ``st.ad`` says."""
     if st.ad == "jacobian":
-        return _period_jacobian(y, u1, u2, Tc, p, law, st)
-    return _period(y, u1, u2, Tc, p, law, st)
+        return _period_jacobian(y, u1, u2, Tc, args, law, st, build)
+    return _period(y, u1, u2, Tc, args, law, st, build)
 
 
-def _period(y, u1, u2, Tc, p, law, st) -> PlantState:
+def _period(y, u1, u2, Tc, args, law, st, build):
+    mech = build(args, law, st)
     u1 = valve.saturate(u1)
     u2 = valve.saturate(u2)
     h = Tc / st.n_sub
     if st.n_sub <= _MAX_UNROLL:
         for _ in range(st.n_sub):
-            y = substep(y, u1, u2, h, p, law, st)
+            y = hybrid_substep(y, u1, u2, h, mech)
         return y
-    return jax.lax.fori_loop(0, st.n_sub, lambda _, y: substep(y, u1, u2, h, p, law, st), y)
+    return jax.lax.fori_loop(0, st.n_sub, lambda _, y: hybrid_substep(y, u1, u2, h, mech), y)
 
 
-@partial(jax.custom_jvp, nondiff_argnums=(6,))
-def _period_jacobian(y, u1, u2, Tc, p, law, st) -> PlantState:
-    return _period(y, u1, u2, Tc, p, law, st)
+@partial(jax.custom_jvp, nondiff_argnums=(6, 7))
+def _period_jacobian(y, u1, u2, Tc, args, law, st, build):
+    return _period(y, u1, u2, Tc, args, law, st, build)
+
+
+def _zero_tangent(a):
+    """The tangent of a mode leaf: zeros (float0 for bools and integers)."""
+    if jnp.issubdtype(jnp.result_type(a), jnp.inexact):
+        return jnp.zeros_like(a)
+    return np.zeros(np.shape(a), dtype=jax.dtypes.float0)
 
 
 @_period_jacobian.defjvp
-def _period_jacobian_jvp(st, primals, tangents):
-    y, u1, u2, Tc, p, law = primals
-    ty, tu1, tu2, tTc, tp, tlaw = tangents
-    flat, unravel = ravel_pytree((y.x, u1, u2, Tc, p, law))
-    t_flat, _ = ravel_pytree((ty.x, tu1, tu2, tTc, tp, tlaw))
+def _period_jacobian_jvp(st, build, primals, tangents):
+    y, u1, u2, Tc, args, law = primals
+    ty, tu1, tu2, tTc, targs, tlaw = tangents
+    flat, unravel = ravel_pytree((y.x, u1, u2, Tc, args, law))
+    t_flat, _ = ravel_pytree((ty.x, tu1, tu2, tTc, targs, tlaw))
 
     def flat_period(v):
-        x, u1_, u2_, Tc_, p_, law_ = unravel(v)
-        out = _period(PlantState(x, y.stuck, y.d), u1_, u2_, Tc_, p_, law_, st)
+        x, u1_, u2_, Tc_, args_, law_ = unravel(v)
+        out = _period(y._replace(x=x), u1_, u2_, Tc_, args_, law_, st, build)
         return ravel_pytree(out.x)[0], out
 
     jac, out = jax.jacfwd(flat_period, has_aux=True)(flat)
     _, unravel_x = ravel_pytree(out.x)
-    t_out = PlantState(
-        unravel_x(jac @ t_flat),
-        np.zeros(np.shape(out.stuck), dtype=jax.dtypes.float0),
-        jnp.zeros_like(out.d),
-    )
+    t_out = jax.tree.map(_zero_tangent, out._replace(x=None))._replace(x=unravel_x(jac @ t_flat))
     return out, t_out
 
 
