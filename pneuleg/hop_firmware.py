@@ -1,0 +1,234 @@
+"""Hop firmware export: the hop controller's constants for ``firmware/pneuleg_hop.c``, and a
+bit-exact emulation of its fixed-point state machine.
+
+The hop firmware is the energy-PD firmware (``firmware/pneuleg_ctrl.c``, constants in
+``pneuleg_gains.h`` from :func:`pneuleg.firmware.firmware_spec`) with the FLIGHT set points
+``(z_f, p1f, p2f)`` as its set points, inside HOPPING.md's state machine
+(:mod:`pneuleg_jax.hop_controller`, whole periods). Its own header ``pneuleg_hop_consts.h``
+holds what the state machine adds:
+
+    HOP_TRIGGER        0: maximum compression, 1: a delay after the switch
+    HOP_N_T            thrust length T_T, whole periods
+    HOP_N_D            thrust delay t_d after the switch, whole periods (trigger 1)
+    HOP_N_FLIGHT_MIN   minimum flight, whole periods
+    HOP_N_THRUST_MIN   minimum THRUST, whole periods
+    HOP_DU             the thrust's command deviation 5 a_T [V], and in the Q format of u
+
+Whole periods are ``round(t / T_c)`` (halves up), as :func:`pneuleg_jax.hop_controller.whole`.
+The switch's delay ``n_d`` is physical (the sensor's and the wiring's), not the firmware's: it
+is not exported. The switch is an input of the step (0 off, else on), as the DSP reads it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pneuleg import firmware as fw
+from pneuleg_jax.controller import Controller
+from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine
+from pneuleg_jax.hop_params import TRIGGERS, Hop, HopShape, flight_p2
+from pneuleg_jax.params import Gains, Params, Scenario, as_dict
+
+HOP_HEADER_NAME = "pneuleg_hop_consts.h"
+HOP_JSON_NAME = "pneuleg_hop_consts.json"
+
+
+class HopConstants(NamedTuple):
+    """The state machine's constants (module docstring)."""
+
+    trigger: int  # index into TRIGGERS
+    n_T: int
+    n_d: int
+    n_flight_min: int
+    n_thrust_min: int
+    du: float  # 5 a_T [V]
+    du_iq: int  # du in Q_u
+
+
+class HopSpec(NamedTuple):
+    """Everything the hop firmware is built from: the flight law's spec and the machine's."""
+
+    ctrl: fw.FirmwareSpec  # the energy-PD at the flight set points (pneuleg_gains.h)
+    hop: HopConstants  # pneuleg_hop_consts.h
+    provenance: dict[str, Any]
+
+
+def whole_periods(t: float, Tc: float, name: str) -> int:
+    """``t`` [s] as whole periods of ``Tc``, ``round(t / Tc)`` with halves up."""
+    if not (math.isfinite(t) and t >= 0.0):
+        raise ValueError(f"{name} = {t!r} s: must be a finite time >= 0")
+    n = math.floor(t / Tc + 0.5)
+    if n > 2**30:
+        raise ValueError(f"{name} = {t!r} s is {n} periods: more than the firmware counts")
+    return n
+
+
+def flight_scenario(p: Params, hop: Hop) -> Scenario:
+    """The flight set points as the energy-PD firmware's scenario (``zd p1d p2d``; the start
+    fields keep their defaults, the firmware does not use them)."""
+    return Scenario(zd=float(hop.z_f), p1d=float(hop.p1f), p2d=float(flight_p2(p, hop)))
+
+
+def hop_spec(
+    p: Params,
+    g: Gains,
+    hop: Hop,
+    shape: HopShape,
+    q: int | None = None,
+    provenance: Mapping[str, Any] | None = None,
+    dead_band: tuple[float, float] = (0.0, 0.0),
+) -> HopSpec:
+    """The hop firmware's constants for plant ``p``, gains ``g``, hop ``hop`` and ``shape``;
+    ``q`` and ``dead_band`` as in :func:`pneuleg.firmware.firmware_spec` (the dead band off by
+    default: the float hop controller has none). Refuses, naming the field, an amplitude outside
+    ``0 < a_T <= 1``, a thrust shorter than one period, negative times."""
+    if shape.trigger not in TRIGGERS:
+        raise ValueError(f"trigger = {shape.trigger!r}: must be one of {', '.join(TRIGGERS)}")
+    if not (0.0 < hop.a_T <= 1.0):
+        raise ValueError(f"a_T = {hop.a_T!r}: the thrust amplitude must be in (0, 1]")
+    sc = flight_scenario(p, hop)
+    prov = dict(provenance or {})
+    prov.setdefault("hop", {**as_dict(hop), "p2f": sc.p2d, **shape._asdict()})
+    ctrl = fw.firmware_spec(p, g, sc, q, prov, dead_band)
+    n_T = whole_periods(hop.T_T, g.Tc, "T_T")
+    if n_T < 1:
+        raise ValueError(f"T_T = {hop.T_T!r} s: shorter than half a period ({g.Tc} s)")
+    du = THRUST_SPAN_V * float(hop.a_T)
+    qu = ctrl.q["u"]
+    fw.to_iq(p.u0 + du, qu, "u0 + 5 a_T")  # the thrust command must fit the command's format
+    consts = HopConstants(
+        trigger=TRIGGERS.index(shape.trigger),
+        n_T=n_T,
+        n_d=whole_periods(hop.t_d, g.Tc, "t_d"),
+        n_flight_min=whole_periods(hop.t_flight_min, g.Tc, "t_flight_min"),
+        n_thrust_min=whole_periods(hop.t_thrust_min, g.Tc, "t_thrust_min"),
+        du=du,
+        du_iq=fw.to_iq(du, qu, "5 a_T"),
+    )
+    return HopSpec(ctrl, consts, prov)
+
+
+# --- files ------------------------------------------------------------------------------------
+_HOP_DOC = {
+    "TRIGGER": "thrust start: 0 maximum compression (z falls), 1 HOP_N_D periods after the switch",
+    "N_T": "thrust length T_T [whole periods]",
+    "N_D": "thrust delay t_d after the switch [whole periods] (trigger 1)",
+    "N_FLIGHT_MIN": "minimum flight before COMPRESSION [whole periods]",
+    "N_THRUST_MIN": "minimum THRUST before FLIGHT [whole periods]",
+}
+
+
+def hop_header(spec: HopSpec) -> str:
+    """The text of ``pneuleg_hop_consts.h`` (module docstring)."""
+    h = spec.hop
+    lines = [
+        "/* pneuleg_hop_consts.h: constants of the hop state machine in firmware/pneuleg_hop.c.",
+        " * GENERATED by pneuleg.hop_firmware; do not edit. The flight law's constants (set points",
+        " * z_f p1f p2f as PNEULEG_ZD P1D P2D) are in pneuleg_gains.h, exported with it.",
+    ]
+    if "hop" in spec.provenance:
+        body = " ".join(f"{k}={v!r}" for k, v in spec.provenance["hop"].items())
+        lines += fw._wrap(f"hop (SI, gauge Pa): {body}")
+    lines += [" */", "#ifndef PNEULEG_HOP_CONSTS_H", "#define PNEULEG_HOP_CONSTS_H", ""]
+    lines += ["#include <stdint.h>", ""]
+    ints = (("TRIGGER", h.trigger), ("N_T", h.n_T), ("N_D", h.n_d),
+            ("N_FLIGHT_MIN", h.n_flight_min), ("N_THRUST_MIN", h.n_thrust_min))  # fmt: skip
+    for name, value in ints:
+        lines += [f"/* {_HOP_DOC[name]} */", f"#define PNEULEG_HOP_{name} INT32_C({value})"]
+    qu = spec.ctrl.q["u"]
+    lines += [
+        f"/* thrust command deviation 5 a_T [V]; stored {h.du_iq / 2.0**qu:.10g} in Q{qu} */",
+        f"#define PNEULEG_HOP_DU {fw._c_double(h.du)}",
+        f"#define PNEULEG_HOP_DU_IQ {fw._c_int32(h.du_iq)}",
+        "",
+        "#endif /* PNEULEG_HOP_CONSTS_H */",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def hop_json(spec: HopSpec) -> dict[str, Any]:
+    """The hop constants as a JSON-ready dict (beside :func:`pneuleg.firmware.export_json`)."""
+    h = spec.hop
+    return {
+        "trigger": TRIGGERS[h.trigger],
+        "n_T": h.n_T,
+        "n_d": h.n_d,
+        "n_flight_min": h.n_flight_min,
+        "n_thrust_min": h.n_thrust_min,
+        "du_V": h.du,
+        "du_q": spec.ctrl.q["u"],
+        "du_iq": h.du_iq,
+        "provenance": spec.provenance,
+    }
+
+
+# --- the fixed-point hop controller, bit-exact with firmware/pneuleg_hop.c ----------------------
+def fixed_hop_controller(spec: HopSpec, *, emit_phase: bool = False) -> Controller:
+    """The firmware's fixed-point hop controller: ``step(c, z_q, p1_q, p2_q, switch) ->
+    ((u1_q, u2_q), c)`` (``Q_z``/``Q_p`` inputs, ``Q_u`` commands, int64 arrays holding int32
+    values), the state machine of :func:`pneuleg_jax.hop_controller.machine` around
+    :func:`pneuleg.firmware.fixed_controller`. Bit-exact with ``pneuleg_hop_q_step``."""
+    init, step = fw.fixed_controller(spec.ctrl)
+    h, c = spec.hop, spec.ctrl.constants
+    i64 = jnp.int64
+    u0, du = jnp.asarray(c["U0"].iq, i64), jnp.asarray(h.du_iq, i64)
+    lo, hi = c["U_MIN"].iq, c["U_MAX"].iq
+
+    def null():
+        return u0, u0
+
+    def thrust(f):
+        on = f > 0.5  # whole periods: the window fraction is 0 or 1
+        return (jnp.clip(jnp.where(on, u0 + du, u0), lo, hi),
+                jnp.clip(jnp.where(on, u0 - du, u0), lo, hi))  # fmt: skip
+
+    tm = Timing(h.n_flight_min, h.n_thrust_min, h.n_d, h.n_T)
+    return machine(Controller(init, step), null, thrust, tm, TRIGGERS[h.trigger], emit_phase)  # type: ignore[arg-type]
+
+
+def run_fixed_hop_controller(
+    spec: HopSpec, z_q, p1_q, p2_q, switch
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(u1_q, u2_q, phase)`` of the fixed-point hop controller on traces of integer inputs
+    and the switch as the DSP reads it, one per period."""
+    ctrl = fixed_hop_controller(spec, emit_phase=True)
+
+    def body(state, meas):
+        u, state = ctrl.step(state, *meas)
+        return state, u
+
+    args = tuple(jnp.asarray(np.asarray(v, np.int64)) for v in (z_q, p1_q, p2_q))
+    sw = jnp.asarray(np.asarray(switch) != 0)
+    _, (u1, u2, ph) = jax.lax.scan(body, ctrl.init(), (*args, sw))
+    return np.asarray(u1), np.asarray(u2), np.asarray(ph)
+
+
+def quantise_inputs(spec: HopSpec, z, p1, p2):
+    """SI readings as the firmware's Q inputs (clamped, truncated as ``_IQN``)."""
+    s = spec.ctrl
+    return (fw.to_q_input(z, s.q["z"], *s.inputs["z"]),
+            fw.to_q_input(p1, s.q["p"], *s.inputs["p"]),
+            fw.to_q_input(p2, s.q["p"], *s.inputs["p"]))  # fmt: skip
+
+
+__all__ = [
+    "HOP_HEADER_NAME",
+    "HOP_JSON_NAME",
+    "HopConstants",
+    "HopSpec",
+    "fixed_hop_controller",
+    "flight_scenario",
+    "hop_header",
+    "hop_json",
+    "hop_spec",
+    "quantise_inputs",
+    "run_fixed_hop_controller",
+    "whole_periods",
+]

@@ -1,0 +1,258 @@
+"""The hop firmware (firmware/pneuleg_hop.c, pneuleg.hop_firmware) against the JAX controllers.
+
+The C code is compiled with gcc into a temporary folder with the headers generated there
+(``pneuleg_gains.h`` at the flight set points, ``pneuleg_hop_consts.h``) and driven through
+ctypes with the same traces as ``pneuleg_jax.hop_controller.run_hop_controller``: a hand-made
+hop (switch on, compression, z falling, switch off) and a random trace of many switch blocks
+that sweeps the sensors' range. The float C equals the float JAX controller within rounding;
+the fixed-point C equals its JAX emulation bit for bit, phases included.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneuleg import firmware as fw
+from pneuleg import hop_firmware as hf
+from pneuleg_jax.hop_controller import COMPRESSION, FLIGHT, THRUST, run_hop_controller
+from pneuleg_jax.hop_params import Hop, HopShape
+from pneuleg_jax.params import PAPER_GAINS, Gains, Params
+
+FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
+P = Params()
+OTHER_GAINS = Gains(Kp1=0.12, Kp2=0.031, Kd1=4e-4, Kd2=2.5e-5, dE1=-3.5, dE2=1.25, Tc=2e-3)
+CASES = {
+    "default": (PAPER_GAINS, Hop(), HopShape(), {}),
+    "delay": (PAPER_GAINS, Hop(t_d=0.004, T_T=0.0213, a_T=0.7), HopShape(trigger="delay"), {}),
+    "other_q11": (OTHER_GAINS, Hop(z_f=0.08, p1f=0.3e6, T_T=0.024), HopShape(), {"q": 11}),
+    "band": (PAPER_GAINS, Hop(a_T=0.9, t_flight_min=0.03), HopShape(), {"dead_band": (20.0, 12.0)}),
+}
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+
+
+class CHop:
+    """ctypes handle on one build of firmware/pneuleg_hop.c (with pneuleg_ctrl.c)."""
+
+    def __init__(self, path: Path):
+        lib = ctypes.CDLL(str(path))
+        f, d, i32, i = ctypes.c_float, ctypes.c_double, ctypes.c_int32, ctypes.c_int
+        vp = ctypes.c_void_p
+        lib.pneuleg_hop_step_d.argtypes = [vp, d, d, d, i, *[ctypes.POINTER(d)] * 2]
+        lib.pneuleg_hop_step.argtypes = [vp, f, f, f, i, *[ctypes.POINTER(f)] * 2]
+        lib.pneuleg_hop_q_step.argtypes = [vp, i32, i32, i32, i, *[ctypes.POINTER(i32)] * 2]
+        lib.pneuleg_hop_q_step_f.argtypes = [vp, f, f, f, i, *[ctypes.POINTER(f)] * 2]
+        lib.pneuleg_hop_phase.argtypes = [vp]
+        lib.pneuleg_hop_q_phase.argtypes = [vp]
+        self.lib = lib
+
+    def _run(self, init, step, phase, ctype, tr, cast):
+        state = ctypes.create_string_buffer(512)  # larger than either state struct
+        init(state)
+        a, b = ctype(), ctype()
+        z, p1, p2, sw = tr
+        out = np.empty((len(z), 3))
+        for n in range(len(z)):
+            step(state, cast(z[n]), cast(p1[n]), cast(p2[n]), int(sw[n]), ctypes.byref(a),
+                 ctypes.byref(b))  # fmt: skip
+            out[n] = a.value, b.value, phase(state)
+        return out[:, 0], out[:, 1], out[:, 2].astype(int)
+
+    def float_d(self, tr):
+        lib = self.lib
+        return self._run(lib.pneuleg_hop_init, lib.pneuleg_hop_step_d, lib.pneuleg_hop_phase,
+                         ctypes.c_double, tr, float)  # fmt: skip
+
+    def float_f(self, tr):
+        lib = self.lib
+        return self._run(lib.pneuleg_hop_init, lib.pneuleg_hop_step, lib.pneuleg_hop_phase,
+                         ctypes.c_float, tr, float)  # fmt: skip
+
+    def fixed(self, tr):
+        lib = self.lib
+        u1, u2, ph = self._run(lib.pneuleg_hop_q_init, lib.pneuleg_hop_q_step,
+                               lib.pneuleg_hop_q_phase, ctypes.c_int32, tr, int)  # fmt: skip
+        return u1.astype(np.int64), u2.astype(np.int64), ph
+
+    def fixed_f(self, tr):
+        lib = self.lib
+        return self._run(lib.pneuleg_hop_q_init, lib.pneuleg_hop_q_step_f,
+                         lib.pneuleg_hop_q_phase, ctypes.c_float, tr, float)  # fmt: skip
+
+
+def build(folder: Path, spec: hf.HopSpec, *defines: str) -> CHop:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / fw.HEADER_NAME).write_text(fw.c_header(spec.ctrl))
+    (folder / hf.HOP_HEADER_NAME).write_text(hf.hop_header(spec))
+    lib = folder / "libpneuleg_hop.so"
+    cmd = ["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-fPIC"]
+    cmd += ["-shared", *(f"-D{d}" for d in defines), f"-I{folder}", f"-I{FIRMWARE}"]
+    srcs = [str(FIRMWARE / "pneuleg_ctrl.c"), str(FIRMWARE / "pneuleg_hop.c")]
+    subprocess.run([*cmd, *srcs, "-o", str(lib)], check=True)
+    return CHop(lib)
+
+
+@pytest.fixture(scope="module")
+def specs():
+    return {name: hf.hop_spec(P, g, hop, shape, **kw) for name, (g, hop, shape, kw) in
+            CASES.items()}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def libs(tmp_path_factory, specs):
+    root = tmp_path_factory.mktemp("hop_firmware")
+    out = {name: build(root / name, spec) for name, spec in specs.items()}
+    out["default_f32"] = build(root / "default_f32", specs["default"], "PNEULEG_REAL_FLOAT")
+    return out
+
+
+# --- traces -----------------------------------------------------------------------------------
+def hop_trace(n=300, on=60, peak=78, off=150):
+    """One hand-made hop: flight, the switch on, z rising 1 mm a sample to ``peak`` then
+    falling, the switch off at ``off``, flight again; pressures wandering."""
+    t = np.arange(n)
+    z = 0.05 + 1e-3 * np.clip(t - on, 0, peak - on) - 1e-3 * np.clip(t - peak, 0, 40)
+    p1 = 0.24e6 + 3e3 * np.sin(t / 7.0)
+    p2 = 0.26e6 + 2e3 * np.cos(t / 5.0)
+    return z, p1, p2, (t >= on) & (t < off)
+
+
+def random_trace(seed=20261216, n=3000):
+    """Switch blocks of 3..80 samples; z a random walk over the stroke (with jumps); pressures
+    random walks over the PSE520's range: every transition many times, saturation too."""
+    rng = np.random.default_rng(seed)
+    sw = np.zeros(n, bool)
+    i, state = 0, False
+    while i < n:
+        m = int(rng.integers(3, 80))
+        sw[i : i + m] = state
+        i, state = i + m, not state
+    z = np.clip(0.1 + np.cumsum(rng.normal(0, 1.5e-3, n)), 0.0, P.s)
+    z[rng.integers(0, n, 20)] = rng.uniform(0, P.s, 20)
+    pr = [np.clip(3e5 + np.cumsum(rng.normal(0, 8e3, n)), -0.9e5, 0.7e6) for _ in range(2)]
+    return z, pr[0], pr[1], sw
+
+
+@pytest.fixture(scope="module")
+def traces():
+    return {"hop": hop_trace(), "random": random_trace()}
+
+
+def on_grid(spec, tr):
+    """A trace as the fixed-point inputs, and the same values in SI (for the float runs)."""
+    z, p1, p2, sw = tr
+    zq, p1q, p2q = (np.asarray(a) for a in hf.quantise_inputs(spec, z, p1, p2))
+    qz, qp = spec.ctrl.q["z"], spec.ctrl.q["p"]
+    return (zq, p1q, p2q, sw), (zq / 2.0**qz, p1q / 2.0**qp, p2q / 2.0**qp, sw)
+
+
+def jax_float(case, tr):
+    g, hop, shape, _ = CASES[case]
+    return tuple(np.asarray(a) for a in run_hop_controller(P, g, hop, shape, *tr, True))
+
+
+# --- float: within rounding of JAX --------------------------------------------------------------
+@pytest.mark.parametrize("trace", ["hop", "random"])
+@pytest.mark.parametrize("case", ["default", "delay", "other_q11"])
+def test_float_hop_controller_matches_jax(libs, traces, case, trace):
+    tr = traces[trace]
+    u1, u2, ph = jax_float(case, tr)
+    c1, c2, cph = libs[case].float_d(tr)
+    np.testing.assert_array_equal(cph, ph)
+    assert np.max(np.abs(c1 - u1)) <= 1e-9 and np.max(np.abs(c2 - u2)) <= 1e-9
+    # the trace must visit every phase and the thrust, or the test proves little
+    assert {FLIGHT, COMPRESSION, THRUST} <= set(ph.tolist())
+    assert np.any(np.isclose(u1, P.u0 + 5.0 * CASES[case][1].a_T))
+
+
+def test_float32_build_on_the_hop_trace(libs, traces):
+    """``PNEULEG_REAL_FLOAT`` (the C28x's 32-bit double): same phases, commands within 1e-5 V
+    on float32 inputs (the energy-PD's float32 rounding, as tests/test_export.py)."""
+    tr = tuple(np.float32(a).astype(float) for a in traces["hop"][:3]) + (traces["hop"][3],)
+    u1, u2, ph = jax_float("default", tr)
+    c1, c2, cph = libs["default_f32"].float_f(tr)
+    np.testing.assert_array_equal(cph, ph)
+    assert np.max(np.abs(c1 - u1)) <= 1e-5 and np.max(np.abs(c2 - u2)) <= 1e-5
+
+
+# --- fixed point: bit-exact with the emulation ------------------------------------------------
+@pytest.mark.parametrize("trace", ["hop", "random"])
+@pytest.mark.parametrize("case", list(CASES))
+def test_fixed_hop_controller_c_equals_emulation(libs, specs, traces, case, trace):
+    spec = specs[case]
+    q_tr, _ = on_grid(spec, traces[trace])
+    c1, c2, cph = libs[case].fixed(q_tr)
+    e1, e2, eph = hf.run_fixed_hop_controller(spec, *q_tr)
+    np.testing.assert_array_equal(cph, eph)
+    np.testing.assert_array_equal(c1, e1)
+    np.testing.assert_array_equal(c2, e2)
+    assert {FLIGHT, COMPRESSION, THRUST} <= set(eph.tolist())
+
+
+def test_fixed_float_wrapper_converts_like_iqmath(libs, specs, traces):
+    spec = specs["default"]
+    tr = tuple(np.float32(a).astype(float) for a in traces["random"][:3]) + (traces["random"][3],)
+    q_tr, _ = on_grid(spec, tr)
+    e1, e2, eph = hf.run_fixed_hop_controller(spec, *q_tr)
+    c1, c2, cph = libs["default"].fixed_f(tr)
+    qu = spec.ctrl.q["u"]
+    np.testing.assert_array_equal(cph, eph)
+    np.testing.assert_array_equal(c1, np.float32(e1 / 2.0**qu))
+    np.testing.assert_array_equal(c2, np.float32(e2 / 2.0**qu))
+
+
+@pytest.mark.parametrize("case", ["default", "delay"])
+def test_fixed_follows_the_float_controller(specs, traces, case):
+    """On the hand-made hop the fixed-point controller takes the float one's phases sample for
+    sample, and its thrust is u0 +- 5 a_T to the command format's resolution."""
+    spec = specs[case]
+    q_tr, si_tr = on_grid(spec, traces["hop"])
+    e1, e2, eph = hf.run_fixed_hop_controller(spec, *q_tr)
+    u1, u2, ph = jax_float(case, si_tr)
+    np.testing.assert_array_equal(eph, ph)
+    qu = spec.ctrl.q["u"]
+    thrust = (ph == THRUST) & (np.abs(u1 - P.u0) > 1.0)
+    assert thrust.sum() == spec.hop.n_T
+    np.testing.assert_allclose(e1[thrust] / 2.0**qu, u1[thrust], atol=2.0**-qu)
+    np.testing.assert_allclose(e2[thrust] / 2.0**qu, u2[thrust], atol=2.0**-qu)
+
+
+# --- the exported constants -------------------------------------------------------------------
+def test_whole_periods_and_header():
+    spec = hf.hop_spec(P, PAPER_GAINS, Hop(T_T=0.0304, t_d=0.0026, t_thrust_min=0.0049), HopShape(
+        trigger="delay"))  # fmt: skip
+    h = spec.hop
+    assert (h.n_T, h.n_d, h.n_flight_min, h.n_thrust_min, h.trigger) == (30, 3, 20, 5, 1)
+    assert hf.hop_spec(P, PAPER_GAINS, Hop(T_T=0.0306), HopShape()).hop.n_T == 31
+    text = hf.hop_header(spec)
+    assert "#define PNEULEG_HOP_N_T INT32_C(30)" in text
+    assert "#define PNEULEG_HOP_TRIGGER INT32_C(1)" in text
+    assert f"#define PNEULEG_HOP_DU_IQ INT32_C({h.du_iq})" in text
+    assert h.du_iq == round(5.0 * 2.0 ** spec.ctrl.q["u"])
+    # the flight set points are the energy-PD header's: z_f, p1f and the flight equilibrium
+    c = spec.ctrl.constants
+    assert c["ZD"].value == 0.05 and c["P1D"].value == 0.25e6
+    assert c["P2D"].value == pytest.approx(0.25e6 + P.Fc / P.A, rel=1e-15)
+    assert hf.hop_json(spec)["n_T"] == 30
+
+
+@pytest.mark.parametrize(
+    "hop, shape, match",
+    [
+        (Hop(a_T=0.0), HopShape(), "a_T"),
+        (Hop(a_T=1.2), HopShape(), "a_T"),
+        (Hop(T_T=0.0004), HopShape(), "T_T"),
+        (Hop(t_d=-0.001), HopShape(trigger="delay"), "t_d"),
+        (Hop(t_flight_min=float("inf")), HopShape(), "t_flight_min"),
+        (Hop(), HopShape(trigger="late"), "trigger"),
+    ],
+)
+def test_bad_hop_constants_are_refused(hop, shape, match):
+    with pytest.raises(ValueError, match=match):
+        hf.hop_spec(P, PAPER_GAINS, hop, shape)
