@@ -21,18 +21,21 @@ is not exported. The switch is an input of the step (0 off, else on), as the DSP
 
 from __future__ import annotations
 
+import argparse
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from data import io
 from pneuleg import firmware as fw
 from pneuleg_jax.controller import Controller
 from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine
-from pneuleg_jax.hop_params import TRIGGERS, Hop, HopShape, flight_p2
+from pneuleg_jax.hop_params import TRIGGERS, Hop, HopShape, flight_p2, hop_from_dict
 from pneuleg_jax.params import Gains, Params, Scenario, as_dict
 
 HOP_HEADER_NAME = "pneuleg_hop_consts.h"
@@ -169,6 +172,55 @@ def hop_json(spec: HopSpec) -> dict[str, Any]:
     }
 
 
+# --- `pneuleg export GAINS.json --hop HOP.json` ---------------------------------------------
+def load_hop(path: str | Path, p: Params) -> tuple[Hop, HopShape]:
+    """Read ``hop.json`` (CONTRACT.md) for plant ``p``; errors name the file and the field."""
+    try:
+        return hop_from_dict(io.read_json_object(path, "hop"), p)
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith("hop file") else f"hop file {path}: {msg}") from None
+
+
+def export_command(
+    args: argparse.Namespace,
+    g: Gains,
+    p: Params,
+    band_of: Callable[[Scenario], tuple[float, float]],
+) -> int:
+    """``pneuleg export GAINS.json --hop HOP.json``: ``pneuleg_gains.h`` at the hop's flight set
+    points and ``pneuleg_hop_consts.h`` (``--format json``: the two ``.json``), for
+    ``firmware/pneuleg_hop.c``. ``--q`` as for the servo export; ``--dead-band`` through
+    ``band_of`` (the export command's rule, at the flight set points). ``--scenario`` is refused:
+    the hop's flight set points are the set points."""
+    if getattr(args, "scenario", None):
+        raise ValueError("--scenario with --hop: the hop file's flight set points are used")
+    hop, shape = load_hop(args.hop, p)
+    prov = fw.provenance(p, g, flight_scenario(p, hop), gains_file=args.gains,
+                         params_file=args.params)  # fmt: skip
+    prov.pop("scenario_file", None)
+    prov.update(hop_file=str(args.hop), hop_sha256=fw.file_sha256(args.hop))
+    band = band_of(flight_scenario(p, hop))
+    prov["dead_band_J"] = list(band)
+    spec = hop_spec(p, g, hop, shape, args.q, prov, band)
+    out = io.prepare_out(args.out)
+    if args.format == "json":
+        paths = (out / fw.JSON_NAME, out / HOP_JSON_NAME)
+        io.write_json(paths[0], fw.export_json(spec.ctrl))
+        io.write_json(paths[1], hop_json(spec))
+    else:
+        paths = (out / fw.HEADER_NAME, out / HOP_HEADER_NAME)
+        io.atomic_write_text(paths[0], fw.c_header(spec.ctrl))
+        io.atomic_write_text(paths[1], hop_header(spec))
+    h, q = spec.hop, spec.ctrl.q
+    print(
+        f"{paths[0]}, {paths[1]}: Q z{q['z']} p{q['p']} u{q['u']}; trigger {TRIGGERS[h.trigger]},"
+        f" thrust {h.n_T} periods at 5 a_T = {h.du:g} V, delay {h.n_d}, minimum flight"
+        f" {h.n_flight_min}, minimum thrust {h.n_thrust_min} periods"
+    )
+    return 0
+
+
 # --- the fixed-point hop controller, bit-exact with firmware/pneuleg_hop.c ----------------------
 def fixed_hop_controller(spec: HopSpec, *, emit_phase: bool = False) -> Controller:
     """The firmware's fixed-point hop controller: ``step(c, z_q, p1_q, p2_q, switch) ->
@@ -228,6 +280,8 @@ __all__ = [
     "hop_header",
     "hop_json",
     "hop_spec",
+    "export_command",
+    "load_hop",
     "quantise_inputs",
     "run_fixed_hop_controller",
     "whole_periods",

@@ -11,6 +11,7 @@ the fixed-point C equals its JAX emulation bit for bit, phases included.
 from __future__ import annotations
 
 import ctypes
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -20,9 +21,10 @@ import pytest
 
 from pneuleg import firmware as fw
 from pneuleg import hop_firmware as hf
+from pneuleg.cli import main
 from pneuleg_jax.hop_controller import COMPRESSION, FLIGHT, THRUST, run_hop_controller
 from pneuleg_jax.hop_params import Hop, HopShape
-from pneuleg_jax.params import PAPER_GAINS, Gains, Params
+from pneuleg_jax.params import PAPER_GAINS, Gains, Params, as_dict
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 P = Params()
@@ -256,3 +258,53 @@ def test_whole_periods_and_header():
 def test_bad_hop_constants_are_refused(hop, shape, match):
     with pytest.raises(ValueError, match=match):
         hf.hop_spec(P, PAPER_GAINS, hop, shape)
+
+
+# --- `pneuleg export GAINS.json --hop HOP.json` -----------------------------------------------
+def _files(tmp_path, hop: dict):
+    gf, hf_ = tmp_path / "gains.json", tmp_path / "hop.json"
+    gf.write_text(json.dumps(as_dict(PAPER_GAINS)))
+    hf_.write_text(json.dumps(hop))
+    return gf, hf_
+
+
+def test_export_hop_writes_headers_that_build_and_equal_the_library(tmp_path):
+    """The command's two headers are hop_spec's (dead band 0 asked for) and build with the C."""
+    gf, hop_file = _files(tmp_path, {"T_T": 0.025, "a_T": 0.8, "trigger": "delay", "t_d": 0.002})
+    out = tmp_path / "o"
+    assert main(["export", str(gf), "--hop", str(hop_file), "--dead-band", "0", "--out",
+                 str(out)]) == 0  # fmt: skip
+    hop, shape = hf.load_hop(hop_file, P)
+    spec = hf.hop_spec(P, PAPER_GAINS, hop, shape)
+    text = (out / hf.HOP_HEADER_NAME).read_text()
+    assert "#define PNEULEG_HOP_N_T INT32_C(25)" in text and "PNEULEG_HOP_N_D INT32_C(2)" in text
+    gains_h = (out / fw.HEADER_NAME).read_text()
+    assert f"#define PNEULEG_P2D_IQ INT32_C({spec.ctrl.iq('P2D')})" in gains_h
+    assert f"#define PNEULEG_HOP_DU_IQ INT32_C({spec.hop.du_iq})" in text
+    lib = out / "lib.so"
+    cmd = ["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared"]
+    cmd += [f"-I{out}", f"-I{FIRMWARE}", str(FIRMWARE / "pneuleg_ctrl.c")]
+    subprocess.run([*cmd, str(FIRMWARE / "pneuleg_hop.c"), "-o", str(lib)], check=True)
+    assert main(["export", str(gf), "--hop", str(hop_file), "--format", "json", "--out",
+                 str(tmp_path / "j")]) == 0  # fmt: skip
+    rec = json.loads((tmp_path / "j" / hf.HOP_JSON_NAME).read_text())
+    assert rec["n_T"] == 25 and rec["trigger"] == "delay"
+
+
+@pytest.mark.parametrize(
+    "hop, extra, match",
+    [
+        ({"a_T": 1.5}, [], "a_T"),
+        ({"T_T": 0.0001}, [], "T_T"),
+        ({"trigger": "soon"}, [], "trigger"),
+        ({"z_f": "high"}, [], "z_f"),
+        ({}, ["--scenario", "sc.json"], "--scenario"),
+    ],
+)
+def test_export_hop_bad_input_exit_2_nothing_written(tmp_path, capsys, hop, extra, match):
+    gf, hop_file = _files(tmp_path, hop)
+    out = tmp_path / "o"
+    assert main(["export", str(gf), "--hop", str(hop_file), *extra, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and len(err.splitlines()) == 1
+    assert not out.exists() or not any(out.iterdir())

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,7 @@ from pneuleg.commands.common import (
     load_scenario_for,
     warn_if_other_plant,
 )
+from pneuleg.hop_firmware import export_command as export_hop
 from pneuleg_jax.params import (
     PAPER_GAINS,
     PAPER_SCENARIO,
@@ -66,6 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="dead band on the energy errors [J]: 'auto' (the sensors' resolution), one number"
         " or 'J1,J2'; 0 for none (default: the gains file's dead_band_J, else auto)",
     )
+    parser.add_argument("--hop", metavar="HOP.json", help="export the hop controller instead")
     add_out(parser, "out/export")
 
 
@@ -94,6 +97,9 @@ def dead_band(arg: str | None, gains_obj: dict, p: Params, sc: Scenario) -> tupl
 def run(args: argparse.Namespace) -> int:
     gains = export.read_gains_strict(args.gains, args.allow_unusual)
     params = load_plant(args)
+    if args.hop:  # the hop firmware, pneuleg.hop_firmware.export_command
+        band = partial(dead_band, args.dead_band, read_json_object(args.gains, "gains"), params)
+        return export_hop(args, gains, params, band)
     scenario = load_scenario_for(args, params)
     warn_if_other_plant("export", args.gains, params, args.params)
     prov = export.provenance(
