@@ -98,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
     gains = export.read_gains_strict(args.gains, args.allow_unusual)
     params = load_plant(args)
     if args.hop:  # the hop firmware, pneuleg.hop_firmware.export_command
-        band = partial(dead_band, args.dead_band, read_json_object(args.gains, "gains"), params)
-        return export_hop(args, gains, params, band)
+        band_of = partial(dead_band, args.dead_band, read_json_object(args.gains, "gains"), params)
+        return export_hop(args, gains, params, band_of)
     scenario = load_scenario_for(args, params)
     warn_if_other_plant("export", args.gains, params, args.params)
     prov = export.provenance(
