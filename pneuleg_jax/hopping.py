@@ -124,12 +124,35 @@ def hop_rollout(
     ``whole_periods``: the DSP's whole-period thrust (reported numbers) instead of the
     continuous one (gradients); ``hop.p2f`` must be a number (:func:`hop_params.hop_from_dict`
     fills the flight equilibrium)."""
-    res = loop.run(
+    return rig_rollout(
         hopping_rig(p, body, hop, g.Tc, st),
         hop_controller(p, g, hop, shape, whole_periods=whole_periods, emit_phase=True),
         n_periods,
+        body,
+        g.Tc,
         sensor=touchdown_switch(hop, shape),
-        record=lambda y, u, measured: _row(y, u, measured, body),
         checkpoint=st.checkpoint and st.ad == "native",
     )
-    return HopTrajectory(jnp.arange(n_periods + 1) * g.Tc, *res.rows)
+
+
+def rig_rollout(
+    rig: loop.Rig,
+    controller,
+    n_periods: int,
+    body: Body,
+    Tc,
+    sensor: loop.Sensor = loop.IDEAL,
+    checkpoint: bool = False,
+) -> HopTrajectory:
+    """Any controller on the hopping ``rig`` (:func:`pneuleg_jax.loop.run`), recorded as a
+    :class:`HopTrajectory`: the controller's step gives ``(u1, u2, phase)``, the sensor's
+    fourth reading is recorded as ``switch``."""
+    res = loop.run(
+        rig,
+        controller,
+        n_periods,
+        sensor=sensor,
+        record=lambda y, u, measured: _row(y, u, measured, body),
+        checkpoint=checkpoint,
+    )
+    return HopTrajectory(jnp.arange(n_periods + 1) * Tc, *res.rows)

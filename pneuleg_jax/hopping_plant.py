@@ -159,6 +159,13 @@ def _stop_resets(x_minus: HopContinuous, x: HopContinuous, hit, top, contact, p,
     return w, contact & ~lifted, bottomed, lifted
 
 
+def _keep_centre(x_before: HopContinuous, x: HopContinuous, p: Params, body: Body) -> HopContinuous:
+    """Where a stop puts the piston back on it (``z`` moved by a prediction's error), the body
+    moves the opposite way so that the centre of mass does not jump (flight; stance's
+    constraint overrides it)."""
+    return x._replace(y=x.y - p.m / (p.m + body.M) * (x.z - x_before.z))
+
+
 def _on_ground(x: HopContinuous, contact, body: Body) -> HopContinuous:
     """Stance's constraint held exactly: foot on the ground (``y = l_r - z``), ``w = -v``."""
     return x._replace(y=jnp.where(contact, body.l_r - x.z, x.y), w=jnp.where(contact, -x.v, x.w))
@@ -192,7 +199,7 @@ def hop_mechanics(args: tuple[Params, Body], law: FlowLaw, st: Settings) -> Mech
             xa, ev, y.stuck, y.d, pe, _rest_force(xa, y.contact, p, body), p
         )
         hit = pe & ~y.stuck & hits_stop
-        xs = xa._replace(z=z_a, v=v_a)
+        xs = _keep_centre(xa, xa._replace(z=z_a, v=v_a), p, body)
         w_a, contact_a, bottomed, lifted = _stop_resets(xa, xs, hit, y.d > 0.0, y.contact, p, body)
         lift = ge & y.contact  # lift-off by force: nothing jumps
         xs = xs._replace(w=w_a, t_lo=jnp.where(lifted | lift, 0.0, xa.t_lo))
@@ -207,7 +214,7 @@ def hop_mechanics(args: tuple[Params, Body], law: FlowLaw, st: Settings) -> Mech
         z_b, v_b, stuck_b, d_b, reversed_, past = mech.piston_repair(
             xb, y.stuck, y.d, lambda z: _rest_force(xb._replace(z=z), y.contact, p, body), p
         )
-        xr = xb._replace(z=z_b, v=v_b)
+        xr = _keep_centre(xb, xb._replace(z=z_b, v=v_b), p, body)
         w_b, contact_b, bottomed, lifted = _stop_resets(
             xb, xr, past, xb.z > p.s, y.contact, p, body
         )
