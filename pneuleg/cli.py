@@ -24,7 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
-from pneuleg.commands import demo, export, identify, montecarlo, simulate, tune
+from pneuleg.commands import demo, export, hop, identify, montecarlo, simulate, tune
 from pneuleg.runtime import (  # noqa: F401  (the console script's own names, re-exported)
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -43,6 +43,7 @@ COMMANDS = {
     "montecarlo": montecarlo,
     "export": export,
     "demo": demo,
+    "hop": hop,
 }
 
 
@@ -55,6 +56,7 @@ OUTPUTS: dict[str, tuple[str, ...]] = {
     "tune": ("gains.json", "tuning.json", "response.png"),
     "montecarlo": ("montecarlo.json", "samples.csv", "histograms.png", "scatter.png", "worst.png"),
     "export": ("pneuleg_gains.h", "pneuleg_gains.json"),
+    "hop": ("trajectory.csv", "hops.json", "hop.png"),
     "demo": (
         "report.md",
         "paper_scenario.*",

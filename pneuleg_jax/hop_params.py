@@ -18,7 +18,8 @@ import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
-from .params import Params
+from .constants import P_ATM
+from .params import RIG_KEYS, Params
 
 TRIGGERS = ("max_compression", "delay")
 """When THRUST starts: at the first sample with ``z`` falling after touchdown (maximum
@@ -89,3 +90,71 @@ def hop_from_dict(values: Mapping[str, Any], p: Params) -> tuple[Hop, HopShape]:
     hop = Hop(**nums)
     hop = hop._replace(p2f=flight_p2(p, hop))
     return hop, HopShape(trigger=trigger, n_d=n_d)
+
+
+def _field(values: Mapping[str, Any], name: str, default: float) -> float:
+    v = values.get(name, default)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{name}: expected a finite number, got {v!r}")
+    return float(v)
+
+
+def body_from_dict(values: Mapping[str, Any]) -> Body:
+    """The :class:`Body` of a ``params.json`` mapping (its :data:`~pneuleg_jax.params.RIG_KEYS`;
+    MODEL.md's keys are left to :func:`~pneuleg_jax.params.params_from_dict`); missing keys take
+    HOPPING.md's defaults. A non-physical value raises ``ValueError`` naming the field."""
+    body = Body(*(_field(values, name, getattr(Body(), name)) for name in RIG_KEYS))
+    for name in ("M", "l_r"):
+        if not getattr(body, name) > 0:
+            raise ValueError(f"{name} = {getattr(body, name):g}: must be > 0")
+    for name in ("F_gc", "B_g"):
+        if getattr(body, name) < 0:
+            raise ValueError(f"{name} = {getattr(body, name):g}: must be >= 0")
+    return body
+
+
+SWITCH_RANGE = 0.008
+"""The E2K-X8ME1's sensing range [m] (HOPPING.md): ``h_on`` beyond it cannot be seen."""
+
+
+def check_hop(hop: Hop, p: Params, body: Body) -> Hop:
+    """Refuse a hop that cannot run on plant ``p`` with body ``body`` (concrete values), naming
+    the field: a thrust that cannot lift the rig, flight set points outside the stroke or the
+    supply, a switch outside its range, a drop height the switch already sees. Returns ``hop``."""
+
+    def need(ok: bool, name: str, rule: str) -> None:
+        if not ok:
+            raise ValueError(f"{name} = {getattr(hop, name):g}: {rule}")
+
+    need(0.0 < hop.a_T <= 1.0, "a_T", "must be in (0, 1] (a_T = 0 gives no thrust)")
+    need(hop.T_T > 0.0, "T_T", "must be > 0 s (no thrust, no hop)")
+    lift = max(p.Fs, p.Fc) + body.M * p.g
+    need(
+        p.ps * p.A > lift,
+        "a_T",
+        f"the thrust cannot lift the rig: even the full supply on the upper chamber,"
+        f" ps A = {p.ps * p.A:.4g} N, is below M g + max(F_s, F_c) = {lift:.4g} N",
+    )
+    need(0.0 <= hop.z_f <= p.s, "z_f", f"must be inside the stroke [0, {p.s:g}] m")
+    for name in ("p1f", "p2f"):
+        need(getattr(hop, name) > -P_ATM, name, f"must be > {-P_ATM:g} Pa gauge (absolute > 0)")
+        need(
+            getattr(hop, name) <= p.ps,
+            name,
+            f"above the supply pressure ps = {p.ps:g} Pa gauge; no valve opening reaches it",
+        )
+    for name in ("t_d", "t_flight_min", "t_thrust_min", "h_hys"):
+        need(getattr(hop, name) >= 0.0, name, "must be >= 0")
+    need(
+        0.0 < hop.h_on <= SWITCH_RANGE,
+        "h_on",
+        f"must be inside the switch's sensing range (0, {SWITCH_RANGE:g}] m",
+    )
+    off = hop.h_on + hop.h_hys
+    need(
+        hop.h0 > off,
+        "h0",
+        f"below the switch's range: the foot must start above h_on + h_hys = {off:g} m, where"
+        " the switch is off",
+    )
+    return hop

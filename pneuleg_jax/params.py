@@ -242,10 +242,17 @@ def check_scenario(sc: Scenario, p: Params) -> Scenario:
     return sc
 
 
+RIG_KEYS = ("M", "l_r", "F_gc", "B_g")
+"""The hopping rig's keys a ``params.json`` may carry beside MODEL.md's (CONTRACT.md, HOPPING.md):
+:func:`params_from_dict` passes over them (the clamped cylinder has no second body), and
+:func:`pneuleg_jax.hop_params.body_from_dict` reads them."""
+
+
 def params_from_dict(values: Mapping[str, Any], allow_unusual: bool = True) -> Params:
-    """Parameters from a (partial) mapping of MODEL.md symbols; missing keys take the defaults.
-    ``allow_unusual=False`` also refuses values outside :data:`PLAUSIBLE`."""
-    p = _build(Params, values, "params")
+    """Parameters from a (partial) mapping of MODEL.md symbols; missing keys take the defaults;
+    the hopping rig's :data:`RIG_KEYS` are passed over. ``allow_unusual=False`` also refuses
+    values outside :data:`PLAUSIBLE`."""
+    p = _build(Params, {k: v for k, v in values.items() if k not in RIG_KEYS}, "params")
     if not allow_unusual:  # a unit slip explains a value better than the physics it breaks
         _refuse([_unusual(p, name) for name in p._fields if _slipped(p, name)])
     check_params(p)

@@ -190,9 +190,11 @@ N_GRAD = 420  # through the first stance and past the first hop's apex (about 0.
 @pytest.mark.slow
 def test_apex_gradient_matches_central_differences():
     """d(apex of the first hop)/d(a_T, T_T, F_c, M) through the hybrid rollout (continuous
-    thrust) against central differences where the mode sequence stays the same."""
-    theta0 = jnp.array([0.8, 0.030, 10.0, 10.0])
-    tr0 = hopping.hop_rollout(P, BODY, G, HOP._replace(a_T=0.8), SHAPE, N_GRAD)
+    thrust) against central differences where the mode sequence stays the same. ``T_T`` is
+    taken between whole periods: at a whole number of periods the thrust window's end is a
+    kink (the left and right derivatives differ; JAX's min and clip give neither)."""
+    theta0 = jnp.array([0.8, 0.0305, 10.0, 10.0])
+    tr0 = hopping.hop_rollout(P, BODY, G, HOP._replace(a_T=0.8, T_T=0.0305), SHAPE, N_GRAD)
     lo = np.flatnonzero(np.diff(np.asarray(tr0.contact).astype(int)) == -1) + 1
     window = [(int(lo[0]), N_GRAD + 1)]
     vf = np.asarray(tr0.w + tr0.v)
@@ -212,5 +214,6 @@ def test_apex_gradient_matches_central_differences():
         e = np.zeros(4)
         e[i] = h
         fd = (float(apex_j(theta0 + e)) - float(apex_j(theta0 - e))) / (2 * h)
+        print(i, grad[i], fd)
         np.testing.assert_allclose(grad[i], fd, rtol=2e-3, err_msg=f"component {i}")
     assert grad[0] > 0 and grad[1] > 0 and grad[2] < 0 and grad[3] < 0
