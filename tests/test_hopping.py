@@ -192,7 +192,8 @@ def test_apex_gradient_matches_central_differences():
     """d(apex of the first hop)/d(a_T, T_T, F_c, M) through the hybrid rollout (continuous
     thrust) against central differences where the mode sequence stays the same. ``T_T`` is
     taken between whole periods: at a whole number of periods the thrust window's end is a
-    kink (the left and right derivatives differ; JAX's min and clip give neither)."""
+    kink (the left and right derivatives differ; JAX's min and clip give neither). Measured:
+    0.147392, 4.44769 m/s, -4.89178e-4 m/N, -9.90918e-3 m/kg, within 8e-7 of the differences."""
     theta0 = jnp.array([0.8, 0.0305, 10.0, 10.0])
     tr0 = hopping.hop_rollout(P, BODY, G, HOP._replace(a_T=0.8, T_T=0.0305), SHAPE, N_GRAD)
     lo = np.flatnonzero(np.diff(np.asarray(tr0.contact).astype(int)) == -1) + 1
@@ -214,6 +215,5 @@ def test_apex_gradient_matches_central_differences():
         e = np.zeros(4)
         e[i] = h
         fd = (float(apex_j(theta0 + e)) - float(apex_j(theta0 - e))) / (2 * h)
-        print(i, grad[i], fd)
-        np.testing.assert_allclose(grad[i], fd, rtol=2e-3, err_msg=f"component {i}")
+        np.testing.assert_allclose(grad[i], fd, rtol=1e-5, err_msg=f"component {i}")
     assert grad[0] > 0 and grad[1] > 0 and grad[2] < 0 and grad[3] < 0
