@@ -60,9 +60,9 @@ def test_energy_is_conserved_within_each_phase_with_valves_shut_and_no_friction(
     """Valves at null with the spools at 0 (no flow), no friction: the total energy is constant
     within every flight and stance to integration accuracy (measured: drift <= 2e-5 J at
     n_sub 4 on 410 J; the drop from 5 cm brings 6 J of kinetic energy), and it shrinks with
-    the substep."""
+    the substep (n_sub 20: the substeps run as a loop, quick to compile)."""
     drift = {}
-    for n_sub in (4, 16):
+    for n_sub in (4, 20):
         a = open_run(FRICTIONLESS, 5.0, 5.0, 700, n_sub)
         assert np.all(a["xv1"] == 0.0) and np.all(a["z"] > 0.0) and np.all(a["z"] < P.s)
         E = energy(a, FRICTIONLESS, BODY)
@@ -71,7 +71,7 @@ def test_energy_is_conserved_within_each_phase_with_valves_shut_and_no_friction(
         assert phases == {True, False} and len(segs) >= 3
         drift[n_sub] = max(np.ptp(E[s:e]) for s, e in segs)
     assert drift[4] < 1e-4, drift
-    assert drift[16] < drift[4], drift
+    assert drift[20] < drift[4] / 10, drift
 
 
 def _reset(y: RigState, ev: PistonEvents, ground_first: bool) -> RigState:

@@ -177,11 +177,12 @@ def test_apex_and_hop_period_converge_to_the_reference_as_the_substep_shrinks(re
     td_r, lo_r, apex_r = ref
     period_r, apex1_r = td_r[1] - td_r[0], apex_r[1]
     errors = {}
-    for n_sub in (1, 2, 4, 8):
+    subs = (1, 2, 4, 20)  # 20: the substeps run as a loop (quick to compile)
+    for n_sub in subs:
         td, lo, apex = model(n_sub)
         errors[n_sub] = (abs(td[1] - td[0] - period_r), abs(apex - apex1_r), abs(lo[0] - lo_r[0]))
     print(errors)
     for i, what in enumerate(("period", "apex", "lift-off")):
-        e = [errors[n][i] for n in (1, 2, 4, 8)]
-        assert e[-1] < e[0] / 8, (what, e)
-    assert errors[8][0] < 1e-6 and errors[8][1] < 1e-7, errors[8]
+        e = [errors[n][i] for n in subs]
+        assert e[-1] < e[0] / 20, (what, e)
+    assert errors[20][0] < 1e-6 and errors[20][1] < 1e-7, errors[20]
