@@ -128,11 +128,11 @@ def _finite(v):
     return v
 
 
-def hops_json(traj: HopTrajectory, hop: Hop, g: float) -> dict:
-    """``hops.json`` (CONTRACT.md): ``hops`` (one object per completed hop) and the cycle's
-    ``apex_change_mm`` and ``return_map_slope``; a number that does not exist (no switch seen,
-    too few hops) is ``null``."""
-    rows = hop_table(traj, hop, g)
+def hops_json(traj: HopTrajectory, hop: Hop, g: float, n_hops: int | None = None) -> dict:
+    """``hops.json`` (CONTRACT.md): ``hops`` (one object per completed hop, the first
+    ``n_hops`` of them if given) and the cycle's ``apex_change_mm`` and ``return_map_slope``; a
+    number that does not exist (no switch seen, too few hops) is ``null``."""
+    rows = hop_table(traj, hop, g)[:n_hops]
     out: dict = {"hops": [{k: _finite(v) for k, v in r.items()} for r in rows]}
     out.update({k: _finite(v) for k, v in cycle_summary(rows).items()})
     return out

@@ -26,9 +26,10 @@ def test_hop_writes_log_hops_and_figure(tmp_path, capsys):
     assert log.Tc == pytest.approx(1e-3) and log.contact is not None
     assert {"y_m", "hf_m", "phase"} <= set(log.extra)
     assert set(np.unique(log.extra["phase"])) == {0.0, 1.0, 2.0}
-    # The log ends at the touchdown that completes the second hop.
-    assert log.t[-1] >= result["hops"][-1]["touchdown_s"] > log.t[-2]
-    assert log.contact[-1] == 1.0
+    # The log runs past the touchdown that completes the second hop until the switch is seen.
+    assert result["hops"][-1]["touchdown_s"] < log.t[-1] < result["hops"][-1]["touchdown_s"] + 0.03
+    assert log.contact[-1] == 1.0 and log.extra["switch"][-1] == 1.0
+    assert all(isinstance(result["hops"][-1][k], float) for k in HOP_KEYS - {"bottomed"})
     np.testing.assert_allclose(log.extra["hf_m"], log.extra["y_m"] + log.z - 0.35, atol=1e-12)
     assert (out / "hop.png").stat().st_size > 10_000
     assert "2 hops" in capsys.readouterr().out

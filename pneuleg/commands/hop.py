@@ -28,6 +28,9 @@ completed its hops by then is run again twice as long."""
 
 MAX_HOPS = 1000
 
+SEEN_MARGIN = 20
+"""Periods the log runs on past the last touchdown beyond the switch's delay ``n_d``."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model(parser, scenario=False)
@@ -93,13 +96,14 @@ def run(args: argparse.Namespace) -> int:
             f"the rig completed {len(rows)} of {args.hops} hops in {n * gains.Tc:g} s (a hop"
             " that does not lift off, or lands and stays); nothing written"
         )
-    # Up to the touchdown that completes the last hop (its first stance sample included).
+    result = hops_json(traj, hop, params.g, args.hops)
+    # The log runs to the touchdown that completes the last hop and on until the DSP has seen
+    # the switch there (its errors are measured at that sample).
     t_end = rows[args.hops - 1]["touchdown_s"]
     end = int(np.searchsorted(np.asarray(traj.t), t_end, side="left")) + 1
-    traj = _cut(traj, end)
-    result = hops_json(traj, hop, params.g)
+    traj = _cut(traj, min(end + shape.n_d + SEEN_MARGIN, len(traj.t)))
     result.update(
-        n_periods=end - 1,
+        n_periods=len(traj.t) - 1,
         whole_periods=True,
         wall_s_including_compile=wall,
         settings={"flow": settings.flow, "n_sub": settings.n_sub, "pr_lam": settings.pr_lam},
@@ -126,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(hops)} hops: last apex {last['apex_foot_m'] * 1e3:.1f} mm (foot), period"
         f" {last['period_s']:.3f} s, stance {last['stance_s']:.3f} s, air {last['air_g']:.3f} g;"
         f" apex change {result['apex_change_mm']:+.3f} mm; touchdown |z error| <="
-        f" {max(errs):.4f} mm from the second hop -> {out}"
+        f" {max(errs):.2g} mm from the second hop -> {out}"
     )
     return 0
 
