@@ -262,6 +262,27 @@ def run_fixed_hop_controller(
     return np.asarray(u1), np.asarray(u2), np.asarray(ph)
 
 
+def firmware_hop_controller(
+    spec: HopSpec, *, quantise_sensors: bool = False, emit_phase: bool = False
+) -> Controller:
+    """The fixed-point hop controller as the loop drives it: ``step(c, z, p1, p2, switch) ->
+    ((u1, u2), c)`` with SI readings in and volts out, as ``pneuleg_hop_q_step_f`` converts;
+    with ``quantise_sensors`` the readings first pass the encoder's grid and the 12-bit converter
+    (:func:`pneuleg.firmware.measure`). Drop-in for
+    :func:`pneuleg_jax.hop_controller.hop_controller` in :func:`pneuleg_jax.loop.run`."""
+    inner = fixed_hop_controller(spec, emit_phase=emit_phase)
+    qu = spec.ctrl.q["u"]
+
+    def step(c, z, p1, p2, switch):
+        if quantise_sensors:
+            z, p1, p2 = fw.measure(z, p1, p2)
+        out, c = inner.step(c, *quantise_inputs(spec, z, p1, p2), switch)
+        volts = tuple(u / 2.0**qu for u in out[:2])
+        return ((*volts, out[2]) if emit_phase else volts), c
+
+    return Controller(inner.init, step)  # type: ignore[arg-type]
+
+
 def quantise_inputs(spec: HopSpec, z, p1, p2):
     """SI readings as the firmware's Q inputs (clamped, truncated as ``_IQN``)."""
     s = spec.ctrl
@@ -275,6 +296,7 @@ __all__ = [
     "HOP_JSON_NAME",
     "HopConstants",
     "HopSpec",
+    "firmware_hop_controller",
     "fixed_hop_controller",
     "flight_scenario",
     "hop_header",

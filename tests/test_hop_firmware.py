@@ -209,6 +209,26 @@ def test_fixed_float_wrapper_converts_like_iqmath(libs, specs, traces):
     np.testing.assert_array_equal(c2, np.float32(e2 / 2.0**qu))
 
 
+def test_firmware_controller_in_volts_is_the_fixed_one(specs, traces):
+    """The loop's drop-in (SI in, volts out) gives the emulation's commands and phases."""
+    import jax
+
+    spec = specs["delay"]
+    z, p1, p2, sw = tr = traces["random"]
+    e1, e2, eph = hf.run_fixed_hop_controller(spec, *on_grid(spec, tr)[0])
+    ctrl = hf.firmware_hop_controller(spec, emit_phase=True)
+
+    def body(c, meas):
+        u, c = ctrl.step(c, *meas)
+        return c, u
+
+    _, (u1, u2, ph) = jax.lax.scan(body, ctrl.init(), (z, p1, p2, sw))
+    qu = spec.ctrl.q["u"]
+    np.testing.assert_array_equal(np.asarray(ph), eph)
+    np.testing.assert_array_equal(np.asarray(u1), e1 / 2.0**qu)
+    np.testing.assert_array_equal(np.asarray(u2), e2 / 2.0**qu)
+
+
 @pytest.mark.parametrize("case", ["default", "delay"])
 def test_fixed_follows_the_float_controller(specs, traces, case):
     """On the hand-made hop the fixed-point controller takes the float one's phases sample for
