@@ -1,0 +1,92 @@
+"""tune.hop: the hop tuning's problem and solver on a surrogate hop whose optimum is known.
+
+The surrogate (smooth, analytic) stands in for the hybrid rollout so that the problem's
+pieces (scaling, constraint rows, robust samples, the solver's best feasible iterate) are
+tested against a closed-form answer; the rollout-driven tuning is tested where the rollout is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pneuleg_jax.hop_params import Hop
+from pneuleg_jax.params import Params
+from tune import hop as th
+
+P = Params()
+TARGET = 0.15
+
+
+def surrogate(z_slope=0.3, ps_gain=1.0):
+    """apex = 0.2 (a_T T_T / 30 ms)^0.8 (1 + ps_gain (ps/ps0 - 1)); air = T_T (a_T^2 + 0.02 /
+    ... ) so that at a fixed impulse a_T T_T the air a_T C + 0.02 C / a_T is least at
+    a_T = sqrt(0.02); z_max = 0.2 + z_slope T_T."""
+
+    def measure(hop: Hop, p: Params) -> th.HopMeasure:
+        c = hop.a_T * hop.T_T
+        apex = 0.2 * (c / 0.03) ** 0.8 * (1.0 + ps_gain * (p.ps / 0.52e6 - 1.0))
+        air = hop.a_T * c + 0.02 * hop.T_T
+        return th.HopMeasure(apex, air, 0.2 + z_slope * hop.T_T)
+
+    return measure
+
+
+C_TARGET = 0.03 * 0.75**1.25  # the impulse a_T T_T that reaches 0.15 m nominally
+
+
+def test_nominal_tuning_finds_the_least_air_on_the_target():
+    out = th.tune_hop(surrogate(), Hop(), P, TARGET)
+    assert out.feasible
+    assert abs(out.tuned.apex[0] - TARGET) <= 10 * th.APEX_TOL
+    assert out.hop.a_T == pytest.approx(np.sqrt(0.02), abs=2e-3)
+    assert out.hop.a_T * out.hop.T_T == pytest.approx(C_TARGET, rel=1e-3)
+    assert out.tuned.air[0] < out.start.air[0]
+    assert out.evaluations <= 80
+
+
+def test_least_air_at_full_amplitude():
+    """When the air only falls with a_T (air = T_T), the end a_T = 1 is the optimum."""
+
+    def m(hop, p):
+        base = surrogate()(hop, p)
+        return base._replace(air=hop.T_T)
+
+    out = th.tune_hop(m, Hop(a_T=0.5), P, TARGET)
+    assert out.feasible and out.hop.a_T == 1.0
+    assert out.hop.T_T == pytest.approx(C_TARGET, rel=1e-3)
+
+
+def test_bottoming_constraint_binds():
+    """With z_max = 0.2 + 0.5 T_T the least-air point (T_T 0.149 s) bottoms out; the stroke
+    margin (s - 5 mm) caps T_T at 0.09 s, so a_T rises to C / 0.09."""
+    out = th.tune_hop(surrogate(z_slope=0.5), Hop(), P, TARGET)
+    assert out.feasible
+    assert out.tuned.z_max[0] <= P.s - 0.005
+    assert out.hop.a_T == pytest.approx(C_TARGET / 0.09, abs=2e-3)
+    assert out.hop.T_T == pytest.approx(0.09, rel=0.01)
+
+
+def test_plant_samples_spread():
+    s = th.plant_samples(P, 500, 7)
+    for name in th.VARY:
+        r = np.asarray(getattr(s, name)) / getattr(P, name)
+        assert r.min() >= 0.8 and r.max() <= 1.2 and r.max() - r.min() > 0.35
+    assert np.all(np.asarray(s.m) == P.m)
+
+
+def test_robust_tuning_holds_on_fresh_samples():
+    """Apex 10 % sensitive to ps (+-2 % over the spread): the robust hop keeps every training
+    sample within 4 % and 200 fresh ones within 5 %; the nominal one need not."""
+    m = surrogate(ps_gain=0.1)
+    train = th.plant_samples(P, 16, 1)
+    out = th.tune_hop(m, Hop(), P, TARGET, samples=train)
+    assert out.feasible and abs(np.mean(out.tuned.apex) - TARGET) <= 10 * th.APEX_TOL
+    assert np.max(np.abs(out.tuned.apex / TARGET - 1.0)) <= 0.04 + 1e-6
+    fresh = th.batched(m, th.plant_samples(P, 200, 99), P)(out.hop)
+    assert np.max(np.abs(np.asarray(fresh.apex) / TARGET - 1.0)) <= 0.05
+
+
+def test_bad_target_is_refused():
+    with pytest.raises(ValueError, match="target"):
+        th.tune_hop(surrogate(), Hop(), P, -0.1)

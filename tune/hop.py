@@ -1,0 +1,218 @@
+"""Tuning a hop: the thrust ``(a_T, T_T)`` for a target apex height with the least air per hop,
+no bottoming, by gradient through the hybrid rollout (issue 15, "Tuning a hop").
+
+For a measured hop (:class:`HopMeasure`: the foot's apex height, the air used and the piston's
+highest position in stance, of the hop the caller's ``measure`` picks, e.g. the last of a
+settled cycle), over the plant samples ``i`` (the nominal plant alone, or robustly ``n``
+plants with ``F_c F_s B_v p_s`` within +-20 %, :func:`plant_samples`, one ``vmap``):
+
+    minimise    mean_i air_i
+    subject to  mean_i apex_i = target,   z_max_i <= s - margin,   A_MIN <= a_T <= 1
+
+The problem is solved reduced to one dimension, because with two free variables the apex
+condition is a narrow curved valley in which a general solver (an augmented Lagrangian on
+L-BFGS, :mod:`tune.optimize`, tried first) stalls far from the optimum:
+
+- *on target*: for a given ``a_T``, Newton's method in ``ln T_T`` on ``mean apex - target``
+  (the derivative by ``jax`` through the rollout) to :data:`APEX_TOL`;
+- *least air*: along that curve the reduced gradient ``dJ/da = J_a - J_T apex_a / apex_T``
+  (implicit function theorem, every partial by ``jax``); its zero is bracketed and bisected
+  in ``[A_MIN, 1]``; where the end ``a_T = 1`` still descends, it is the optimum;
+- *no bottoming*: if the least-air point bottoms out in any sample, ``a_T`` is raised (a
+  shorter thrust) by bisection to the lowest value whose hops keep the margin.
+
+The thrust must be the continuous one of :mod:`pneuleg_jax.hop_controller`
+(``whole_periods=False``) inside ``measure``, or the gradient in ``T_T`` is zero almost
+everywhere (HOPPING.md); the caller re-measures the result with whole periods.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pneuleg_jax.hop_params import Hop
+from pneuleg_jax.params import Params
+
+VARY = ("Fc", "Fs", "Bv", "ps")
+"""What the robust tuning varies (friction and supply pressure)."""
+SPREAD = 0.2
+"""Half-width of the robust samples' uniform spread, relative."""
+A_MIN = 0.02
+"""The smallest thrust amplitude the tuning may choose."""
+APEX_TOL = 1e-5
+"""[m] How close to the target Newton's method brings the (mean) apex."""
+
+
+class HopMeasure(NamedTuple):
+    """What the tuning needs of one hop (SI)."""
+
+    apex: jnp.ndarray  # foot apex height [m]
+    air: jnp.ndarray  # air used by the hop (any fixed unit: only compared)
+    z_max: jnp.ndarray  # highest piston position in stance [m] (bottoming at s)
+
+
+MeasureFn = Callable[[Hop, Params], HopMeasure]
+"""``measure(hop, p) -> HopMeasure``: JAX-traceable in both (``vmap`` over ``p``)."""
+
+
+def plant_samples(
+    p: Params, n: int, seed: int, spread: float = SPREAD, vary: Sequence[str] = VARY
+) -> Params:
+    """``n`` plants (a batched :class:`Params`, leading axis ``n``) with each field of ``vary``
+    drawn uniformly in ``[1 - spread, 1 + spread]`` times its nominal value, independently."""
+    rng = np.random.default_rng(seed)
+    fields = {}
+    for name in Params._fields:
+        base = float(getattr(p, name))
+        if name in vary:
+            fields[name] = base * rng.uniform(1.0 - spread, 1.0 + spread, n)
+        else:
+            fields[name] = np.full(n, base)
+    return Params(**{k: jnp.asarray(v) for k, v in fields.items()})
+
+
+def batched(measure: MeasureFn, samples: Params | None, p: Params) -> Callable[[Hop], HopMeasure]:
+    """``hop -> HopMeasure`` with a leading sample axis: the nominal plant alone (one sample)
+    when ``samples`` is None, else ``measure`` vmapped over the plants."""
+    if samples is None:
+        return lambda hop: jax.tree.map(lambda a: jnp.asarray(a)[None], measure(hop, p))
+    return lambda hop: jax.vmap(lambda q: measure(hop, q))(samples)
+
+
+class Point(NamedTuple):
+    """One evaluation: the hop's ``a_T``, ``T_T`` and the partials the reduction needs."""
+
+    a: float
+    T: float
+    apex: float  # mean apex [m]
+    air: float  # mean air
+    z_max: float  # largest z_max over the samples [m]
+    d_apex: np.ndarray  # d mean apex / d (a_T, ln T_T)
+    d_air: np.ndarray  # d mean air / d (a_T, ln T_T)
+
+    @property
+    def reduced_gradient(self) -> float:
+        """d mean air / d a_T along the curve of constant mean apex."""
+        return float(self.d_air[0] - self.d_air[1] * self.d_apex[0] / self.d_apex[1])
+
+
+class HopTuning(NamedTuple):
+    """What :func:`tune_hop` found."""
+
+    hop: Hop  # the tuned hop (floats)
+    start: HopMeasure  # the start's measures (per sample)
+    tuned: HopMeasure  # the tuned hop's measures (per sample)
+    feasible: bool  # on target and no bottoming
+    evaluations: int  # value-and-gradient evaluations of the batched rollout
+    wall_s: float  # compilation included
+    history: list  # (a_T, T_T, mean apex, mean air, largest z_max) of every evaluation
+
+
+def tune_hop(
+    measure: MeasureFn,
+    hop0: Hop,
+    p: Params,
+    target: float,
+    *,
+    samples: Params | None = None,
+    margin: float = 0.005,
+    a_tol: float = 2e-3,
+    max_evals: int = 80,
+    log: Callable[[str], None] | None = None,
+) -> HopTuning:
+    """Tune ``a_T, T_T`` of ``hop0`` for the (mean) apex ``target`` [m] with the least (mean)
+    air and ``margin`` [m] of stroke left in stance (module docstring); ``samples``
+    (:func:`plant_samples`) makes it robust. ``a_tol``: the bisections' width in ``a_T``."""
+    if not (np.isfinite(target) and target > 0.0):
+        raise ValueError(f"target apex {target!r} m: must be a height > 0")
+    if not (0.0 < float(hop0.a_T) <= 1.0 and float(hop0.T_T) > 0.0):
+        raise ValueError(f"start a_T {hop0.a_T!r}, T_T {hop0.T_T!r}: need 0 < a_T <= 1, T_T > 0")
+    t0 = time.perf_counter()
+    run = batched(measure, samples, p)
+    limit = float(p.s) - margin
+
+    def means(x):
+        m = run(hop0._replace(a_T=x[0], T_T=jnp.exp(x[1])))
+        v = jnp.stack([jnp.mean(m.apex), jnp.mean(m.air)])
+        return v, (v, jnp.max(m.z_max))
+
+    jac = jax.jit(jax.jacfwd(means, has_aux=True))  # 2 x 2 by forward mode, values as aux
+    history: list = []
+
+    def evaluate(a: float, T: float) -> Point:
+        d, (v, zm) = jac(jnp.array([a, np.log(T)]))
+        d = np.asarray(d)
+        pt = Point(a, T, float(v[0]), float(v[1]), float(zm), d[0], d[1])
+        history.append((a, T, pt.apex, pt.air, pt.z_max))
+        if log:
+            log(f"  a_T {a:.4f} T_T {T * 1e3:.3f} ms: apex {pt.apex * 1e3:.3f} mm, air"
+                f" {pt.air:.4g}, z_max {pt.z_max * 1e3:.2f} mm")  # fmt: skip
+        return pt
+
+    def budget() -> bool:
+        return len(history) < max_evals
+
+    def on_target(a: float, T: float) -> Point:
+        """The point at ``a`` on the target curve, by Newton in ln T_T from ``T``."""
+        pt = evaluate(a, T)
+        for _ in range(12):
+            slope = pt.d_apex[1]
+            if abs(pt.apex - target) <= APEX_TOL or not budget():
+                break
+            if not (np.isfinite(slope) and slope > 0.0):
+                break  # a longer thrust no longer lifts higher: give up at this a_T
+            pt = evaluate(a, pt.T * np.exp(float(np.clip((target - pt.apex) / slope, -0.7, 0.7))))
+        return pt
+
+    def at(a: float, near: Point) -> Point:
+        return on_target(a, near.T * near.a / a)  # the same impulse a_T T_T as a first guess
+
+    def bisect(lo: Point, hi: Point, right: Callable[[Point], bool]) -> tuple[Point, Point]:
+        """Narrow ``[lo.a, hi.a]`` to ``a_tol`` keeping ``right(hi)`` and not ``right(lo)``."""
+        while hi.a - lo.a > a_tol and budget():
+            mid = at(0.5 * (lo.a + hi.a), lo)
+            lo, hi = (lo, mid) if right(mid) else (mid, hi)
+        return lo, hi
+
+    def ascends(q: Point) -> bool:
+        return q.reduced_gradient > 0.0
+
+    start_m = jax.tree.map(np.asarray, run(hop0))
+    pt = on_target(float(hop0.a_T), float(hop0.T_T))
+    if not ascends(pt):  # the optimum is at larger a_T
+        hi = pt if pt.a >= 1.0 else at(1.0, pt)
+        best = hi if not ascends(hi) else min(bisect(pt, hi, ascends), key=lambda q: q.air)
+    else:  # the optimum is at smaller a_T: halve it until the air rises again
+        lo, hi = pt, pt
+        while ascends(lo) and lo.a > A_MIN and budget():
+            lo, hi = at(max(A_MIN, lo.a / 2.0), lo), lo
+        best = lo if ascends(lo) else min(bisect(lo, hi, ascends), key=lambda q: q.air)
+    if best.z_max > limit:  # bottoming: the lowest a_T (a shorter thrust) that keeps the margin
+        top = at(1.0, best)
+        best = top if top.z_max > limit else bisect(best, top, lambda q: q.z_max <= limit)[1]
+    hop = jax.tree.map(float, hop0._replace(a_T=best.a, T_T=best.T))
+    tuned = jax.tree.map(np.asarray, run(hop))
+    feasible = abs(best.apex - target) <= 10 * APEX_TOL and best.z_max <= limit
+    return HopTuning(hop, start_m, tuned, feasible, len(history), time.perf_counter() - t0,
+                     history)  # fmt: skip
+
+
+__all__ = [
+    "A_MIN",
+    "APEX_TOL",
+    "HopMeasure",
+    "HopTuning",
+    "MeasureFn",
+    "Point",
+    "SPREAD",
+    "VARY",
+    "batched",
+    "plant_samples",
+    "tune_hop",
+]
