@@ -33,10 +33,13 @@ import numpy as np
 
 from data import io
 from pneuleg import firmware as fw
+from pneuleg_jax import loop
 from pneuleg_jax.controller import Controller
-from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine
-from pneuleg_jax.hop_params import TRIGGERS, Hop, HopShape, flight_p2, hop_from_dict
+from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine, touchdown_switch
+from pneuleg_jax.hop_params import TRIGGERS, Body, Hop, HopShape, flight_p2, hop_from_dict
+from pneuleg_jax.hopping import HopTrajectory, _row, hopping_rig
 from pneuleg_jax.params import Gains, Params, Scenario, as_dict
+from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
 
 HOP_HEADER_NAME = "pneuleg_hop_consts.h"
 HOP_JSON_NAME = "pneuleg_hop_consts.json"
@@ -283,6 +286,33 @@ def firmware_hop_controller(
     return Controller(inner.init, step)  # type: ignore[arg-type]
 
 
+def cosimulate_hop(
+    p: Params,
+    body: Body,
+    hop: Hop,
+    shape: HopShape,
+    spec: HopSpec,
+    n_periods: int,
+    st: Settings = DEFAULT_SETTINGS,
+    *,
+    quantise_sensors: bool = False,
+) -> HopTrajectory:
+    """The hopping rig of :func:`pneuleg_jax.hopping.hop_rollout` with the firmware's
+    fixed-point hop controller (``spec``; its ``TC`` the period) in place of the float one,
+    seeing the same touchdown switch; with ``quantise_sensors`` it reads the encoder and the
+    12-bit converter. ``u1 u2`` are the volts the firmware commanded (``Q_u`` exactly)."""
+    Tc = spec.ctrl.constants["TC"].value
+    ctrl = firmware_hop_controller(spec, quantise_sensors=quantise_sensors, emit_phase=True)
+    res = loop.run(
+        hopping_rig(p, body, hop, Tc, st),
+        ctrl,
+        n_periods,
+        sensor=touchdown_switch(hop, shape),
+        record=lambda y, u, measured: _row(y, u, measured, body),
+    )
+    return HopTrajectory(jnp.arange(n_periods + 1) * Tc, *res.rows)
+
+
 def quantise_inputs(spec: HopSpec, z, p1, p2):
     """SI readings as the firmware's Q inputs (clamped, truncated as ``_IQN``)."""
     s = spec.ctrl
@@ -296,6 +326,7 @@ __all__ = [
     "HOP_JSON_NAME",
     "HopConstants",
     "HopSpec",
+    "cosimulate_hop",
     "firmware_hop_controller",
     "fixed_hop_controller",
     "flight_scenario",

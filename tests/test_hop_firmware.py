@@ -23,7 +23,9 @@ from pneuleg import firmware as fw
 from pneuleg import hop_firmware as hf
 from pneuleg.cli import main
 from pneuleg_jax.hop_controller import COMPRESSION, FLIGHT, THRUST, run_hop_controller
-from pneuleg_jax.hop_params import Hop, HopShape
+from pneuleg_jax.hop_params import Body, Hop, HopShape, hop_from_dict
+from pneuleg_jax.hopping import hop_rollout
+from pneuleg_jax.hopping_measures import hop_table
 from pneuleg_jax.params import PAPER_GAINS, Gains, Params, as_dict
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
@@ -141,9 +143,21 @@ def random_trace(seed=20261216, n=3000):
     return z, pr[0], pr[1], sw
 
 
+ROLL_N = 1200  # 1.2 s from the 5 cm drop: the drop, two hops
+
+
 @pytest.fixture(scope="module")
-def traces():
-    return {"hop": hop_trace(), "random": random_trace()}
+def rollout():
+    """The hybrid rollout with the default hop controller (whole periods), the drop and two
+    hops: its measured traces are what the DSP would have recorded."""
+    hop, shape = hop_from_dict({}, P)
+    return hop_rollout(P, Body(), PAPER_GAINS, hop, shape, ROLL_N, whole_periods=True)
+
+
+@pytest.fixture(scope="module")
+def traces(rollout):
+    rec = tuple(np.asarray(a) for a in (rollout.z, rollout.p1, rollout.p2, rollout.switch))
+    return {"hop": hop_trace(), "random": random_trace(), "rollout": rec}
 
 
 def on_grid(spec, tr):
@@ -160,7 +174,7 @@ def jax_float(case, tr):
 
 
 # --- float: within rounding of JAX --------------------------------------------------------------
-@pytest.mark.parametrize("trace", ["hop", "random"])
+@pytest.mark.parametrize("trace", ["hop", "random", "rollout"])
 @pytest.mark.parametrize("case", ["default", "delay", "other_q11"])
 def test_float_hop_controller_matches_jax(libs, traces, case, trace):
     tr = traces[trace]
@@ -184,7 +198,7 @@ def test_float32_build_on_the_hop_trace(libs, traces):
 
 
 # --- fixed point: bit-exact with the emulation ------------------------------------------------
-@pytest.mark.parametrize("trace", ["hop", "random"])
+@pytest.mark.parametrize("trace", ["hop", "random", "rollout"])
 @pytest.mark.parametrize("case", list(CASES))
 def test_fixed_hop_controller_c_equals_emulation(libs, specs, traces, case, trace):
     spec = specs[case]
@@ -243,6 +257,62 @@ def test_fixed_follows_the_float_controller(specs, traces, case):
     assert thrust.sum() == spec.hop.n_T
     np.testing.assert_allclose(e1[thrust] / 2.0**qu, u1[thrust], atol=2.0**-qu)
     np.testing.assert_allclose(e2[thrust] / 2.0**qu, u2[thrust], atol=2.0**-qu)
+
+
+# --- the hybrid loop -------------------------------------------------------------------------
+def test_recorded_rollout_replays_its_commands(rollout, traces):
+    """``run_hop_controller`` on the rollout's own readings gives the commands and phases the
+    rollout applied: the reference the C is compared with is the controller in the loop."""
+    u1, u2, ph = jax_float("default", traces["rollout"])
+    np.testing.assert_array_equal(u1, np.asarray(rollout.u1))
+    np.testing.assert_array_equal(u2, np.asarray(rollout.u2))
+    np.testing.assert_array_equal(ph, np.asarray(rollout.phase))
+    assert len(hop_table(rollout, CASES["default"][1], P.g)) == 2
+
+
+@pytest.fixture(scope="module")
+def cosim(specs):
+    hop, shape = hop_from_dict({}, P)
+    return hf.cosimulate_hop(P, Body(), hop, shape, specs["default"], ROLL_N)
+
+
+def test_cosimulation_equals_the_jax_controller_in_the_loop(rollout, cosim):
+    """The fixed-point hop controller in the hybrid loop (exact state): the same phases sample
+    for sample, and each hop's apex, period and stance within 10 um / 10 us of the float loop
+    (measured: under 1 um and 1 us)."""
+    np.testing.assert_array_equal(np.asarray(cosim.phase), np.asarray(rollout.phase))
+    hop = CASES["default"][1]
+    ref, got = hop_table(rollout, hop, P.g), hop_table(cosim, hop, P.g)
+    assert len(ref) == len(got) == 2
+    for a, b in zip(ref, got, strict=True):
+        assert abs(a["apex_foot_m"] - b["apex_foot_m"]) <= 1e-5
+        assert abs(a["period_s"] - b["period_s"]) <= 1e-5
+        assert abs(a["stance_s"] - b["stance_s"]) <= 1e-5
+    assert np.max(np.abs(np.asarray(cosim.z) - np.asarray(rollout.z))) <= 1e-5
+
+
+def test_c_controller_in_the_loop_is_bit_exact(libs, specs, cosim):
+    """The C fixed-point step fed what the firmware read in the co-simulation commands what
+    the co-simulation applied, bit for bit: the C controller in the hybrid loop."""
+    spec = specs["default"]
+    tr = tuple(np.asarray(a) for a in (cosim.z, cosim.p1, cosim.p2, cosim.switch))
+    q_tr, _ = on_grid(spec, tr)
+    c1, c2, cph = libs["default"].fixed(q_tr)
+    qu = spec.ctrl.q["u"]
+    np.testing.assert_array_equal(c1, np.asarray(cosim.u1) * 2.0**qu)
+    np.testing.assert_array_equal(c2, np.asarray(cosim.u2) * 2.0**qu)
+    np.testing.assert_array_equal(cph, np.asarray(cosim.phase))
+
+
+@pytest.mark.slow
+def test_cosimulation_with_quantised_sensors(rollout, specs):
+    """With the encoder and the 12-bit converter: the same phases; apexes within 0.1 mm of
+    the float loop (measured 25 um at worst over three hops, 2 s)."""
+    hop, shape = hop_from_dict({}, P)
+    cs = hf.cosimulate_hop(P, Body(), hop, shape, specs["default"], ROLL_N, quantise_sensors=True)
+    np.testing.assert_array_equal(np.asarray(cs.phase), np.asarray(rollout.phase))
+    for a, b in zip(hop_table(rollout, hop, P.g), hop_table(cs, hop, P.g), strict=True):
+        assert abs(a["apex_foot_m"] - b["apex_foot_m"]) <= 1e-4
 
 
 # --- the exported constants -------------------------------------------------------------------
