@@ -7,11 +7,14 @@ tested against a closed-form answer; the rollout-driven tuning is tested where t
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 
-from pneuleg_jax.hop_params import Hop
-from pneuleg_jax.params import Params
+from pneuleg_jax.hop_params import Body, Hop, hop_from_dict
+from pneuleg_jax.hopping import hop_rollout
+from pneuleg_jax.hopping_measures import hop_table
+from pneuleg_jax.params import PAPER_GAINS, Params
 from tune import hop as th
 
 P = Params()
@@ -90,3 +93,25 @@ def test_robust_tuning_holds_on_fresh_samples():
 def test_bad_target_is_refused():
     with pytest.raises(ValueError, match="target"):
         th.tune_hop(surrogate(), Hop(), P, -0.1)
+
+
+# --- on the hybrid rollout --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def drop():
+    hop, shape = hop_from_dict({}, P)
+    return hop, shape, hop_rollout(P, Body(), PAPER_GAINS, hop, shape, 1300)
+
+
+def test_hop_measure_is_the_hop_table_traceably(drop):
+    """Under jit, hop k's apex and air equal pneuleg_jax.hopping_measures' table (numpy, exact
+    event times); z_max is stance k's highest z; a hop the horizon does not close is NaN."""
+    hop, _, traj = drop
+    rows = hop_table(traj, hop, P.g)
+    for k in (1, 2):
+        m = jax.jit(th.hop_measure, static_argnums=(1, 2))(traj, k, P.g)
+        assert float(m.apex) == pytest.approx(rows[k - 1]["apex_foot_m"], abs=1e-12)
+        assert float(m.air) * 1e3 == pytest.approx(rows[k - 1]["air_g"], rel=1e-12)
+        c = np.asarray(traj.contact)
+        n_td = np.cumsum(np.diff(c.astype(int), prepend=0) == 1)
+        assert float(m.z_max) == np.max(np.asarray(traj.z)[c & (n_td == k)])
+    assert np.isnan(float(th.hop_measure(traj, 3, P.g).apex))

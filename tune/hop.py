@@ -36,8 +36,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pneuleg_jax.hop_params import Hop
-from pneuleg_jax.params import Params
+from pneuleg_jax.hop_params import Body, Hop, HopShape
+from pneuleg_jax.hopping import hop_rollout
+from pneuleg_jax.params import Gains, Params
+from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
 
 VARY = ("Fc", "Fs", "Bv", "ps")
 """What the robust tuning varies (friction and supply pressure)."""
@@ -83,6 +85,83 @@ def batched(measure: MeasureFn, samples: Params | None, p: Params) -> Callable[[
     if samples is None:
         return lambda hop: jax.tree.map(lambda a: jnp.asarray(a)[None], measure(hop, p))
     return lambda hop: jax.vmap(lambda q: measure(hop, q))(samples)
+
+
+HOP_K = 2
+"""The hop the tuning measures by default: the second after the drop (the first starts from
+the release's state, not the cycle's)."""
+
+
+def hop_measure(traj, k: int, g: float) -> HopMeasure:
+    """Hop ``k`` (1-based: touchdown ``k`` to touchdown ``k + 1``, HOPPING.md) of a
+    :class:`pneuleg_jax.hopping.HopTrajectory`, traceable (``jit``, ``vmap``, ``grad``): the
+    foot's apex of flight ``k`` as :mod:`pneuleg_jax.hopping_measures` locates it (from the last
+    rising sample, ``h + u^2 / 2 g``), the air let in from touchdown ``k`` to touchdown
+    ``k + 1`` and the highest ``z`` of stance ``k``. NaN where the horizon ends before
+    touchdown ``k + 1``."""
+    n = jnp.arange(traj.t.shape[-1])
+    c = traj.contact
+    td = jnp.concatenate([c[:1], c[1:] & ~c[:-1]])  # first stance sample of each touchdown
+    n_td = jnp.cumsum(td)  # touchdowns so far
+    stance = c & (n_td == k)
+    flight = ~c & (n_td == k)
+    complete = jnp.any(n_td == k + 1)
+    vf = traj.w + traj.v
+    first = jnp.min(jnp.where(flight, n, n.size - 1))
+    idx = jnp.max(jnp.where(flight & (vf >= 0.0), n, first))
+    up = jnp.maximum(vf[idx], 0.0)
+    apex = traj.h_f[idx] + up * up / (2.0 * g)
+    i0 = jnp.argmax(n_td == k)
+    i1 = jnp.argmax(n_td == k + 1)
+    air = traj.air[i1] - traj.air[i0]
+    z_max = jnp.max(jnp.where(stance, traj.z, -jnp.inf))
+    nan = jnp.nan
+    return HopMeasure(*(jnp.where(complete, q, nan) for q in (apex, air, z_max)))
+
+
+def rollout_measure(
+    body: Body,
+    g: Gains,
+    shape: HopShape,
+    n_periods: int,
+    k: int = HOP_K,
+    st: Settings = DEFAULT_SETTINGS,
+) -> MeasureFn:
+    """``measure(hop, p)``: hop ``k`` (:func:`hop_measure`) of the hybrid rollout
+    (:func:`pneuleg_jax.hopping.hop_rollout`, the continuous thrust) of ``n_periods`` periods
+    from the release. ``hop.p2f`` must be a number."""
+
+    def measure(hop: Hop, p: Params) -> HopMeasure:
+        traj = hop_rollout(p, body, g, hop, shape, n_periods, st, False)
+        return hop_measure(traj, k, p.g)
+
+    return measure
+
+
+def horizon(target: float, Tc: float, g: float = 9.81) -> int:
+    """Periods that hold the fall from ``target`` [m] and one hop to the next touchdown with
+    room to spare: the fall, a generous 0.2 s stance and a flight of twice the fall, times 1.3."""
+    fall = float(np.sqrt(2.0 * target / g))
+    return int(np.ceil((fall + 0.2 + 2.0 * fall) * 1.3 / Tc))
+
+
+def cycle_measure(
+    body: Body, g: Gains, shape: HopShape, target: float, st: Settings = DEFAULT_SETTINGS
+) -> MeasureFn:
+    """``measure(hop, p)``: the first hop after a release from ``h0 = target``. The release
+    state (HOPPING.md: at rest, the piston at ``z_f``, the chambers at the set points) is the
+    state the flight controller brings the rig to by the apex, so a hop that returns to its
+    release height is a period-1 cycle at that height: ``apex = target`` is the cycle's fixed
+    point. Unlike a later hop of a drop, the first hop is smooth in the tunables (a later one
+    inherits the earlier hops' whole-sample decisions, the switch's and the trigger's, and its
+    apex jumps by about 1 mm where one of them moves by a sample)."""
+    n = horizon(target, float(g.Tc))
+
+    def measure(hop: Hop, p: Params) -> HopMeasure:
+        traj = hop_rollout(p, body, g, hop._replace(h0=target), shape, n, st, False)
+        return hop_measure(traj, 1, p.g)
+
+    return measure
 
 
 class Point(NamedTuple):
@@ -206,6 +285,7 @@ def tune_hop(
 __all__ = [
     "A_MIN",
     "APEX_TOL",
+    "HOP_K",
     "HopMeasure",
     "HopTuning",
     "MeasureFn",
@@ -213,6 +293,10 @@ __all__ = [
     "SPREAD",
     "VARY",
     "batched",
+    "cycle_measure",
+    "horizon",
+    "hop_measure",
+    "rollout_measure",
     "plant_samples",
     "tune_hop",
 ]
