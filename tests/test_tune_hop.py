@@ -21,7 +21,7 @@ P = Params()
 TARGET = 0.15
 
 
-def surrogate(z_slope=0.3, ps_gain=1.0):
+def surrogate(z_slope=0.2, ps_gain=1.0):
     """apex = 0.2 (a_T T_T / 30 ms)^0.8 (1 + ps_gain (ps/ps0 - 1)); air = T_T (a_T^2 + 0.02 /
     ... ) so that at a fixed impulse a_T T_T the air a_T C + 0.02 C / a_T is least at
     a_T = sqrt(0.02); z_max = 0.2 + z_slope T_T."""

@@ -164,21 +164,35 @@ def cycle_measure(
     return measure
 
 
-class Point(NamedTuple):
-    """One evaluation: the hop's ``a_T``, ``T_T`` and the partials the reduction needs."""
+SCALES = {"a_T": 1.0, "p1f": 1e5, "z_f": 0.01, "t_d": 1e-3}
+"""The tunables the reduction may free beside ``T_T``, and the unit of each step [SI]."""
+BOUNDS = {"a_T": (A_MIN, 1.0), "p1f": (0.05e6, 0.45e6), "z_f": (0.01, 0.2), "t_d": (0.0, 0.05)}
+"""Their box [SI] (``p1f`` gauge, below the default supply; ``z_f`` inside the stroke)."""
 
-    a: float
-    T: float
+
+def with_values(hop0: Hop, p: Params, free: Sequence[str], theta, T) -> Hop:
+    """``hop0`` with the free tunables ``theta`` [SI] and ``T_T = T``; ``p2f`` keeps its
+    offset from ``p1f`` (the flight equilibrium ``F_c / A`` by default)."""
+    kw = dict(zip(free, (theta[i] for i in range(len(free))), strict=True))
+    if "p1f" in kw:
+        kw["p2f"] = kw["p1f"] + (hop0.p2f - hop0.p1f)
+    return hop0._replace(T_T=T, **kw)
+
+
+class Point(NamedTuple):
+    """One evaluation on (or near) the target curve."""
+
+    theta: np.ndarray  # the free tunables [SI]
+    T: float  # T_T [s]
     apex: float  # mean apex [m]
     air: float  # mean air
     z_max: float  # largest z_max over the samples [m]
-    d_apex: np.ndarray  # d mean apex / d (a_T, ln T_T)
-    d_air: np.ndarray  # d mean air / d (a_T, ln T_T)
+    d_apex: np.ndarray  # d mean apex / d (theta / scale, ln T_T)
+    d_air: np.ndarray  # d mean air / d (theta / scale, ln T_T)
 
-    @property
-    def reduced_gradient(self) -> float:
-        """d mean air / d a_T along the curve of constant mean apex."""
-        return float(self.d_air[0] - self.d_air[1] * self.d_apex[0] / self.d_apex[1])
+    def reduced_gradient(self) -> np.ndarray:
+        """d mean air / d (theta / scale) along the surface of constant mean apex."""
+        return self.d_air[:-1] - self.d_air[-1] * self.d_apex[:-1] / self.d_apex[-1]
 
 
 class HopTuning(NamedTuple):
@@ -188,9 +202,10 @@ class HopTuning(NamedTuple):
     start: HopMeasure  # the start's measures (per sample)
     tuned: HopMeasure  # the tuned hop's measures (per sample)
     feasible: bool  # on target and no bottoming
-    evaluations: int  # value-and-gradient evaluations of the batched rollout
+    evaluations: int  # value-and-Jacobian evaluations of the batched rollout
     wall_s: float  # compilation included
-    history: list  # (a_T, T_T, mean apex, mean air, largest z_max) of every evaluation
+    history: list  # (theta, T_T, mean apex, mean air, largest z_max) of every evaluation
+    on_target_start: Point | None  # the start's free tunables brought onto the target (T_T only)
 
 
 def tune_hop(
@@ -199,91 +214,104 @@ def tune_hop(
     p: Params,
     target: float,
     *,
+    free: Sequence[str] = ("a_T",),
     samples: Params | None = None,
     margin: float = 0.005,
-    a_tol: float = 2e-3,
     max_evals: int = 80,
+    step_tol: float = 1e-3,
     log: Callable[[str], None] | None = None,
 ) -> HopTuning:
-    """Tune ``a_T, T_T`` of ``hop0`` for the (mean) apex ``target`` [m] with the least (mean)
-    air and ``margin`` [m] of stroke left in stance (module docstring); ``samples``
-    (:func:`plant_samples`) makes it robust. ``a_tol``: the bisections' width in ``a_T``."""
+    """Tune ``T_T`` and the ``free`` tunables (of :data:`SCALES`) of ``hop0`` for the (mean)
+    apex ``target`` [m] with the least (mean) air and ``margin`` [m] of stroke left in stance;
+    ``samples`` (:func:`plant_samples`) makes it robust.
+
+    The reduction (module docstring): every iterate is brought onto the target by Newton in
+    ``ln T_T``; the free tunables move along the reduced gradient (projected onto
+    :data:`BOUNDS`) with a backtracking line search that accepts a step only where the air falls
+    and no sample bottoms out; it stops when a step below ``step_tol`` (scaled units) finds no
+    descent or after ``max_evals`` evaluations."""
     if not (np.isfinite(target) and target > 0.0):
         raise ValueError(f"target apex {target!r} m: must be a height > 0")
+    unknown = [f for f in free if f not in SCALES]
+    if unknown:
+        raise ValueError(f"free tunables {unknown}: known are {', '.join(SCALES)}")
     if not (0.0 < float(hop0.a_T) <= 1.0 and float(hop0.T_T) > 0.0):
         raise ValueError(f"start a_T {hop0.a_T!r}, T_T {hop0.T_T!r}: need 0 < a_T <= 1, T_T > 0")
     t0 = time.perf_counter()
     run = batched(measure, samples, p)
     limit = float(p.s) - margin
+    scale = np.array([SCALES[f] for f in free])
+    lo_b, hi_b = (np.array([BOUNDS[f][i] for f in free]) for i in (0, 1))
 
     def means(x):
-        m = run(hop0._replace(a_T=x[0], T_T=jnp.exp(x[1])))
+        hop = with_values(hop0, p, free, x[:-1] * scale, jnp.exp(x[-1]))
+        m = run(hop)
         v = jnp.stack([jnp.mean(m.apex), jnp.mean(m.air)])
         return v, (v, jnp.max(m.z_max))
 
-    jac = jax.jit(jax.jacfwd(means, has_aux=True))  # 2 x 2 by forward mode, values as aux
+    jac = jax.jit(jax.jacfwd(means, has_aux=True))  # forward mode: one pass per column
     history: list = []
 
-    def evaluate(a: float, T: float) -> Point:
-        d, (v, zm) = jac(jnp.array([a, np.log(T)]))
+    def evaluate(theta: np.ndarray, T: float) -> Point:
+        x = jnp.asarray(np.append(theta / scale, np.log(T)))
+        d, (v, zm) = jac(x)
         d = np.asarray(d)
-        pt = Point(a, T, float(v[0]), float(v[1]), float(zm), d[0], d[1])
-        history.append((a, T, pt.apex, pt.air, pt.z_max))
+        pt = Point(theta, T, float(v[0]), float(v[1]), float(zm), d[0], d[1])
+        history.append((theta.tolist(), T, pt.apex, pt.air, pt.z_max))
         if log:
-            log(f"  a_T {a:.4f} T_T {T * 1e3:.3f} ms: apex {pt.apex * 1e3:.3f} mm, air"
-                f" {pt.air:.4g}, z_max {pt.z_max * 1e3:.2f} mm")  # fmt: skip
+            vals = " ".join(f"{f} {t:.5g}" for f, t in zip(free, theta, strict=True))
+            log(f"  {vals} T_T {T * 1e3:.3f} ms: apex {pt.apex * 1e3:.3f} mm, air {pt.air:.5g},"
+                f" z_max {pt.z_max * 1e3:.2f} mm")  # fmt: skip
         return pt
 
-    def budget() -> bool:
-        return len(history) < max_evals
-
-    def on_target(a: float, T: float) -> Point:
-        """The point at ``a`` on the target curve, by Newton in ln T_T from ``T``."""
-        pt = evaluate(a, T)
+    def on_target(theta: np.ndarray, T: float) -> Point:
+        pt = evaluate(theta, T)
         for _ in range(12):
-            slope = pt.d_apex[1]
-            if abs(pt.apex - target) <= APEX_TOL or not budget():
+            slope = pt.d_apex[-1]
+            if abs(pt.apex - target) <= APEX_TOL or len(history) >= max_evals:
                 break
             if not (np.isfinite(slope) and slope > 0.0):
-                break  # a longer thrust no longer lifts higher: give up at this a_T
-            pt = evaluate(a, pt.T * np.exp(float(np.clip((target - pt.apex) / slope, -0.7, 0.7))))
+                break  # a longer thrust no longer lifts higher
+            pt = evaluate(
+                theta, pt.T * np.exp(float(np.clip((target - pt.apex) / slope, -0.7, 0.7)))
+            )
         return pt
 
-    def at(a: float, near: Point) -> Point:
-        return on_target(a, near.T * near.a / a)  # the same impulse a_T T_T as a first guess
-
-    def bisect(lo: Point, hi: Point, right: Callable[[Point], bool]) -> tuple[Point, Point]:
-        """Narrow ``[lo.a, hi.a]`` to ``a_tol`` keeping ``right(hi)`` and not ``right(lo)``."""
-        while hi.a - lo.a > a_tol and budget():
-            mid = at(0.5 * (lo.a + hi.a), lo)
-            lo, hi = (lo, mid) if right(mid) else (mid, hi)
-        return lo, hi
-
-    def ascends(q: Point) -> bool:
-        return q.reduced_gradient > 0.0
+    def good(q: Point) -> bool:
+        return abs(q.apex - target) <= 10 * APEX_TOL and q.z_max <= limit
 
     start_m = jax.tree.map(np.asarray, run(hop0))
-    pt = on_target(float(hop0.a_T), float(hop0.T_T))
-    if not ascends(pt):  # the optimum is at larger a_T
-        hi = pt if pt.a >= 1.0 else at(1.0, pt)
-        best = hi if not ascends(hi) else min(bisect(pt, hi, ascends), key=lambda q: q.air)
-    else:  # the optimum is at smaller a_T: halve it until the air rises again
-        lo, hi = pt, pt
-        while ascends(lo) and lo.a > A_MIN and budget():
-            lo, hi = at(max(A_MIN, lo.a / 2.0), lo), lo
-        best = lo if ascends(lo) else min(bisect(lo, hi, ascends), key=lambda q: q.air)
-    if best.z_max > limit:  # bottoming: the lowest a_T (a shorter thrust) that keeps the margin
-        top = at(1.0, best)
-        best = top if top.z_max > limit else bisect(best, top, lambda q: q.z_max <= limit)[1]
-    hop = jax.tree.map(float, hop0._replace(a_T=best.a, T_T=best.T))
+    theta0 = np.clip(np.array([float(getattr(hop0, f)) for f in free]), lo_b, hi_b)
+    pt = first = on_target(theta0, float(hop0.T_T))
+    step = 0.1
+    while len(history) < max_evals:
+        g = pt.reduced_gradient()
+        d = -g / max(float(np.max(np.abs(g))), 1e-300)  # steepest descent, largest component 1
+        moved = False
+        while step >= step_tol and len(history) < max_evals:
+            theta = np.clip(pt.theta + step * d * scale, lo_b, hi_b)
+            if np.max(np.abs(theta - pt.theta) / scale) < 0.5 * step_tol:
+                break  # against the bounds: no room to descend
+            # first guess of T_T: the linearised apex condition at the new tunables
+            dln = -float(pt.d_apex[:-1] @ ((theta - pt.theta) / scale)) / pt.d_apex[-1]
+            trial = on_target(theta, pt.T * float(np.exp(np.clip(dln, -1.0, 1.0))))
+            if good(trial) and trial.air < pt.air:
+                pt, moved, step = trial, True, min(2.0 * step, 0.5)
+                break
+            step *= 0.5
+        if not moved:
+            break
+    best = pt
+    hop = jax.tree.map(float, with_values(hop0, p, free, best.theta, best.T))
     tuned = jax.tree.map(np.asarray, run(hop))
-    feasible = abs(best.apex - target) <= 10 * APEX_TOL and best.z_max <= limit
-    return HopTuning(hop, start_m, tuned, feasible, len(history), time.perf_counter() - t0,
-                     history)  # fmt: skip
+    return HopTuning(hop, start_m, tuned, good(best), len(history), time.perf_counter() - t0,
+                     history, first)  # fmt: skip
 
 
 __all__ = [
     "A_MIN",
+    "BOUNDS",
+    "SCALES",
     "APEX_TOL",
     "HOP_K",
     "HopMeasure",
@@ -299,4 +327,5 @@ __all__ = [
     "rollout_measure",
     "plant_samples",
     "tune_hop",
+    "with_values",
 ]
