@@ -115,3 +115,27 @@ def test_hop_measure_is_the_hop_table_traceably(drop):
         n_td = np.cumsum(np.diff(c.astype(int), prepend=0) == 1)
         assert float(m.z_max) == np.max(np.asarray(traj.z)[c & (n_td == k)])
     assert np.isnan(float(th.hop_measure(traj, 3, P.g).apex))
+
+
+@pytest.mark.slow
+def test_tuned_hop_reaches_its_target_with_less_air():
+    """Nominal tuning of a_T, T_T and p1f for a 0.20 m apex on the hybrid rollout; re-measured
+    with the DSP's whole periods from the 5 cm drop, hops 3..7 are within 2 mm of the target and
+    use less air than the untuned default (a_T 1, p1f 0.25 MPa) with only T_T brought on target.
+    Measured (this machine, `tune_hop(..., free=("a_T", "p1f"), max_evals=40)`): apexes 200.4
+    to 202.0 mm, 0.505 g of air a hop against 0.598 g (default, 198.0 mm)."""
+    hop, shape = hop_from_dict({}, P)
+    target = 0.20
+    out = th.tune_hop(th.cycle_measure(Body(), PAPER_GAINS, shape, target), hop, P, target,
+                      free=("a_T", "p1f"), max_evals=40)  # fmt: skip
+    assert out.feasible
+    untuned = hop._replace(T_T=out.on_target_start.T)
+    air = {}
+    for name, h in (("tuned", Hop(**out.hop._asdict())), ("untuned", untuned)):
+        rows = hop_table(hop_rollout(P, Body(), PAPER_GAINS, h, shape, 4000, whole_periods=True),
+                         h, P.g)[2:7]  # fmt: skip
+        air[name] = np.mean([r["air_g"] for r in rows])
+        if name == "tuned":
+            assert all(abs(r["apex_foot_m"] - target) <= 0.002 for r in rows)
+            assert not any(r["bottomed"] for r in rows)
+    assert air["tuned"] < air["untuned"]
