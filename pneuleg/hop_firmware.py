@@ -33,11 +33,19 @@ import numpy as np
 
 from data import io
 from pneuleg import firmware as fw
-from pneuleg_jax import loop
 from pneuleg_jax.controller import Controller
 from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine, touchdown_switch
-from pneuleg_jax.hop_params import TRIGGERS, Body, Hop, HopShape, flight_p2, hop_from_dict
-from pneuleg_jax.hopping import HopTrajectory, _row, hopping_rig
+from pneuleg_jax.hop_params import (
+    TRIGGERS,
+    Body,
+    Hop,
+    HopShape,
+    body_from_dict,
+    check_hop,
+    flight_p2,
+    hop_from_dict,
+)
+from pneuleg_jax.hopping import HopTrajectory, hopping_rig, rig_rollout
 from pneuleg_jax.params import Gains, Params, Scenario, as_dict
 from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
 
@@ -176,10 +184,14 @@ def hop_json(spec: HopSpec) -> dict[str, Any]:
 
 
 # --- `pneuleg export GAINS.json --hop HOP.json` ---------------------------------------------
-def load_hop(path: str | Path, p: Params) -> tuple[Hop, HopShape]:
-    """Read ``hop.json`` (CONTRACT.md) for plant ``p``; errors name the file and the field."""
+def load_hop(path: str | Path, p: Params, body: Body | None = None) -> tuple[Hop, HopShape]:
+    """Read ``hop.json`` (CONTRACT.md) for plant ``p`` and checked as ``pneuleg hop`` checks
+    it (:func:`pneuleg_jax.hop_params.check_hop`, with ``body``: the default rig if None);
+    errors name the file and the field."""
     try:
-        return hop_from_dict(io.read_json_object(path, "hop"), p)
+        hop, shape = hop_from_dict(io.read_json_object(path, "hop"), p)
+        check_hop(hop, p, Body() if body is None else body)
+        return hop, shape
     except ValueError as exc:
         msg = str(exc)
         raise ValueError(msg if msg.startswith("hop file") else f"hop file {path}: {msg}") from None
@@ -198,7 +210,13 @@ def export_command(
     the hop's flight set points are the set points."""
     if getattr(args, "scenario", None):
         raise ValueError("--scenario with --hop: the hop file's flight set points are used")
-    hop, shape = load_hop(args.hop, p)
+    body = Body()
+    if args.params:
+        try:
+            body = body_from_dict(io.read_json_object(args.params, "params"))
+        except ValueError as exc:
+            raise ValueError(f"params file {args.params}: {exc}") from None
+    hop, shape = load_hop(args.hop, p, body)
     prov = fw.provenance(p, g, flight_scenario(p, hop), gains_file=args.gains,
                          params_file=args.params)  # fmt: skip
     prov.pop("scenario_file", None)
@@ -303,14 +321,8 @@ def cosimulate_hop(
     12-bit converter. ``u1 u2`` are the volts the firmware commanded (``Q_u`` exactly)."""
     Tc = spec.ctrl.constants["TC"].value
     ctrl = firmware_hop_controller(spec, quantise_sensors=quantise_sensors, emit_phase=True)
-    res = loop.run(
-        hopping_rig(p, body, hop, Tc, st),
-        ctrl,
-        n_periods,
-        sensor=touchdown_switch(hop, shape),
-        record=lambda y, u, measured: _row(y, u, measured, body),
-    )
-    return HopTrajectory(jnp.arange(n_periods + 1) * Tc, *res.rows)
+    rig = hopping_rig(p, body, hop, Tc, st)
+    return rig_rollout(rig, ctrl, n_periods, body, Tc, sensor=touchdown_switch(hop, shape))
 
 
 def quantise_inputs(spec: HopSpec, z, p1, p2):

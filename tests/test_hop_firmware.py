@@ -389,6 +389,8 @@ def test_export_hop_writes_headers_that_build_and_equal_the_library(tmp_path):
         ({"trigger": "soon"}, [], "trigger"),
         ({"z_f": "high"}, [], "z_f"),
         ({}, ["--scenario", "sc.json"], "--scenario"),
+        ({"h0": 0.001}, [], "h0"),
+        ({"p1f": 0.9e6}, [], "p1f"),
     ],
 )
 def test_export_hop_bad_input_exit_2_nothing_written(tmp_path, capsys, hop, extra, match):
