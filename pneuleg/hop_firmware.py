@@ -34,9 +34,20 @@ import numpy as np
 from data import io
 from pneuleg import firmware as fw
 from pneuleg_jax.controller import Controller
-from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine
-from pneuleg_jax.hop_params import TRIGGERS, Hop, HopShape, flight_p2, hop_from_dict
+from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine, touchdown_switch
+from pneuleg_jax.hop_params import (
+    TRIGGERS,
+    Body,
+    Hop,
+    HopShape,
+    body_from_dict,
+    check_hop,
+    flight_p2,
+    hop_from_dict,
+)
+from pneuleg_jax.hopping import HopTrajectory, hopping_rig, rig_rollout
 from pneuleg_jax.params import Gains, Params, Scenario, as_dict
+from pneuleg_jax.settings import DEFAULT_SETTINGS, Settings
 
 HOP_HEADER_NAME = "pneuleg_hop_consts.h"
 HOP_JSON_NAME = "pneuleg_hop_consts.json"
@@ -173,10 +184,14 @@ def hop_json(spec: HopSpec) -> dict[str, Any]:
 
 
 # --- `pneuleg export GAINS.json --hop HOP.json` ---------------------------------------------
-def load_hop(path: str | Path, p: Params) -> tuple[Hop, HopShape]:
-    """Read ``hop.json`` (CONTRACT.md) for plant ``p``; errors name the file and the field."""
+def load_hop(path: str | Path, p: Params, body: Body | None = None) -> tuple[Hop, HopShape]:
+    """Read ``hop.json`` (CONTRACT.md) for plant ``p`` and checked as ``pneuleg hop`` checks
+    it (:func:`pneuleg_jax.hop_params.check_hop`, with ``body``: the default rig if None);
+    errors name the file and the field."""
     try:
-        return hop_from_dict(io.read_json_object(path, "hop"), p)
+        hop, shape = hop_from_dict(io.read_json_object(path, "hop"), p)
+        check_hop(hop, p, Body() if body is None else body)
+        return hop, shape
     except ValueError as exc:
         msg = str(exc)
         raise ValueError(msg if msg.startswith("hop file") else f"hop file {path}: {msg}") from None
@@ -195,7 +210,13 @@ def export_command(
     the hop's flight set points are the set points."""
     if getattr(args, "scenario", None):
         raise ValueError("--scenario with --hop: the hop file's flight set points are used")
-    hop, shape = load_hop(args.hop, p)
+    body = Body()
+    if args.params:
+        try:
+            body = body_from_dict(io.read_json_object(args.params, "params"))
+        except ValueError as exc:
+            raise ValueError(f"params file {args.params}: {exc}") from None
+    hop, shape = load_hop(args.hop, p, body)
     prov = fw.provenance(p, g, flight_scenario(p, hop), gains_file=args.gains,
                          params_file=args.params)  # fmt: skip
     prov.pop("scenario_file", None)
@@ -262,6 +283,48 @@ def run_fixed_hop_controller(
     return np.asarray(u1), np.asarray(u2), np.asarray(ph)
 
 
+def firmware_hop_controller(
+    spec: HopSpec, *, quantise_sensors: bool = False, emit_phase: bool = False
+) -> Controller:
+    """The fixed-point hop controller as the loop drives it: ``step(c, z, p1, p2, switch) ->
+    ((u1, u2), c)`` with SI readings in and volts out, as ``pneuleg_hop_q_step_f`` converts;
+    with ``quantise_sensors`` the readings first pass the encoder's grid and the 12-bit converter
+    (:func:`pneuleg.firmware.measure`). Drop-in for
+    :func:`pneuleg_jax.hop_controller.hop_controller` in :func:`pneuleg_jax.loop.run`."""
+    inner = fixed_hop_controller(spec, emit_phase=emit_phase)
+    qu = spec.ctrl.q["u"]
+
+    def step(c, z, p1, p2, switch):
+        if quantise_sensors:
+            z, p1, p2 = fw.measure(z, p1, p2)
+        out, c = inner.step(c, *quantise_inputs(spec, z, p1, p2), switch)
+        volts = tuple(u / 2.0**qu for u in out[:2])
+        return ((*volts, out[2]) if emit_phase else volts), c
+
+    return Controller(inner.init, step)  # type: ignore[arg-type]
+
+
+def cosimulate_hop(
+    p: Params,
+    body: Body,
+    hop: Hop,
+    shape: HopShape,
+    spec: HopSpec,
+    n_periods: int,
+    st: Settings = DEFAULT_SETTINGS,
+    *,
+    quantise_sensors: bool = False,
+) -> HopTrajectory:
+    """The hopping rig of :func:`pneuleg_jax.hopping.hop_rollout` with the firmware's
+    fixed-point hop controller (``spec``; its ``TC`` the period) in place of the float one,
+    seeing the same touchdown switch; with ``quantise_sensors`` it reads the encoder and the
+    12-bit converter. ``u1 u2`` are the volts the firmware commanded (``Q_u`` exactly)."""
+    Tc = spec.ctrl.constants["TC"].value
+    ctrl = firmware_hop_controller(spec, quantise_sensors=quantise_sensors, emit_phase=True)
+    rig = hopping_rig(p, body, hop, Tc, st)
+    return rig_rollout(rig, ctrl, n_periods, body, Tc, sensor=touchdown_switch(hop, shape))
+
+
 def quantise_inputs(spec: HopSpec, z, p1, p2):
     """SI readings as the firmware's Q inputs (clamped, truncated as ``_IQN``)."""
     s = spec.ctrl
@@ -275,6 +338,8 @@ __all__ = [
     "HOP_JSON_NAME",
     "HopConstants",
     "HopSpec",
+    "cosimulate_hop",
+    "firmware_hop_controller",
     "fixed_hop_controller",
     "flight_scenario",
     "hop_header",
