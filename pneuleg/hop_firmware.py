@@ -33,6 +33,7 @@ import numpy as np
 
 from data import io
 from pneuleg import firmware as fw
+from pneuleg.firmware import files as fw_files
 from pneuleg_jax.controller import Controller
 from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine, touchdown_switch
 from pneuleg_jax.hop_params import (
@@ -148,7 +149,7 @@ def hop_header(spec: HopSpec) -> str:
     ]
     if "hop" in spec.provenance:
         body = " ".join(f"{k}={v!r}" for k, v in spec.provenance["hop"].items())
-        lines += fw._wrap(f"hop (SI, gauge Pa): {body}")
+        lines += fw_files._wrap(f"hop (SI, gauge Pa): {body}")
     lines += [" */", "#ifndef PNEULEG_HOP_CONSTS_H", "#define PNEULEG_HOP_CONSTS_H", ""]
     lines += ["#include <stdint.h>", ""]
     ints = (("TRIGGER", h.trigger), ("N_T", h.n_T), ("N_D", h.n_d),
@@ -158,8 +159,8 @@ def hop_header(spec: HopSpec) -> str:
     qu = spec.ctrl.q["u"]
     lines += [
         f"/* thrust command deviation 5 a_T [V]; stored {h.du_iq / 2.0**qu:.10g} in Q{qu} */",
-        f"#define PNEULEG_HOP_DU {fw._c_double(h.du)}",
-        f"#define PNEULEG_HOP_DU_IQ {fw._c_int32(h.du_iq)}",
+        f"#define PNEULEG_HOP_DU {fw_files._c_double(h.du)}",
+        f"#define PNEULEG_HOP_DU_IQ {fw_files._c_int32(h.du_iq)}",
         "",
         "#endif /* PNEULEG_HOP_CONSTS_H */",
         "",
