@@ -63,3 +63,134 @@ def use_every_core() -> None:
         return
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
+
+
+# --------------------------------------------------------------------------------------------
+# Several processes (jax.distributed), set up at a command's edge
+
+
+def add_processes(parser: argparse.ArgumentParser) -> None:
+    """``--processes N`` (N local processes on this machine) and, for processes on several
+    hosts, ``--coordinator HOST:PORT --num-processes N --process-id K``."""
+    group = parser.add_argument_group("several processes (jax.distributed)")
+    group.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run over N local processes (1: this one only); their cores share the work",
+    )
+    group.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="address of process 0's coordinator service: run the same command on every host"
+        " with --num-processes and its own --process-id",
+    )
+    group.add_argument("--num-processes", type=int, metavar="N", help="processes in all")
+    group.add_argument("--process-id", type=int, metavar="K", help="this process: 0..N-1")
+
+
+def check_processes(args: argparse.Namespace) -> None:
+    """Refuse inconsistent process options with a one-line ``ValueError``."""
+    if args.processes < 1:
+        raise ValueError(f"--processes {args.processes}: must be >= 1")
+    given = [x is not None for x in (args.coordinator, args.num_processes, args.process_id)]
+    if any(given) and not all(given):
+        raise ValueError("--coordinator, --num-processes and --process-id go together")
+    if all(given):
+        if args.processes != 1:
+            raise ValueError("--processes: not with --coordinator (one process per launch)")
+        if args.num_processes < 1:
+            raise ValueError(f"--num-processes {args.num_processes}: must be >= 1")
+        if not 0 <= args.process_id < args.num_processes:
+            raise ValueError(
+                f"--process-id {args.process_id}: must be in 0..{args.num_processes - 1}"
+            )
+        host, _, port = args.coordinator.rpartition(":")
+        if not host or not port.isdigit():
+            raise ValueError(f"--coordinator {args.coordinator}: expected HOST:PORT")
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` now (for a local coordinator)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def local_cores() -> int:
+    """Cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def start_distributed(
+    coordinator: str,
+    num_processes: int,
+    process_id: int,
+    cpu_devices: int | None = None,
+    timeout_s: int = 120,
+) -> None:
+    """Join ``jax.distributed`` as ``process_id`` of ``num_processes`` (process 0 hosts the
+    coordinator at ``coordinator``), with CPU collectives over gloo; ``cpu_devices`` sets this
+    process's CPU device count (default: as configured). Only before JAX starts its backends;
+    afterwards ``jax.devices()`` lists every process's devices."""
+    import jax
+
+    if cpu_devices is not None:
+        jax.config.update("jax_num_cpu_devices", cpu_devices)
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(
+        coordinator,
+        num_processes,
+        process_id,
+        initialization_timeout=timeout_s,
+        heartbeat_timeout_seconds=max(10, timeout_s // 4),
+        shutdown_timeout_seconds=2 * timeout_s,
+    )
+
+
+def end_distributed(procs: list) -> list[int]:
+    """Process 0 of a local run, its results written: leave ``jax.distributed`` (a barrier the
+    workers wait at on their way out), then wait for the workers; their exit statuses."""
+    import jax
+
+    jax.distributed.shutdown()
+    return stop_workers(procs)
+
+
+def spawn_workers(argv: list[str], coordinator: str, num_processes: int, cpu_devices: int) -> list:
+    """Start processes 1..N-1 of a local ``jax.distributed`` run: ``python -m pneuleg.cli``
+    with ``argv`` plus the coordinator options, each with ``cpu_devices`` CPU devices, in this
+    working directory; their output goes to this process's stderr. Returns the ``Popen``s."""
+    import subprocess
+
+    env = dict(os.environ)
+    env["JAX_NUM_CPU_DEVICES"] = str(cpu_devices)
+    procs = []
+    for k in range(1, num_processes):
+        cmd = [sys.executable, "-m", "pneuleg.cli", *argv]
+        cmd += ["--coordinator", coordinator, "--num-processes", str(num_processes)]
+        cmd += ["--process-id", str(k)]
+        procs.append(subprocess.Popen(cmd, env=env, stdout=sys.__stderr__, stderr=sys.__stderr__))
+    return procs
+
+
+def stop_workers(procs: list, timeout_s: float = 60.0) -> list[int]:
+    """Wait up to ``timeout_s`` for the worker processes, then terminate those still running
+    (``timeout_s = 0``: at once, e.g. when process 0 fails); returns their exit statuses."""
+    import subprocess
+
+    codes = []
+    for proc in procs:
+        try:
+            codes.append(proc.wait(timeout=timeout_s) if timeout_s > 0 else proc.poll())
+        except subprocess.TimeoutExpired:
+            codes.append(None)
+        if codes[-1] is None:
+            proc.terminate()
+            codes[-1] = proc.wait()
+    return codes

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -38,8 +38,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from . import loop, plant
+from .controller import energy_pd
 from .params import Gains, Params, Scenario, check_params
-from .rollout import closed_loop
+from .rollout import Trajectory
 from .settings import DEFAULT_SETTINGS, Settings
 from .summary import summarize
 
@@ -60,6 +62,12 @@ OVERSHOOT_THRESHOLD_MM = 1e-3
 
 DEFAULT_CHUNK = 1024
 """Samples per compiled batch: memory is about chunk x (periods + 1) x 10 x 8 bytes."""
+
+
+def default_chunk(n_devices: int = 1) -> int:
+    """Samples per batch for ``n_devices`` devices: :data:`DEFAULT_CHUNK` per device."""
+    return DEFAULT_CHUNK * max(1, n_devices)
+
 
 DISTRIBUTIONS = ("uniform", "normal", "corners")
 
@@ -211,10 +219,47 @@ def grid_values(
 # Batched, sharded rollouts
 
 
-def _one(base: Params, g: Gains, sc: Scenario, values: dict, n_periods: int, st: Settings):
-    """Summary of one closed-loop rollout of ``base`` with the fields in ``values`` replaced."""
-    traj = closed_loop(base._replace(**values), g, sc, n_periods, st)
-    return summarize(traj, sc)
+def _cast(tree, dtype):
+    """Every float leaf of ``tree`` as ``dtype`` (Python floats included; bools kept)."""
+
+    def one(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree.map(one, tree)
+
+
+class _Seen(NamedTuple):
+    """What :func:`summarize` reads of a trajectory: times, positions, final gauge pressures."""
+
+    t: jax.Array
+    z: jax.Array
+    p1: jax.Array
+    p2: jax.Array
+
+
+def _one(base: Params, g: Gains, sc: Scenario, values: dict, n_periods: int, st: Settings, dtype):
+    """Summary of one closed-loop rollout of ``base`` with the fields in ``values`` replaced,
+    computed in ``dtype``.
+
+    The loop of :func:`~pneuleg_jax.closed_loop` (:func:`pneuleg_jax.loop.run` with the clamped
+    rig and the energy-PD controller, ideal sensors, the same start), recording only the
+    position; the plant, gains, scenario and initial state are cast to ``dtype`` first, so with
+    x64 enabled a ``float32`` study runs in float32 throughout (the state's constructors would
+    otherwise make it float64)."""
+    p, g, sc = _cast((base._replace(**values), g, sc), dtype)
+    zero = jnp.zeros((), dtype)
+    y0 = _cast(plant.initial_state(sc.z0, sc.p10, sc.p20, zero, zero, p), dtype)
+    res = loop.run(
+        plant.clamped_rig(y0, g.Tc, p, st),
+        energy_pd(p, g, sc),
+        n_periods,
+        record=lambda y, u, measured: y.x.z,
+    )
+    y_end = res.final[0]
+    t = jnp.arange(n_periods + 1, dtype=dtype) * g.Tc
+    p1, p2 = plant.gauge(y_end.x.p1)[None], plant.gauge(y_end.x.p2)[None]
+    return summarize(cast(Trajectory, _Seen(t, res.rows, p1, p2)), sc)
 
 
 def device_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
@@ -227,18 +272,30 @@ def device_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
 _COMPILED: dict[tuple, Callable] = {}
 
 
-def _batched(mesh: Mesh, n_periods: int, st: Settings) -> Callable:
+def _batched(mesh: Mesh, n_periods: int, st: Settings, dtype=None) -> Callable:
     """The jitted, vmapped rollout for ``mesh`` (cached, so a repeated study does not re-trace)."""
-    key = (tuple(d.id for d in mesh.devices.flat), n_periods, st)
+    dtype = _dtype(dtype)
+    key = (tuple(d.id for d in mesh.devices.flat), n_periods, st, dtype.name)
     if key not in _COMPILED:
         batch = NamedSharding(mesh, P("batch"))
         repl = NamedSharding(mesh, P())
         fn = jax.vmap(
-            lambda base, g, sc, values: _one(base, g, sc, values, n_periods, st),
+            lambda base, g, sc, values: _one(base, g, sc, values, n_periods, st, dtype),
             in_axes=(None, None, None, 0),
         )
         _COMPILED[key] = jax.jit(fn, in_shardings=(repl, repl, repl, batch), out_shardings=batch)
     return _COMPILED[key]
+
+
+def _dtype(dtype) -> np.dtype:
+    """The study's float type: ``dtype`` (``"float32"``, ``"float64"``, a numpy type) or, for
+    ``None``, JAX's default float (float64 with x64 enabled). Refuses anything else."""
+    out = np.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if out not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"dtype = {dtype!r}: must be float32 or float64")
+    if out == np.float64 and np.dtype(jnp.result_type(float)) != np.float64:
+        raise ValueError("dtype = float64: needs jax_enable_x64 (set by the caller)")
+    return out
 
 
 def _put(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
@@ -255,6 +312,18 @@ def _fetch(x: jax.Array) -> np.ndarray:
     return np.asarray(x)
 
 
+def chunk_layout(n: int, chunk: int, n_devices: int) -> tuple[int, int]:
+    """``(chunk, n_chunks)`` for ``n`` samples: ``chunk`` capped at ``n`` and rounded up to a
+    multiple of ``n_devices``; the chunks a study runs (and a resumed one skips) are these."""
+    c = int(min(chunk, n))
+    c = -(-c // n_devices) * n_devices
+    return c, -(-n // c)
+
+
+ChunkDone = Callable[[int, dict[str, np.ndarray]], None]
+"""``on_chunk(i, summaries)``: chunk ``i`` finished, its summaries (metric -> ``(chunk,)``)."""
+
+
 def run_values(
     base: Params,
     g: Gains,
@@ -266,17 +335,28 @@ def run_values(
     chunk: int = DEFAULT_CHUNK,
     mesh: Mesh | None = None,
     progress: Progress | None = None,
+    dtype: Any = None,
+    done: Mapping[int, Mapping[str, np.ndarray]] | None = None,
+    on_chunk: ChunkDone | None = None,
 ) -> Study:
     """Closed-loop rollouts of ``base`` with the fields of ``values`` (field -> ``(N,)`` SI
     values) replaced sample by sample, ``n_periods`` periods of ``g.Tc`` each, summarised.
 
-    Runs ``ceil(N / chunk)`` batches of ``chunk`` samples (rounded up to a multiple of the mesh
-    size; the last batch padded with copies of the last sample, whose results are dropped), each
-    sharded over ``mesh`` (default: :func:`device_mesh`). The next batch is dispatched before the
-    previous one is fetched, so the devices do not idle while the host collects results.
+    Runs ``ceil(N / chunk)`` batches of ``chunk`` samples (:func:`chunk_layout`: rounded up to
+    a multiple of the mesh size; the last batch padded with copies of the last sample, whose
+    results are dropped), each sharded over ``mesh`` (default: :func:`device_mesh`). The next
+    batch is dispatched before the previous one is fetched, so the devices do not idle while
+    the host collects results.
+
+    ``dtype``: the float type the rollouts run in (``"float32"`` or ``"float64"``; default
+    JAX's default float); the summaries are returned as float64 either way. ``done``: chunk
+    index -> its summaries from an earlier, interrupted run of the same study (not run again;
+    under ``jax.distributed`` every process must pass the same indices). ``on_chunk`` is called
+    with each chunk run here, as it completes (e.g. to store it for a resume).
     """
     if not values:
         raise ValueError("values: no parameter to vary")
+    dtype = _dtype(dtype)
     arrays = {name: np.asarray(v, dtype=np.float64) for name, v in values.items()}
     parse_vary(list(arrays))
     sizes = {a.shape for a in arrays.values()}
@@ -287,30 +367,38 @@ def run_values(
         raise ValueError("values: no samples")
     mesh = device_mesh() if mesh is None else mesh
     n_dev = mesh.devices.size
-    chunk = int(min(chunk, n))
-    chunk = -(-chunk // n_dev) * n_dev
-    fn = _batched(mesh, n_periods, st)
+    chunk, n_chunks = chunk_layout(n, chunk, n_dev)
+    done = {} if done is None else dict(done)
+    fn = _batched(mesh, n_periods, st, dtype)
     batch = NamedSharding(mesh, P("batch"))
-    n_chunks = -(-n // chunk)
     pad = n_chunks * chunk - n
-    padded = {k: np.concatenate([a, np.repeat(a[-1:], pad)]) for k, a in arrays.items()}
+    padded = {
+        k: np.concatenate([a, np.repeat(a[-1:], pad)]).astype(dtype) for k, a in arrays.items()
+    }
 
-    out: dict[str, list[np.ndarray]] = {m: [] for m in METRICS}
+    parts: list[dict[str, np.ndarray] | None] = [None] * n_chunks
+    for i, s in done.items():
+        parts[i] = {m: np.asarray(s[m], dtype=np.float64) for m in METRICS}
+    todo = [i for i in range(n_chunks) if parts[i] is None]
     start = time.perf_counter()
-    pending = None
-    for i in range(n_chunks + 1):
+    pending: tuple[int, Any] | None = None
+    for j in range(len(todo) + 1):
         launched = None
-        if i < n_chunks:
+        if j < len(todo):
+            i = todo[j]
             part = {k: _put(a[i * chunk : (i + 1) * chunk], batch) for k, a in padded.items()}
-            launched = fn(base, g, sc, part)
+            launched = (i, fn(base, g, sc, part))
         if pending is not None:
-            for m in METRICS:
-                out[m].append(_fetch(pending[m]))
+            i_done, res = pending
+            parts[i_done] = {m: np.asarray(_fetch(res[m]), dtype=np.float64) for m in METRICS}
+            if on_chunk is not None:
+                on_chunk(i_done, parts[i_done])
             if progress is not None:
-                progress(min(i * chunk, n), n, time.perf_counter() - start)
+                n_have = sum(len(c[METRICS[0]]) for c in parts if c is not None)
+                progress(min(n_have, n), n, time.perf_counter() - start)
         pending = launched
     wall = time.perf_counter() - start
-    summaries = {m: np.concatenate(v)[:n] for m, v in out.items()}
+    summaries = {m: np.concatenate([c[m] for c in parts if c is not None])[:n] for m in METRICS}
     return Study(arrays, summaries, wall, n_dev, chunk)
 
 
@@ -329,11 +417,27 @@ def run_study(
     chunk: int = DEFAULT_CHUNK,
     mesh: Mesh | None = None,
     progress: Progress | None = None,
+    dtype: Any = None,
+    done: Mapping[int, Mapping[str, np.ndarray]] | None = None,
+    on_chunk: ChunkDone | None = None,
 ) -> Study:
     """Validate, sample (:func:`sample_values`) and run (:func:`run_values`) a study."""
     validate(base, n_samples, spread, vary, chunk)
     values = sample_values(key, base, n_samples, spread, vary, dist)
-    return run_values(base, g, sc, values, n_periods, st, chunk=chunk, mesh=mesh, progress=progress)
+    return run_values(
+        base,
+        g,
+        sc,
+        values,
+        n_periods,
+        st,
+        chunk=chunk,
+        mesh=mesh,
+        progress=progress,
+        dtype=dtype,
+        done=done,
+        on_chunk=on_chunk,
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,9 +14,15 @@ into the unsettled samples is ``inf``), and written to JSON as ``null`` (JSON ha
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import hashlib
 import io as _io
+import json
+import os
+import shutil
 import sys
+import tempfile
 import time
 from functools import partial
 from pathlib import Path
@@ -37,6 +43,17 @@ from pneuleg.commands.common import (
     n_periods,
     seed,
     warn_if_other_plant,
+)
+from pneuleg.runtime import (
+    CommandError,
+    add_processes,
+    check_processes,
+    end_distributed,
+    free_port,
+    local_cores,
+    spawn_workers,
+    start_distributed,
+    stop_workers,
 )
 from pneuleg_jax import montecarlo, plant
 from pneuleg_jax.constants import P_ATM
@@ -83,15 +100,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--chunk",
         type=int,
-        default=montecarlo.DEFAULT_CHUNK,
+        default=None,
         metavar="N",
-        help=f"samples per compiled batch ({montecarlo.DEFAULT_CHUNK}); bounds memory",
+        help="samples per compiled batch (default: chosen for the devices, see"
+        " docs/throughput.md); bounds memory",
+    )
+    parser.add_argument(
+        "--dtype",
+        choices=("float64", "float32"),
+        default="float64",
+        help="float type of the rollouts (float64; float32 is faster, its accuracy cost is in"
+        " docs/throughput.md)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the chunks an interrupted run of the same study left in --out",
     )
     parser.add_argument("--t-final", type=float, default=1.0, metavar="S", help="duration (1 s)")
     parser.add_argument(
         "--worst", type=int, default=3, metavar="K", help="worst samples to plot per criterion (3)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress display on stderr")
+    # A test hook: stop (as a Ctrl-C would) after this many chunks of this run.
+    parser.add_argument("--stop-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
+    add_processes(parser)
     add_out(parser, "out/montecarlo")
 
 
@@ -120,101 +153,264 @@ class _ProgressLine:
         self.stream.flush()
 
 
+CHUNK_STORE = ".pneuleg-montecarlo-chunks"
+"""Folder inside ``--out`` where a study keeps its finished chunks until it succeeds (one
+sub-folder per study, named by a hash of its inputs), so ``--resume`` can pick them up."""
+
+_WORKER_SKIP = {"out", "processes", "coordinator", "num_processes", "process_id", "quiet"}
+_WORKER_SKIP |= {"stop_after_chunks"}  # the test hook stops process 0 only
+
+
+def _worker_argv(args: argparse.Namespace) -> list[str]:
+    """The command line of this run for a worker process: every option of the study as given,
+    without the output and process options."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    argv = ["montecarlo"]
+    for action in parser._actions:
+        if not action.option_strings or action.dest in _WORKER_SKIP:
+            continue
+        value = getattr(args, action.dest, None)
+        if isinstance(action, argparse._StoreTrueAction):
+            argv += [action.option_strings[0]] if value else []
+        elif value is not None:
+            argv += [
+                action.option_strings[0],
+                repr(value) if isinstance(value, float) else str(value),
+            ]
+    return argv
+
+
+def _out_root(staged: str) -> Path:
+    """The ``--out`` folder itself: the CLI runs a command in a staging folder inside it."""
+    path = Path(staged)
+    return path.parent if path.name.startswith(".pneuleg-montecarlo-") else path
+
+
+class _ChunkStore:
+    """Finished chunks of one study on disk (``<--out>/.pneuleg-montecarlo-chunks/<hash>/``,
+    one ``chunk-<i>.npz`` of its summaries each, written atomically), removed after success."""
+
+    def __init__(self, root: Path, key: str, n_chunks: int) -> None:
+        self.folder = root / CHUNK_STORE / key
+        self.n_chunks = n_chunks
+
+    def load(self) -> dict[int, dict[str, np.ndarray]]:
+        done = {}
+        for i in range(self.n_chunks):
+            path = self.folder / f"chunk-{i:06d}.npz"
+            try:
+                with np.load(path) as z:
+                    done[i] = {m: np.asarray(z[m]) for m in montecarlo.METRICS}
+            except (OSError, KeyError, ValueError):
+                continue  # missing or unreadable: run it again
+        return done
+
+    def save(self, i: int, summaries: dict[str, np.ndarray]) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        tmp = self.folder / f".chunk-{i:06d}.{os.getpid()}.npz"
+        np.savez(tmp, **summaries)
+        os.replace(tmp, self.folder / f"chunk-{i:06d}.npz")
+
+    def clear(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+        try:
+            self.folder.parent.rmdir()  # the store itself, once no study is left in it
+        except OSError:
+            pass
+
+
+def study_key(
+    params: Params,
+    gains: Gains,
+    scenario: Scenario,
+    settings: Settings,
+    n: int,
+    values: dict[str, np.ndarray],
+    dtype: str,
+    chunk: int,
+) -> str:
+    """A hash of everything a study's chunks depend on: the plant, gains, scenario, settings,
+    periods, float type, chunk size and the sampled values themselves (so the seed, spread,
+    distribution, sample count and varied fields too)."""
+    h = hashlib.sha256()
+    meta = {
+        "params": as_dict(params),
+        "gains": as_dict(gains),
+        "scenario": as_dict(scenario),
+        "settings": [settings.flow, settings.n_sub, settings.pr_lam, settings.ad],
+        "n_periods": n,
+        "dtype": dtype,
+        "chunk": chunk,
+        "varied": list(values),
+    }
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    for name in values:
+        h.update(np.ascontiguousarray(values[name], dtype=np.float64).tobytes())
+    return h.hexdigest()[:20]
+
+
+def _agree(done: dict[int, dict[str, np.ndarray]], n_chunks: int) -> dict:
+    """Under ``jax.distributed``: every process takes process 0's set of finished chunks (the
+    others hold no chunk store: their entries are placeholders, never written out)."""
+    if jax.process_count() == 1:
+        return done
+    from jax.experimental import multihost_utils
+
+    mask = np.zeros(n_chunks, dtype=np.int32)
+    mask[list(done)] = 1
+    mask = np.asarray(multihost_utils.broadcast_one_to_all(mask))
+    if jax.process_index() == 0:
+        return done
+    nan = {m: np.full(1, np.nan) for m in montecarlo.METRICS}
+    return {int(i): nan for i in np.flatnonzero(mask)}
+
+
 def run(args: argparse.Namespace) -> int:
     params, gains, scenario, settings = load_model(args)
     warn_if_other_plant("montecarlo", args.gains, params, args.params)
     flags = {"samples": "--samples", "spread": "--spread", "chunk": "--chunk", "vary": "--vary"}
+    chunk_req = 1 if args.chunk is None else args.chunk
     with flag_names(flags):
         vary = montecarlo.parse_vary(args.vary)
-        montecarlo.validate(params, args.samples, args.spread, vary, args.chunk)
+        montecarlo.validate(params, args.samples, args.spread, vary, chunk_req)
     if args.worst < 0:
         raise ValueError(f"--worst {args.worst}: must be >= 0")
+    check_processes(args)
     n = n_periods(args.t_final, gains.Tc)
-    check_study_size(args.samples, n)
+    check_study_size(args.samples, n, cores=local_cores())  # before JAX starts its backends
     out = io.prepare_out(args.out)
 
-    study = montecarlo.run_study(
-        jax.random.key(args.seed),
-        params,
-        gains,
-        scenario,
-        args.samples,
-        args.spread,
-        n,
-        settings,
-        vary=vary,
-        dist=args.dist,
-        chunk=args.chunk,
-        progress=None if args.quiet else _ProgressLine(),
-    )
-    stats = montecarlo.statistics(study)
-    worst = montecarlo.worst_indices(study, args.worst)
-    result = {
-        "N": args.samples,
-        "seed": args.seed,
-        "spread": args.spread,
-        "dist": args.dist,
-        "varied": list(vary),
-        "varied_parameters": {
-            name: {
-                "nominal": float(getattr(params, name)),
-                "low": float(getattr(params, name)) * (1.0 - args.spread),
-                "high": float(getattr(params, name)) * (1.0 + args.spread),
-                "sampled_min": float(np.min(study.values[name])),
-                "sampled_max": float(np.max(study.values[name])),
-            }
-            for name in vary
-        },
-        "n_overshoot": stats["n_overshoot"],
-        "overshoot_threshold_mm": montecarlo.OVERSHOOT_THRESHOLD_MM,
-        "n_failed": stats["n_failed"],
-        "n_not_settled": stats["n_not_settled"],
-        "metrics": stats["metrics"],
-        "settling_time_note": "inf (not settled within t_final) sorts above every finite time;"
-        " a percentile reaching into unsettled samples is inf, written as null",
-        "worst": {
-            crit: [
-                {
-                    "index": i,
-                    "values": {k: float(v[i]) for k, v in study.values.items()},
-                    "summary": {m: float(study.summaries[m][i]) for m in montecarlo.METRICS},
-                }
-                for i in idx
-            ]
-            for crit, idx in worst.items()
-        },
-        "t_final_s": n * gains.Tc,
-        "n_periods": n,
-        "settings": {"flow": settings.flow, "n_sub": settings.n_sub, "pr_lam": settings.pr_lam},
-        "params": as_dict(params),
-        "gains": as_dict(gains),
-        "scenario": as_dict(scenario),
-        "n_devices": study.n_devices,
-        "devices": [str(d) for d in jax.devices()],
-        "chunk": study.chunk,
-        "wall_s_including_compile": study.wall_s,
-    }
-    io.write_json(out / "montecarlo.json", result)
-    io.atomic_write_text(out / "samples.csv", samples_csv(study))
-    histogram_figure(out / "histograms.png", study, title=_title(args, vary))
-    scatter_figure(out / "scatter.png", study, params, title=_title(args, vary))
-    if args.worst > 0:
-        worst_figure(out / "worst.png", study, worst, params, gains, scenario, n, settings)
-    m = stats["metrics"]
-    print(
-        f"{args.samples} samples (+-{args.spread * 100:g} % on {','.join(vary)}):"
-        f" final error {m['final_error_mm']['min']:+.4f}..{m['final_error_mm']['max']:+.4f} mm,"
-        f" overshoot max {m['overshoot_mm']['max']:.4f} mm ({stats['n_overshoot']} samples),"
-        f" p1 error max |{max(abs(m['final_p1_error_MPa']['min']), abs(m['final_p1_error_MPa']['max'])) * 1e3:.3f}| kPa,"  # noqa: E501
-        f" p2 error max |{max(abs(m['final_p2_error_MPa']['min']), abs(m['final_p2_error_MPa']['max'])) * 1e3:.3f}| kPa"  # noqa: E501
-        f" -> {out}"
-    )
-    if stats["n_failed"]:
-        sys.stderr.write(
-            f"pneuleg montecarlo: warning: {stats['n_failed']} sample(s) gave NaN summaries"
-            " (left out of the metrics; see samples.csv)\n"
+    workers: list = []
+    with contextlib.ExitStack() as stack:
+        if args.processes > 1:  # this process is process 0 of N local ones
+            per = max(1, local_cores() // args.processes)
+            address = f"127.0.0.1:{free_port()}"
+            scratch = stack.enter_context(tempfile.TemporaryDirectory(prefix="pneuleg-mc-"))
+            argv = [*_worker_argv(args), "--quiet", "--out", scratch]
+            workers = spawn_workers(argv, address, args.processes, per)
+            stack.callback(stop_workers, workers, 0.0)  # on the way out: none left running
+            start_distributed(address, args.processes, 0, cpu_devices=per)
+        elif args.coordinator is not None:
+            start_distributed(args.coordinator, args.num_processes, args.process_id)
+        lead = jax.process_index() == 0
+        values = montecarlo.sample_values(
+            jax.random.key(args.seed), params, args.samples, args.spread, vary, args.dist
         )
-    return 0
+        n_dev = len(jax.devices())
+        chunk = montecarlo.default_chunk(n_dev) if args.chunk is None else args.chunk
+        chunk, n_chunks = montecarlo.chunk_layout(args.samples, chunk, n_dev)
+        key = study_key(params, gains, scenario, settings, n, values, args.dtype, chunk)
+        store = _ChunkStore(_out_root(args.out), key, n_chunks) if lead else None
+        done: dict[int, dict[str, np.ndarray]] = {}
+        if store is not None:
+            if args.resume:
+                done = store.load()
+                sys.stderr.write(
+                    f"montecarlo: resuming, {len(done)} of {n_chunks} chunks already done\n"
+                )
+            else:
+                store.clear()  # an earlier run's chunks of this study: not asked for
+        done = _agree(done, n_chunks)
+        ran = [0]
+
+        def on_chunk(i: int, summaries: dict[str, np.ndarray]) -> None:
+            if store is not None:
+                store.save(i, summaries)
+            ran[0] += 1
+            if args.stop_after_chunks is not None and ran[0] >= args.stop_after_chunks:
+                raise KeyboardInterrupt  # the test hook: as if Ctrl-C came now
+
+        study = montecarlo.run_values(
+            params,
+            gains,
+            scenario,
+            values,
+            n,
+            settings,
+            chunk=chunk,
+            progress=None if args.quiet or not lead else _ProgressLine(),
+            dtype=args.dtype,
+            done=done,
+            on_chunk=on_chunk,
+        )
+        n_devices, devices = study.n_devices, [str(d) for d in jax.devices()]
+        if not lead:
+            return 0  # process 0 writes the results
+        stats = montecarlo.statistics(study)
+        worst = montecarlo.worst_indices(study, args.worst)
+        result = {
+            "N": args.samples,
+            "seed": args.seed,
+            "spread": args.spread,
+            "dist": args.dist,
+            "varied": list(vary),
+            "varied_parameters": {
+                name: {
+                    "nominal": float(getattr(params, name)),
+                    "low": float(getattr(params, name)) * (1.0 - args.spread),
+                    "high": float(getattr(params, name)) * (1.0 + args.spread),
+                    "sampled_min": float(np.min(study.values[name])),
+                    "sampled_max": float(np.max(study.values[name])),
+                }
+                for name in vary
+            },
+            "n_overshoot": stats["n_overshoot"],
+            "overshoot_threshold_mm": montecarlo.OVERSHOOT_THRESHOLD_MM,
+            "n_failed": stats["n_failed"],
+            "n_not_settled": stats["n_not_settled"],
+            "metrics": stats["metrics"],
+            "settling_time_note": "inf (not settled within t_final) sorts above every finite time;"
+            " a percentile reaching into unsettled samples is inf, written as null",
+            "worst": {
+                crit: [
+                    {
+                        "index": i,
+                        "values": {k: float(v[i]) for k, v in study.values.items()},
+                        "summary": {m: float(study.summaries[m][i]) for m in montecarlo.METRICS},
+                    }
+                    for i in idx
+                ]
+                for crit, idx in worst.items()
+            },
+            "t_final_s": n * gains.Tc,
+            "n_periods": n,
+            "settings": {"flow": settings.flow, "n_sub": settings.n_sub, "pr_lam": settings.pr_lam},
+            "params": as_dict(params),
+            "gains": as_dict(gains),
+            "scenario": as_dict(scenario),
+            "dtype": args.dtype,
+            "n_devices": n_devices,
+            "devices": devices,
+            "n_processes": jax.process_count(),
+            "chunk": study.chunk,
+            "wall_s_including_compile": study.wall_s,
+        }
+        io.write_json(out / "montecarlo.json", result)
+        io.atomic_write_text(out / "samples.csv", samples_csv(study))
+        histogram_figure(out / "histograms.png", study, title=_title(args, vary))
+        scatter_figure(out / "scatter.png", study, params, title=_title(args, vary))
+        if args.worst > 0:
+            worst_figure(out / "worst.png", study, worst, params, gains, scenario, n, settings)
+        m = stats["metrics"]
+        print(
+            f"{args.samples} samples (+-{args.spread * 100:g} % on {','.join(vary)}):"
+            f" final error {m['final_error_mm']['min']:+.4f}..{m['final_error_mm']['max']:+.4f} mm,"
+            f" overshoot max {m['overshoot_mm']['max']:.4f} mm ({stats['n_overshoot']} samples),"
+            f" p1 error max |{max(abs(m['final_p1_error_MPa']['min']), abs(m['final_p1_error_MPa']['max'])) * 1e3:.3f}| kPa,"  # noqa: E501
+            f" p2 error max |{max(abs(m['final_p2_error_MPa']['min']), abs(m['final_p2_error_MPa']['max'])) * 1e3:.3f}| kPa"  # noqa: E501
+            f" -> {out}"
+        )
+        if store is not None:
+            store.clear()
+        if workers and any(end_distributed(workers)):
+            raise CommandError("a worker process failed (its message is above)")
+        if stats["n_failed"]:
+            sys.stderr.write(
+                f"pneuleg montecarlo: warning: {stats['n_failed']} sample(s) gave NaN summaries"
+                " (left out of the metrics; see samples.csv)\n"
+            )
+        return 0
 
 
 def check_study_size(samples: int, n: int, cores: int | None = None) -> None:
