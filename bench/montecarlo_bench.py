@@ -1,14 +1,19 @@
-"""Monte Carlo throughput: rollouts per second of the paper's scenario, one vs two devices.
+"""Monte Carlo throughput: rollouts per second of the paper's scenario by chunk size, device
+count and float type, and the float32 path's accuracy cost.
 
-    .venv/bin/python -m bench.montecarlo_bench [--sizes 1024,10000] [--devices 1,2] [--repeats 3]
+    .venv/bin/python -m bench.montecarlo_bench [--chunks 64,256,1024,4096,8192] [--devices 1,2]
+        [--f32-chunks 1024,4096] [--repeats 3] [--accuracy 2048]
 
-Each (devices, N) case runs in a fresh subprocess (``XLA_FLAGS`` must be set before JAX starts),
-which compiles once on one chunk, then times ``--repeats`` full studies of N samples (1 s, default
-settings, uniform +-20 % on Fc Fs Bv ps) and reports the median, and its peak resident memory
-(``ru_maxrss``) before and after the studies. The parent also estimates the machine's limit: the
-operations of one plant period from XLA's cost analysis of the compiled, vmapped
-``plant.period`` against the cores' peak double-precision rate. Prints a table and writes
-``bench/montecarlo_results.json``.
+Each case (devices, dtype, chunk) runs in a fresh subprocess (the CPU device count must be set
+before JAX starts), which compiles once on one chunk and then times studies of two sample
+counts N1 < N2 (each a whole number of chunks; 1 s, default settings, uniform +-20 % on Fc Fs Bv
+ps), interleaved, ``--repeats`` times each. The rate is the increment ``(N2 - N1) / (t2 - t1)``
+of the medians, so start-up, compilation and the first dispatch cancel. The parent also
+estimates the machine's limit: the operations of one plant period from XLA's cost analysis
+against the cores' peak double-precision rate; and, with ``--accuracy N``, runs N samples in
+float64 and float32 and records how far the section-3 metrics move. Prints a table and writes
+``bench/montecarlo_results.json``. The machine is shared: figures are noisy (medians, same
+process for the two sample counts, load average recorded).
 """
 
 from __future__ import annotations
@@ -72,7 +77,13 @@ def _install_fast_pow() -> None:
     chamber.sqrt_temperature = sqrt_temperature
 
 
-def _worker(n: int, repeats: int, chunk: int, what_if: bool = False) -> dict:
+def _sizes(chunk: int) -> tuple[int, int]:
+    """Two sample counts, whole numbers of chunks: about 1024 and 1024 + 4096."""
+    n1 = chunk * max(1, -(-1024 // chunk))
+    return n1, n1 + chunk * max(1, -(-4096 // chunk))
+
+
+def _worker(chunk: int, repeats: int, dtype: str, what_if: bool = False) -> dict:
     import jax
     import numpy as np
 
@@ -82,7 +93,8 @@ def _worker(n: int, repeats: int, chunk: int, what_if: bool = False) -> dict:
 
     base, g, sc, st = Params(), PAPER_GAINS, PAPER_SCENARIO, Settings()
     n_periods = round(1.0 / g.Tc)
-    values = mc.sample_values(jax.random.key(0), base, n, 0.2)
+    n1, n2 = _sizes(chunk)
+    values = mc.sample_values(jax.random.key(0), base, n2, 0.2)
     deviation = None
     if what_if:  # the same samples before and after the patch: how far the results move
         check = {k: v[:64] for k, v in values.items()}
@@ -95,50 +107,91 @@ def _worker(n: int, repeats: int, chunk: int, what_if: bool = False) -> dict:
             m: float(np.max(np.abs(new[m] - ref[m])))
             for m in ("final_error_mm", "overshoot_mm", "final_p1_error_MPa", "final_p2_error_MPa")
         }
+
+    def study(n: int):
+        part = {k: v[:n] for k, v in values.items()}
+        return mc.run_values(base, g, sc, part, n_periods, st, chunk=chunk, dtype=dtype)
+
     t0 = time.perf_counter()
-    warm = {k: v[: min(chunk, n)] for k, v in values.items()}
-    first = mc.run_values(base, g, sc, warm, n_periods, st, chunk=chunk)
+    first = study(min(chunk, n1))
     compile_s = time.perf_counter() - t0
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    walls, cpus = [], []
+    walls: dict[int, list[float]] = {n1: [], n2: []}
+    cpus: dict[int, list[float]] = {n1: [], n2: []}
     for _ in range(repeats):
-        c0 = time.process_time()
-        study = mc.run_values(base, g, sc, values, n_periods, st, chunk=chunk)
-        walls.append(study.wall_s)
-        cpus.append(time.process_time() - c0)
+        for n in (n1, n2):
+            c0 = time.process_time()
+            walls[n].append(study(n).wall_s)
+            cpus[n].append(time.process_time() - c0)
     rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    wall = statistics.median(walls)
+    w1, w2 = statistics.median(walls[n1]), statistics.median(walls[n2])
+    c1, c2 = statistics.median(cpus[n1]), statistics.median(cpus[n2])
     return {
-        "N": n,
         "devices": len(jax.devices()),
+        "dtype": dtype,
         "chunk": first.chunk,
+        "N1": n1,
+        "N2": n2,
         "repeats": repeats,
-        "walls_s": walls,
-        "median_wall_s": wall,
-        "rollouts_per_s": n / wall,
-        "cpu_s": cpus,
+        "walls_s": {str(k): v for k, v in walls.items()},
+        "median_wall_s": {str(n1): w1, str(n2): w2},
+        "rollouts_per_s": (n2 - n1) / max(w2 - w1, 1e-9),
+        "rollouts_per_s_whole_N2": n2 / w2,
         # load-independent proxy on a shared machine: rollouts per second of CPU time used
-        "rollouts_per_cpu_s": n / statistics.median(cpus),
+        "rollouts_per_cpu_s": (n2 - n1) / max(c2 - c1, 1e-9),
         "first_chunk_s_including_compile": compile_s,
         "peak_rss_MiB_after_compile": rss_before / 1024,
         "peak_rss_MiB": rss_after / 1024,
-        "n_overshoot": mc.statistics(study)["n_overshoot"],
         "what_if_fast_pow": what_if,
         "what_if_max_abs_deviation": deviation,
     }
 
 
-def _run_case(n: int, devices: int, repeats: int, chunk: int, what_if: bool = False) -> dict:
+def _run_case(chunk: int, devices: int, repeats: int, dtype: str, what_if: bool = False) -> dict:
     env = dict(os.environ)
-    flags = env.get("XLA_FLAGS", "")
-    env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
+    env["JAX_NUM_CPU_DEVICES"] = str(devices)
     env["JAX_PLATFORMS"] = "cpu"
-    cmd = [sys.executable, "-m", "bench.montecarlo_bench", "--worker", str(n)]
-    cmd += ["--repeats", str(repeats), "--chunk", str(chunk)] + (["--what-if"] if what_if else [])
+    cmd = [sys.executable, "-m", "bench.montecarlo_bench", "--worker", str(chunk)]
+    cmd += ["--repeats", str(repeats), "--dtype", dtype] + (["--what-if"] if what_if else [])
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
-        raise RuntimeError(f"worker N={n} devices={devices} failed:\n{proc.stderr}")
+        raise RuntimeError(f"worker chunk={chunk} devices={devices} failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+METRICS_3 = ("final_error_mm", "final_p1_error_MPa", "final_p2_error_MPa", "overshoot_mm")
+
+
+def float32_accuracy(n: int, chunk: int = 1024) -> dict:
+    """The same ``n`` samples (uniform +-20 % on Fc Fs Bv ps, seed 0, 1 s) in float64 and
+    float32 (this process, x64 enabled): the section-3 metrics' largest differences, the
+    overshoot fraction in each, and the samples whose overshoot verdict differs."""
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Settings
+    from pneuleg_jax import montecarlo as mc
+
+    values = mc.sample_values(jax.random.key(0), Params(), n, 0.2)
+    args = (Params(), PAPER_GAINS, PAPER_SCENARIO, values, 1000, Settings())
+    r = {dt: mc.run_values(*args, chunk=chunk, dtype=dt).summaries for dt in ("float64", "float32")}
+    a, b = r["float64"], r["float32"]
+    over_a = a["overshoot_mm"] > mc.OVERSHOOT_THRESHOLD_MM
+    over_b = b["overshoot_mm"] > mc.OVERSHOOT_THRESHOLD_MM
+    rel = {m: np.abs(a[m] - b[m]) for m in METRICS_3}
+    return {
+        "N": n,
+        "max_abs_difference": {m: float(np.max(v)) for m, v in rel.items()},
+        "p99_abs_difference": {m: float(np.percentile(v, 99)) for m, v in rel.items()},
+        "max_abs_final_error_mm": {"float64": float(np.max(np.abs(a["final_error_mm"]))),
+                                   "float32": float(np.max(np.abs(b["final_error_mm"])))},
+        "overshoot_fraction": {"float64": float(np.mean(over_a)),
+                               "float32": float(np.mean(over_b))},
+        "overshoot_verdicts_differing": int(np.sum(over_a != over_b)),
+        "non_finite": {"float64": int(np.sum(~np.isfinite(a["final_error_mm"]))),
+                       "float32": int(np.sum(~np.isfinite(b["final_error_mm"])))},
+    }  # fmt: skip
 
 
 def cost_estimate(batch: int = 1024) -> dict:
@@ -249,113 +302,90 @@ def _cpu_hz() -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--worker", type=int, metavar="N", help=argparse.SUPPRESS)
-    ap.add_argument("--sizes", default="1024,10000", help="sample counts (1024,10000)")
+    ap.add_argument("--worker", type=int, metavar="CHUNK", help=argparse.SUPPRESS)
+    ap.add_argument("--dtype", default="float64", help=argparse.SUPPRESS)
+    ap.add_argument("--chunks", default="64,256,1024,4096,8192", help="float64 chunk sizes")
+    ap.add_argument("--f32-chunks", default="1024,4096", help="float32 chunk sizes (max devices)")
     ap.add_argument("--devices", default="1,2", help="CPU device counts (1,2)")
-    ap.add_argument(
-        "--repeats",
-        default="3",
-        help="timed repeats per case, one value or one per size (3)",
-    )
-    ap.add_argument("--chunk", type=int, default=1024, help="samples per batch (1024)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats per sample count (3)")
+    ap.add_argument("--accuracy", type=int, default=2048, metavar="N", help="float32 check (0: no)")
     ap.add_argument("--out", default=str(RESULTS), help="results JSON")
     ap.add_argument(
         "--what-if",
         action="store_true",
-        help="also time the smallest N with a vectorised pow in the chamber temperature",
+        help="also time chunk 1024 with a vectorised pow in the chamber temperature",
     )
     args = ap.parse_args(argv)
     if args.worker is not None:
-        print(json.dumps(_worker(args.worker, int(args.repeats), args.chunk, args.what_if)))
+        print(json.dumps(_worker(args.worker, args.repeats, args.dtype, args.what_if)))
         return 0
 
-    sizes = [int(s) for s in args.sizes.split(",")]
+    chunks = [int(c) for c in args.chunks.split(",") if c]
+    f32_chunks = [int(c) for c in args.f32_chunks.split(",") if c]
     devices = [int(d) for d in args.devices.split(",")]
-    reps = [int(r) for r in args.repeats.split(",")]
-    repeats = dict(
-        zip(sizes, reps if len(reps) == len(sizes) else reps[:1] * len(sizes), strict=True)
-    )
+    plan = [(d, "float64", c) for c in chunks for d in devices]
+    plan += [(max(devices), "float32", c) for c in f32_chunks]
+    plan += [(max(devices), "float64", 1024, True)] if args.what_if else []  # type: ignore[list-item]
     cases = []
-    for d in devices:
-        for n in sizes:
-            res = _run_case(n, d, repeats[n], args.chunk)
-            cases.append(res)
-            print(
-                f"devices {d}  N {n:6d}: {res['rollouts_per_s']:7.0f} rollouts/s"
-                f" (median of {repeats[n]}: {res['median_wall_s']:.2f} s), peak RSS"
-                f" {res['peak_rss_MiB']:.0f} MiB",
-                file=sys.stderr,
-            )
-    if args.what_if:
-        for d in devices:
-            res = _run_case(min(sizes), d, repeats[min(sizes)], args.chunk, what_if=True)
-            cases.append(res)
-            print(
-                f"what-if fast pow, devices {d}  N {res['N']}: {res['rollouts_per_s']:.0f}"
-                " rollouts/s",
-                file=sys.stderr,
-            )
+    for d, dtype, c, *what in plan:
+        res = _run_case(c, d, args.repeats, dtype, bool(what))
+        cases.append(res)
+        print(
+            f"devices {d} {dtype} chunk {res['chunk']:5d}: {res['rollouts_per_s']:7.0f} rollouts/s"
+            f" (N {res['N1']} -> {res['N2']}), peak RSS {res['peak_rss_MiB']:.0f} MiB",
+            file=sys.stderr,
+        )
     est = cost_estimate()
     est["ns_per_element"] = elementwise_costs()
+    accuracy = float32_accuracy(args.accuracy) if args.accuracy else None
     load = os.getloadavg()
 
+    pr = est["per_rollout_1s"]
+    peak = est["peak_flops_f64"]
+    for c in cases:
+        c["fraction_of_f64_peak"] = c["rollouts_per_s"] * pr["flops"] / peak
     print()
     print(
-        "| devices | N | chunk | rollouts/s | median wall [s] | rollouts per CPU-s"
-        " | first chunk incl. compile [s] | peak RSS [MiB] |"
+        "| devices | dtype | chunk | N1 -> N2 | rollouts/s (increment) | rollouts/s (N2 whole)"
+        " | per CPU-s | fraction of f64 peak | first chunk incl. compile [s] | peak RSS [MiB] |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for c in cases:
         tag = " (what-if fast pow)" if c["what_if_fast_pow"] else ""
         print(
-            f"| {c['devices']} | {c['N']}{tag} | {c['chunk']} | {c['rollouts_per_s']:.0f} |"
-            f" {c['median_wall_s']:.2f} | {c['rollouts_per_cpu_s']:.0f} |"
-            f" {c['first_chunk_s_including_compile']:.1f} |"
-            f" {c['peak_rss_MiB']:.0f} |"
+            f"| {c['devices']} | {c['dtype']}{tag} | {c['chunk']} | {c['N1']} -> {c['N2']} |"
+            f" {c['rollouts_per_s']:.0f} | {c['rollouts_per_s_whole_N2']:.0f} |"
+            f" {c['rollouts_per_cpu_s']:.0f} | {c['fraction_of_f64_peak'] * 100:.1f} % |"
+            f" {c['first_chunk_s_including_compile']:.1f} | {c['peak_rss_MiB']:.0f} |"
         )
-    speedups = {}
-    for n in sizes:
-        r = {
-            c["devices"]: c["rollouts_per_s"]
-            for c in cases
-            if c["N"] == n and not c["what_if_fast_pow"]
-        }
-        if 1 in r and 2 in r:
-            speedups[str(n)] = r[2] / r[1]
-            print(f"speed-up 1 -> 2 devices at N = {n}: {r[2] / r[1]:.2f}x")
-    pr = est["per_rollout_1s"]
+    plain = [c for c in cases if not c["what_if_fast_pow"]]
+    best = {}
+    for dtype in ("float64", "float32"):
+        rows = [c for c in plain if c["dtype"] == dtype]
+        if rows:
+            b = max(rows, key=lambda c: c["rollouts_per_s"])
+            best[dtype] = {k: b[k] for k in ("devices", "chunk", "rollouts_per_s")}
+            best[dtype]["fraction_of_f64_peak"] = b["fraction_of_f64_peak"]
+    if "float64" in best and "float32" in best:
+        best["float32_over_float64"] = (
+            best["float32"]["rollouts_per_s"] / best["float64"]["rollouts_per_s"]
+        )
+    print(f"best: {json.dumps(best)}")
     print(
         f"\ncost analysis: {est['per_period']['flops']:.0f} flops +"
         f" {est['per_period']['transcendentals']:.0f} transcendentals per plant period"
-        f" ({est['rhs_evaluations_per_period_equivalent']:.1f} rhs evaluations' worth; one rhs ="
-        f" {est['per_rhs_evaluation']['flops']:.0f} flops +"
-        f" {est['per_rhs_evaluation']['transcendentals']:.0f} transcendentals);"
-        f" {pr['flops'] / 1e6:.2f} Mflop + {pr['transcendentals'] / 1e6:.3f} M transcendentals"
-        f" per 1 s rollout"
+        f" ({est['rhs_evaluations_per_period_equivalent']:.1f} rhs evaluations' worth);"
+        f" {pr['flops'] / 1e6:.2f} Mflop per 1 s rollout; peak {peak / 1e9:.0f} GFLOP/s f64"
+        f" ({est['cores']} cores x {est['cpu_hz'] / 1e9:.2f} GHz x {FLOP_PER_CYCLE_F64}): limit"
+        f" {est['limit_rollouts_per_s_flops_only']:.0f} rollouts/s counting flops only"
     )
-    print(
-        f"peak {est['peak_flops_f64'] / 1e9:.0f} GFLOP/s f64 ({est['cores']} cores x"
-        f" {est['cpu_hz'] / 1e9:.2f} GHz x {FLOP_PER_CYCLE_F64}): limit"
-        f" {est['limit_rollouts_per_s_flops_only']:.0f} rollouts/s counting flops only,"
-        f" {est['limit_rollouts_per_s_with_transcendentals']:.0f} rollouts/s with each"
-        f" transcendental at {TRANSCENDENTAL_FLOPS} flops"
-    )
-    ns = est["ns_per_element"]
-    print(
-        "ns per float64 element: "
-        + ", ".join(f"{k} {v:.1f}" for k, v in ns.items())
-        + "; the chamber temperature uses exp and log (2 each per rhs evaluation)"
-    )
-    best = max((c for c in cases if not c["what_if_fast_pow"]), key=lambda c: c["rollouts_per_s"])
-    achieved = best["rollouts_per_s"] * pr["flops"]
-    print(
-        f"best measured: {best['rollouts_per_s']:.0f} rollouts/s = {achieved / 1e9:.1f} GFLOP/s,"
-        f" {achieved / est['peak_flops_f64'] * 100:.1f} % of peak; load average during the"
-        f" run {load[0]:.1f} on {est['cores']} cores (shared machine: timings noisy)"
-    )
+    if accuracy is not None:
+        print(f"float32 accuracy: {json.dumps(accuracy)}")
+    print(f"load average during the run {load[0]:.1f} on {est['cores']} cores (shared machine)")
     result = {
         "cases": cases,
-        "speedup_1_to_2_devices": speedups,
+        "best": best,
+        "float32_accuracy": accuracy,
         "estimate": est,
         "load_average": load,
         "python": platform.python_version(),
