@@ -58,6 +58,7 @@ from pneuleg_jax.flow import flow_law  # noqa: E402
 from pneuleg_jax.summary import SETTLING_BAND  # noqa: E402
 
 RESULTS = Path(__file__).with_name("period_variants_results.json")
+DEFAULT = Settings()
 
 
 class Lane(NamedTuple):
@@ -226,7 +227,7 @@ def batched(mesh, n: int, st: Settings, dtype=np.float64):
     return jax.jit(f, in_shardings=(repl, repl, repl, batch), out_shardings=batch)
 
 
-def trajectory(p: Params, g, sc, n: int, st: Settings = Settings()) -> np.ndarray:
+def trajectory(p: Params, g, sc, n: int, st: Settings = DEFAULT) -> np.ndarray:
     """One lane, unbatched: the position at each period start ``0..n`` (for the comparison)."""
 
     @jax.jit
@@ -321,9 +322,9 @@ def main(argv: list[str] | None = None) -> int:
         "times_s": times,
         "load_average": os.getloadavg(),
     }
-    print(json.dumps({k: out[k] for k in ("rollouts_per_s", "speedup", "summaries_bit_identical",
-                                          "max_abs_summary_difference",
-                                          "max_abs_z_difference_m_single_lanes")}, indent=1))  # fmt: skip
+    shown = ("rollouts_per_s", "speedup", "summaries_bit_identical", "max_abs_summary_difference")
+    shown += ("max_abs_z_difference_m_single_lanes",)
+    print(json.dumps({k: out[k] for k in shown}, indent=1))
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"-> {args.out}")
     return 0
