@@ -147,6 +147,72 @@ def _worker(chunk: int, repeats: int, dtype: str, what_if: bool = False) -> dict
     }
 
 
+def _interleaved(cases: list[tuple[str, int]], repeats: int, n1: int, n2: int) -> dict:
+    """In one process (the device count fixed), every ``(dtype, chunk)`` case compiled first,
+    then timed round-robin, ``repeats`` rounds of N1 and N2 each: the cases see the same load,
+    so their ratios hold on a shared machine even where the absolute rates do not."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Settings
+    from pneuleg_jax import montecarlo as mc
+
+    base, g, sc, st = Params(), PAPER_GAINS, PAPER_SCENARIO, Settings()
+    values = mc.sample_values(jax.random.key(0), base, n2, 0.2)
+
+    def study(n: int, dtype: str, chunk: int) -> float:
+        part = {k: v[:n] for k, v in values.items()}
+        return mc.run_values(base, g, sc, part, 1000, st, chunk=chunk, dtype=dtype).wall_s
+
+    compile_s = {f"{d}/{c}": study(c, d, c) for d, c in cases}
+    walls: dict[str, dict[int, list[float]]] = {f"{d}/{c}": {n1: [], n2: []} for d, c in cases}
+    for _ in range(repeats):
+        for d, c in cases:
+            for n in (n1, n2):
+                walls[f"{d}/{c}"][n].append(study(n, d, c))
+    rates = {
+        k: (n2 - n1) / max(statistics.median(w[n2]) - statistics.median(w[n1]), 1e-9)
+        for k, w in walls.items()
+    }
+    return {
+        "devices": len(jax.devices()),
+        "N1": n1,
+        "N2": n2,
+        "repeats": repeats,
+        "rollouts_per_s": rates,
+        "first_chunk_s_including_compile": compile_s,
+        "walls_s": {k: {str(n): v for n, v in w.items()} for k, w in walls.items()},
+    }
+
+
+def _run_interleaved(devices: int, cases: str, repeats: int, n1: int, n2: int) -> dict:
+    env = dict(os.environ, JAX_NUM_CPU_DEVICES=str(devices), JAX_PLATFORMS="cpu")
+    cmd = [sys.executable, "-m", "bench.montecarlo_bench", "--interleave", cases]
+    cmd += ["--repeats", str(repeats), "--sizes", f"{n1},{n2}"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"interleaved worker devices={devices} failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def interleaved_main(args) -> int:
+    """``--interleaved``: per device count, one process timing every case round-robin."""
+    n1, n2 = (int(x) for x in args.sizes.split(","))
+    out = {"cases": args.interleaved, "by_devices": {}, "load_average_start": os.getloadavg()}
+    for d in (int(x) for x in args.devices.split(",")):
+        res = _run_interleaved(d, args.interleaved, args.repeats, n1, n2)
+        out["by_devices"][str(d)] = res
+        for k, r in res["rollouts_per_s"].items():
+            print(f"devices {d} {k}: {r:.0f} rollouts/s (N {n1} -> {n2})", file=sys.stderr)
+    out["load_average_end"] = os.getloadavg()
+    out["command"] = "python -m bench.montecarlo_bench " + " ".join(sys.argv[1:])
+    results = json.loads(Path(args.out).read_text()) if Path(args.out).exists() else {}
+    results["interleaved"] = out
+    Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
+    print(json.dumps(out["by_devices"], indent=1))
+    return 0
+
+
 def _run_case(chunk: int, devices: int, repeats: int, dtype: str, what_if: bool = False) -> dict:
     env = dict(os.environ)
     env["JAX_NUM_CPU_DEVICES"] = str(devices)
@@ -315,7 +381,22 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also time chunk 1024 with a vectorised pow in the chamber temperature",
     )
+    ap.add_argument("--interleave", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--interleaved",
+        metavar="CASES",
+        help="instead: time dtype/chunk cases (e.g. float64/1024,float32/1024) round-robin in one"
+        " process per device count, adding 'interleaved' to the results JSON",
+    )
+    ap.add_argument("--sizes", default="4096,8192", help="N1,N2 for --interleaved (4096,8192)")
     args = ap.parse_args(argv)
+    if args.interleave is not None:
+        n1, n2 = (int(x) for x in args.sizes.split(","))
+        cases = [(c.split("/")[0], int(c.split("/")[1])) for c in args.interleave.split(",")]
+        print(json.dumps(_interleaved(cases, args.repeats, n1, n2)))
+        return 0
+    if args.interleaved is not None:
+        return interleaved_main(args)
     if args.worker is not None:
         print(json.dumps(_worker(args.worker, args.repeats, args.dtype, args.what_if)))
         return 0

@@ -9,7 +9,7 @@ import json
 import numpy as np
 
 from pneuleg.cli import main
-from pneuleg.commands.montecarlo import CHUNK_STORE
+from pneuleg.commands.montecarlo import CHUNK_STORE, STOP_AFTER_CHUNKS
 
 STUDY = ["montecarlo", "--samples", "9", "--spread", "0.2", "--chunk", "2", "--t-final", "0.2"]
 STUDY += ["--n-sub", "1", "--worst", "0"]
@@ -21,26 +21,35 @@ def _json(out):
     return res
 
 
-def test_interrupted_study_resumes_to_the_uninterrupted_result(tmp_path, capsys):
+def _stopped(argv: list[str], chunks: int, monkeypatch) -> int:
+    """``main(argv)`` stopped, as by Ctrl-C, after ``chunks`` chunks of the run."""
+    monkeypatch.setenv(STOP_AFTER_CHUNKS, str(chunks))
+    try:
+        return main(argv)
+    finally:
+        monkeypatch.delenv(STOP_AFTER_CHUNKS)
+
+
+def test_interrupted_study_resumes_to_the_uninterrupted_result(tmp_path, capsys, monkeypatch):
     whole = tmp_path / "whole"
     assert main([*STUDY, "--seed", "4", "--out", str(whole)]) == 0
     assert not (whole / CHUNK_STORE).exists()
 
     out = tmp_path / "mc"
     # stopped as by Ctrl-C after 2 of the 5 chunks: nothing written but the chunk store
-    assert main([*STUDY, "--seed", "4", "--stop-after-chunks", "2", "--out", str(out)]) == 130
+    assert _stopped([*STUDY, "--seed", "4", "--out", str(out)], 2, monkeypatch) == 130
     assert not (out / "montecarlo.json").exists()
     (study,) = (out / CHUNK_STORE).iterdir()
     stored = sorted(p.name for p in study.iterdir())
     assert stored == ["chunk-000000.npz", "chunk-000001.npz"]
 
     # a different study (another seed) ignores them, and its interruption leaves its own
-    assert main([*STUDY, "--seed", "5", "--resume", "--stop-after-chunks", "1", "--out", str(out)])
+    assert _stopped([*STUDY, "--seed", "5", "--resume", "--out", str(out)], 1, monkeypatch)
     assert "resuming, 0 of 5 chunks already done" in capsys.readouterr().err
     assert len(list((out / CHUNK_STORE).iterdir())) == 2
 
     # resumed and interrupted again after one more chunk: three are stored
-    assert main([*STUDY, "--seed", "4", "--resume", "--stop-after-chunks", "1", "--out", str(out)])
+    assert _stopped([*STUDY, "--seed", "4", "--resume", "--out", str(out)], 1, monkeypatch)
     assert "resuming, 2 of 5 chunks already done" in capsys.readouterr().err
     assert len(list(study.iterdir())) == 3
 
@@ -53,10 +62,10 @@ def test_interrupted_study_resumes_to_the_uninterrupted_result(tmp_path, capsys)
     assert not study.exists()
 
 
-def test_resumed_chunks_are_not_recomputed(tmp_path, capsys):
+def test_resumed_chunks_are_not_recomputed(tmp_path, capsys, monkeypatch):
     """A stored chunk, marked by hand, shows in the resumed result: it was read, not rerun."""
     out = tmp_path / "mc"
-    assert main([*STUDY, "--seed", "4", "--stop-after-chunks", "1", "--out", str(out)]) == 130
+    assert _stopped([*STUDY, "--seed", "4", "--out", str(out)], 1, monkeypatch) == 130
     (study,) = (out / CHUNK_STORE).iterdir()
     path = study / "chunk-000000.npz"
     with np.load(path) as z:

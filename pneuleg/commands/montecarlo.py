@@ -122,8 +122,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--worst", type=int, default=3, metavar="K", help="worst samples to plot per criterion (3)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress display on stderr")
-    # A test hook: stop (as a Ctrl-C would) after this many chunks of this run.
-    parser.add_argument("--stop-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
     add_processes(parser)
     add_out(parser, "out/montecarlo")
 
@@ -158,7 +156,10 @@ CHUNK_STORE = ".pneuleg-montecarlo-chunks"
 sub-folder per study, named by a hash of its inputs), so ``--resume`` can pick them up."""
 
 _WORKER_SKIP = {"out", "processes", "coordinator", "num_processes", "process_id", "quiet"}
-_WORKER_SKIP |= {"stop_after_chunks"}  # the test hook stops process 0 only
+
+STOP_AFTER_CHUNKS = "PNEULEG_MONTECARLO_STOP_AFTER_CHUNKS"
+"""A test hook (environment variable): process 0 stops, as a Ctrl-C would, after this many
+chunks of its run, leaving them in the chunk store."""
 
 
 def _worker_argv(args: argparse.Namespace) -> list[str]:
@@ -313,12 +314,13 @@ def run(args: argparse.Namespace) -> int:
                 store.clear()  # an earlier run's chunks of this study: not asked for
         done = _agree(done, n_chunks)
         ran = [0]
+        stop_after = int(os.environ.get(STOP_AFTER_CHUNKS, "0")) if lead else 0
 
         def on_chunk(i: int, summaries: dict[str, np.ndarray]) -> None:
             if store is not None:
                 store.save(i, summaries)
             ran[0] += 1
-            if args.stop_after_chunks is not None and ran[0] >= args.stop_after_chunks:
+            if stop_after and ran[0] >= stop_after:
                 raise KeyboardInterrupt  # the test hook: as if Ctrl-C came now
 
         study = montecarlo.run_values(
