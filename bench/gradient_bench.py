@@ -65,11 +65,9 @@ def run(repeats: int) -> dict:
         v, gr = f(P, G)
         values[k] = (float(v), jax.tree.leaves(gr))
     ref = values["jacobian"][1]
+    scale = max(float(jnp.max(jnp.abs(b))) for b in ref)  # the largest gradient component
     agree = {
-        k: max(
-            float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(b)) + 1e-300))
-            for a, b in zip(v[1], ref, strict=True)
-        )
+        k: max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(v[1], ref, strict=True)) / scale
         for k, v in values.items()
     }
     times: dict[str, list[float]] = {"forward": [], **{k: [] for k in grads}}
@@ -90,6 +88,7 @@ def run(repeats: int) -> dict:
         "value_and_grad_over_forward": {k: med[k] / med["forward"] for k in grads},
         "median_of_per_round_ratios": {k: statistics.median(v) for k, v in ratios.items()},
         "compile_s": compile_s,
+        # max |component difference| over the largest |component| of the jacobian gradient
         "max_rel_difference_to_jacobian_gradient": agree,
         "times_s": times,
     }  # fmt: skip

@@ -61,12 +61,17 @@ OVERSHOOT_THRESHOLD_MM = 1e-3
 """A sample overshoots if ``overshoot_mm`` exceeds this [mm] (CONTRACT.md's ``n_overshoot``)."""
 
 DEFAULT_CHUNK = 1024
-"""Samples per compiled batch: memory is about chunk x (periods + 1) x 10 x 8 bytes."""
+"""Samples per compiled batch; a chunk keeps ``(periods + 1)`` positions per sample."""
+
+LANES_PER_DEVICE = 1024
+"""Lanes each device runs per chunk by default. Measured (bench/montecarlo_bench.py, 2-core
+CPU, 1 s rollouts): rollouts per CPU-second within about 15 % of each other from 256 to 8192
+lanes per chunk, 64 clearly slower; 1024 sits inside that flat region with a few MB of state."""
 
 
 def default_chunk(n_devices: int = 1) -> int:
-    """Samples per batch for ``n_devices`` devices: :data:`DEFAULT_CHUNK` per device."""
-    return DEFAULT_CHUNK * max(1, n_devices)
+    """Samples per batch for ``n_devices`` devices: :data:`LANES_PER_DEVICE` each."""
+    return LANES_PER_DEVICE * max(1, n_devices)
 
 
 DISTRIBUTIONS = ("uniform", "normal", "corners")
