@@ -23,6 +23,7 @@ import jax
 import numpy as np
 
 from data import io
+from pneuleg.commands import montecarlo_hop
 from pneuleg.commands.common import (
     add_model,
     add_out,
@@ -89,6 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--quiet", action="store_true", help="no progress display on stderr")
     add_out(parser, "out/montecarlo")
+    montecarlo_hop.add_arguments(parser)  # --hop F: the hopping study
 
 
 class _ProgressLine:
@@ -117,6 +119,8 @@ class _ProgressLine:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.hop is not None:
+        return montecarlo_hop.run(args)
     params, gains, scenario, settings = load_model(args)
     warn_if_other_plant("montecarlo", args.gains, params, args.params)
     flags = {"samples": "--samples", "spread": "--spread", "chunk": "--chunk", "vary": "--vary"}
