@@ -53,7 +53,7 @@ COMMANDS = {
 OUTPUTS: dict[str, tuple[str, ...]] = {
     "simulate": ("trajectory.csv", "summary.json", "trajectory.png"),
     "identify": ("params.json", "params_unaccepted.json", "identification.json", "fit_*.png"),
-    "tune": ("gains.json", "tuning.json", "response.png"),
+    "tune": ("gains.json", "tuning.json", "response.png", "hop.json", "hop_tuning.*"),
     "montecarlo": ("montecarlo.json", "samples.csv", "histograms.png", "scatter.png", "worst.png"),
     "export": ("pneuleg_gains.h", "pneuleg_gains.json"),
     "hop": ("trajectory.csv", "hops.json", "hop.png"),
@@ -75,6 +75,8 @@ OUTPUTS: dict[str, tuple[str, ...]] = {
         "firmware_cosim.*",
     ),
 }
+OUTPUTS["montecarlo"] += ("montecarlo_hop.*",)  # montecarlo --hop
+OUTPUTS["demo"] += ("hop_*",)  # the demo's hopping section
 
 
 class _Parser(argparse.ArgumentParser):

@@ -13,7 +13,7 @@ import numpy as np
 from data import io
 from identify import report as identify_report
 from pneuleg import plots
-from pneuleg.commands import export, montecarlo, tune
+from pneuleg.commands import export, hop_report, montecarlo, tune
 from pneuleg.commands.common import add_out
 from pneuleg.runtime import CommandError, add_cache_dir, use_compilation_cache
 from pneuleg_jax.params import PAPER_GAINS, PAPER_SCENARIO, Params
@@ -119,6 +119,7 @@ SECTIONS = (
     ("tuning", tune),
     ("Monte Carlo and the paper's section 3", montecarlo),
     ("firmware export", export),
+    ("hopping", hop_report),
 )
 
 

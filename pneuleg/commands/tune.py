@@ -14,6 +14,7 @@ from pathlib import Path
 
 from data import io
 from pneuleg import plots
+from pneuleg.commands import tune_hop
 from pneuleg.commands.common import (
     add_model,
     add_out,
@@ -70,6 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_cache_dir(parser)
     add_out(parser, "out/tune")
+    tune_hop.add_arguments(parser)  # --hop F: tune a hop instead (pneuleg/commands/tune_hop.py)
 
 
 def _log(msg: str) -> None:
@@ -110,6 +112,9 @@ def command_error(exc: api.TuningError) -> CommandError:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.hop is not None:
+        return tune_hop.run(args)
+    tune_hop.refuse_hop_options(args)
     p, g0, sc, st = load_model(args)
     api.check_request(p, sc)
     robust = robust_spec(args)
