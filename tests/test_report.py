@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from pneuleg.commands import export as export_cmd
+from pneuleg.commands import hop_report as hop_cmd
 from pneuleg.commands import section3 as s3_cmd
 from pneuleg.commands import section3_report as mc_cmd
 from pneuleg.commands import tune as tune_cli
@@ -163,6 +164,29 @@ def check_tuning(block: str, rep: dict) -> None:
     assert m.group(1) == rep["recommended"]
 
 
+def check_hop(block: str, hops: dict, rep: dict) -> None:
+    """The hopping section: its hop table against ``hop_default.json``, its tuning table and
+    verdict against ``hop_tuning.json``."""
+    rows = [r for r in _table(block, "") if r[0].isdigit()]
+    assert len(rows) == len(hops["hops"])
+    for cells, h in zip(rows, hops["hops"], strict=True):
+        assert _f(cells[1]) == round(h["apex_foot_m"] * 1e3, 2)
+        assert _f(cells[8]) == round(h["air_g"], 3)
+        assert (cells[9] == "yes") == h["bottomed"]
+    m = _one(r"Apex change between the last two hops: " + NUM + " mm", block)
+    assert _f(m.group(1)) == round(hops["apex_change_mm"], 3)
+    t, u = rep["remeasured"]["tuned"], rep["remeasured"]["untuned"]
+    (cells,) = _table(block, "mean apex [mm]")
+    assert [_f(c) for c in cells[1:]] == [round(r["mean_apex_m"] * 1e3, 2) for r in (u, t)]
+    (cells,) = _table(block, "mean air per hop [g]")
+    assert [_f(c) for c in cells[1:]] == [round(r["mean_air_g"], 3) for r in (u, t)]
+    m = _one(r"The tuned hop (reaches|misses) its target\*\*.*?; it uses " + NUM
+             + r" % (less|more) air per hop", block)  # fmt: skip
+    assert (m.group(1) == "reaches") == rep["nominal_ok"]
+    change = (t["mean_air_g"] / u["mean_air_g"] - 1.0) * 100.0
+    assert _f(m.group(2)) == round(abs(change), 1) and (m.group(3) == "less") == (change < 0)
+
+
 def check_paper_scenario(block: str, s: dict) -> None:
     (cells,) = _table(block, "final position error")
     err = _f(cells[1].split()[0])
@@ -187,6 +211,10 @@ def check_report(md: str, folder: Path) -> int:
         checked += 1
     for block in _blocks(md, "Firmware export"):
         check_firmware(block, json.loads((folder / "firmware_cosim.json").read_text()))
+        checked += 1
+    for block in _blocks(md, "Hopping"):
+        check_hop(block, *(json.loads((folder / f).read_text())
+                           for f in ("hop_default.json", "hop_tuning.json")))  # fmt: skip
         checked += 1
     for block in _blocks(md, "Tuned gains"):
         check_tuning(block, json.loads((folder / "demo_tuning.json").read_text()))
@@ -336,6 +364,53 @@ def test_a_changed_prose_number_fails_the_check(tmp_path, old, new):
     assert old in md
     with pytest.raises(AssertionError):
         check_report(md.replace(old, new, 1), tmp_path)
+
+
+def fake_hops(apex_mm=(191.5, 222.2, 224.8, 226.3, 226.35)) -> dict:
+    keys = ("apex_body_m", "period_s", "stance_s", "touchdown_z_error_mm",
+            "touchdown_p1_error_MPa", "touchdown_p2_error_MPa", "switch_z_error_mm",
+            "switch_p1_error_MPa", "switch_p2_error_MPa")  # fmt: skip
+    hops = [{"apex_foot_m": a * 1e-3, "air_g": 0.67, "bottomed": False, **dict.fromkeys(keys, 0.1)}
+            for a in apex_mm]  # fmt: skip
+    return {"hops": hops, "apex_change_mm": apex_mm[-1] - apex_mm[-2], "return_map_slope": 0.1,
+            "plant": "MODEL.md's default plant"}  # fmt: skip
+
+
+def fake_hop_tuning(tuned_air=0.507, ok=True) -> dict:
+    def hops(apex, air):
+        return {
+            "apex_foot_m": [apex] * 7,
+            "air_g": [air] * 7,
+            "n_hops": 7,
+            "mean_apex_m": apex,
+            "mean_air_g": air,
+            "max_abs_apex_error_m": abs(apex - 0.2),
+            "bottomed": False,
+        }
+
+    return {"target_apex_m": 0.2, "h0_m": 0.05, "free": ["T_T", "a_T", "p1f"],
+            "evaluations": 30, "tuning_wall_s": 80.0, "feasible": True, "nominal_ok": ok,
+            "nominal_within_m": 0.002, "untuned_T_T_on_target": 0.0254,
+            "start": {"a_T": 1.0, "T_T": 0.03, "p1f": 0.25e6},
+            "tuned": {"a_T": 1.0, "T_T": 0.0256, "p1f": 0.34e6},
+            "remeasured": {"hops": "3..7 from the release", "tuned": hops(0.2011, tuned_air),
+                           "untuned": hops(0.1981, 0.599)}}  # fmt: skip
+
+
+@pytest.mark.parametrize("tuned_air, ok", [(0.507, True), (0.65, False)])
+def test_hop_section_checks_out_and_fails_when_changed(tmp_path, tuned_air, ok):
+    hops, rep = fake_hops(), fake_hop_tuning(tuned_air, ok)
+    (tmp_path / "hop_default.json").write_text(json.dumps(hops))
+    (tmp_path / "hop_tuning.json").write_text(json.dumps(rep))
+    md = "# pneuleg demo report\n\n" + hop_cmd.hop_markdown(hops, rep)
+    assert check_report(md, tmp_path) == 1
+    word = "less" if tuned_air < 0.599 else "more"
+    assert f"% {word} air per hop" in md and ("reaches" in md) == ok
+    verdicts = ("reaches its target", "misses its target")
+    for old, new in (("| 226.35 |", "| 226.30 |"), (f"% {word} air", "% lezz air"),
+                     verdicts if ok else verdicts[::-1]):  # fmt: skip
+        with pytest.raises(AssertionError):
+            check_report(md.replace(old, new, 1), tmp_path)
 
 
 @pytest.mark.slow  # two small section-3 studies, two Monte Carlo batches, the firmware scan

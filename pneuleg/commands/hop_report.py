@@ -120,7 +120,7 @@ def hop_markdown(result: dict, report: dict) -> str:
             f" mm; return-map slope {_n(result['return_map_slope'], 1, '{:.3f}')}."
             " Numbers: [hop_default.json](hop_default.json).",
             "",
-            f"### A hop tuned for a {target * 1e3:g} mm apex",
+            f"**A hop tuned for a {target * 1e3:g} mm apex.**",
             "",
             f"Nominal tuning of {free} (`pneuleg tune --hop`) for the least air per hop with"
             f" {report['evaluations']} evaluations of the batched rollout's Jacobian"
