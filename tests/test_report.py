@@ -431,6 +431,22 @@ def test_report_sections_computed_on_small_studies(tmp_path, monkeypatch):
     assert check_report(md, tmp_path) == 4  # two studies, the Monte Carlo, the firmware
 
 
+def test_the_demo_runs_the_hopping_section_after_the_firmware():
+    from pneuleg.commands import demo
+
+    titles = [t for t, _ in demo.SECTIONS]
+    assert titles[-2:] == ["firmware export", "hopping"]
+    assert dict(demo.SECTIONS)["hopping"] is hop_cmd
+
+
+@pytest.mark.slow  # the default hop, a short hop tuning and two re-measures: about 1.5 min
+def test_hop_section_computed_checks_out(tmp_path, monkeypatch):
+    monkeypatch.setattr(hop_cmd, "DEMO_MAX_EVALS", 6)
+    md = hop_cmd.demo_section(tmp_path, {})
+    assert check_report(md, tmp_path) == 1
+    assert "default plant" in md and (tmp_path / "hop_tuned.json").exists()
+
+
 if __name__ == "__main__":  # python -m tests.test_report DEMO_OUT
     folder = Path(sys.argv[1])
     n = check_report((folder / "report.md").read_text(), folder)

@@ -49,7 +49,7 @@ def demo_section(out: Path, context: dict) -> str:
     hop_plots.hop_figure(out / "hop_default.png", traj, z_f=hop.z_f, p1f=hop.p1f, p2f=hop.p2f,
                          touchdowns=touchdown_times(traj),
                          title=f"default hop from h0 = {hop.h0 * 1e3:g} mm")  # fmt: skip
-    wall_default = time.perf_counter() - t0
+    wall_default = time.perf_counter() - t0  # the section's time: hop_tuning.json
     tuned, report = tune_hop.tune_for_target(p, body, g, hop, shape, DEMO_TARGET, st,
                                              max_evals=DEMO_MAX_EVALS)  # fmt: skip
     report["default_run_wall_s"] = wall_default
@@ -125,8 +125,8 @@ def hop_markdown(result: dict, report: dict) -> str:
             f"Nominal tuning of {free} (`pneuleg tune --hop`) for the least air per hop with"
             f" {report['evaluations']} evaluations of the batched rollout's Jacobian"
             f" ({report['tuning_wall_s']:.0f} s, compilation included). Against it the untuned"
-            " default with only T_T brought onto the same height; both re-measured with whole"
-            f" periods, hops {report['remeasured']['hops']}.",
+            " default with only T_T brought onto the same height; both re-measured, hops"
+            f" {report['remeasured']['hops']}.",
             "",
             "| | untuned (T_T on target) | tuned |",
             "| --- | --- | --- |",

@@ -176,6 +176,10 @@ def summary(study: HopStudy) -> dict:
         "n_unstable": int(np.sum(~stable)),
         "fraction_unstable": float(np.sum(~stable) / N),
         "n_bottomed": int(np.sum(np.any(m["bottomed"], axis=1))),
+        "n_apex_change_at_least_mm": {
+            f"{t:g}": int(np.sum(~complete | ~(np.abs(change_mm) < t)))
+            for t in (0.5, 1.0, 2.0, 5.0)
+        },  # fmt: skip
         "metrics_last_hop": {
             k: montecarlo.metric_stats(v[complete]) for k, v in per_sample.items()
         },  # fmt: skip
