@@ -84,8 +84,13 @@ def hop_markdown(result: dict, report: dict) -> str:
     ]  # fmt: skip
     target = report["target_apex_m"]
     t, u = report["remeasured"]["tuned"], report["remeasured"]["untuned"]
-    less = t["mean_air_g"] < u["mean_air_g"]
-    change = (t["mean_air_g"] / u["mean_air_g"] - 1.0) * 100.0
+    if t["mean_air_g"] is not None and u["mean_air_g"] is not None:
+        less = t["mean_air_g"] < u["mean_air_g"]
+        change = (t["mean_air_g"] / u["mean_air_g"] - 1.0) * 100.0
+        air = (f"it uses {abs(change):.1f} % {'less' if less else 'more'} air per hop than the"
+               " untuned hop at the same height")  # fmt: skip
+    else:
+        air = "a hop did not complete its re-measured hops: no air to compare"
     free = ", ".join(report["free"])
 
     def col(key, scale=1.0, fmt="{:.4g}"):
@@ -140,8 +145,7 @@ def hop_markdown(result: dict, report: dict) -> str:
             f"| mean air per hop [g] | {_n(u['mean_air_g'])} | {_n(t['mean_air_g'])} |",
             f"| bottomed | {_yes(u['bottomed'])} | {_yes(t['bottomed'])} |",
             "",
-            f"{verdict}; it uses {abs(change):.1f} % {'less' if less else 'more'} air per hop"
-            " than the untuned hop at the same height.",
+            f"{verdict}; {air}.",
             "",
             "![tuned vs untuned](hop_tuning.png)",
             "",
