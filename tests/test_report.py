@@ -163,6 +163,29 @@ def check_tuning(block: str, rep: dict) -> None:
     assert m.group(1) == rep["recommended"]
 
 
+def check_hop(block: str, hops: dict, rep: dict) -> None:
+    """The hopping section: its hop table against ``hop_default.json``, its tuning table and
+    verdict against ``hop_tuning.json``."""
+    rows = [r for r in _table(block, "") if r[0].isdigit()]
+    assert len(rows) == len(hops["hops"])
+    for cells, h in zip(rows, hops["hops"], strict=True):
+        assert _f(cells[1]) == round(h["apex_foot_m"] * 1e3, 2)
+        assert _f(cells[8]) == round(h["air_g"], 3)
+        assert (cells[9] == "yes") == h["bottomed"]
+    m = _one(r"Apex change between the last two hops: " + NUM + " mm", block)
+    assert _f(m.group(1)) == round(hops["apex_change_mm"], 3)
+    t, u = rep["remeasured"]["tuned"], rep["remeasured"]["untuned"]
+    (cells,) = _table(block, "mean apex [mm]")
+    assert [_f(c) for c in cells[1:]] == [round(r["mean_apex_m"] * 1e3, 2) for r in (u, t)]
+    (cells,) = _table(block, "mean air per hop [g]")
+    assert [_f(c) for c in cells[1:]] == [round(r["mean_air_g"], 3) for r in (u, t)]
+    m = _one(r"The tuned hop (reaches|misses) its target\*\*.*?; it uses " + NUM
+             + r" % (less|more) air per hop", block)  # fmt: skip
+    assert (m.group(1) == "reaches") == rep["nominal_ok"]
+    change = (t["mean_air_g"] / u["mean_air_g"] - 1.0) * 100.0
+    assert _f(m.group(2)) == round(abs(change), 1) and (m.group(3) == "less") == (change < 0)
+
+
 def check_paper_scenario(block: str, s: dict) -> None:
     (cells,) = _table(block, "final position error")
     err = _f(cells[1].split()[0])
@@ -187,6 +210,10 @@ def check_report(md: str, folder: Path) -> int:
         checked += 1
     for block in _blocks(md, "Firmware export"):
         check_firmware(block, json.loads((folder / "firmware_cosim.json").read_text()))
+        checked += 1
+    for block in _blocks(md, "Hopping"):
+        check_hop(block, *(json.loads((folder / f).read_text())
+                           for f in ("hop_default.json", "hop_tuning.json")))  # fmt: skip
         checked += 1
     for block in _blocks(md, "Tuned gains"):
         check_tuning(block, json.loads((folder / "demo_tuning.json").read_text()))
