@@ -195,6 +195,12 @@ def run(args: argparse.Namespace) -> int:
     for flag, value in ignored.items():
         if value is not None:
             raise ValueError(f"{flag}: has no effect with --hop (the horizon follows --hops)")
+    servo_only = {"--processes": args.processes != 1, "--coordinator": args.coordinator,
+                  "--num-processes": args.num_processes, "--process-id": args.process_id,
+                  "--resume": args.resume, "--dtype": args.dtype != "float64"}  # fmt: skip
+    for flag, given in servo_only.items():
+        if given:
+            raise ValueError(f"{flag}: not offered for the hopping study (--hop) yet")
     K = DEFAULT_HOPS if args.hops is None else args.hops
     if not 2 <= K <= 100:
         raise ValueError(f"--hops {K}: must be in 2..100 (the stability test needs two hops)")
