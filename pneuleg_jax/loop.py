@@ -135,3 +135,76 @@ def run(
     last = record(y, u, measured)
     rows = jax.tree.map(lambda r, lr: jnp.concatenate([r, jnp.asarray(lr)[None]]), rows, last)
     return LoopResult(rows, (y, c, s))
+
+
+# --------------------------------------------------------------------------------------------
+# The same loop one integration pass at a time, for batches that keep only accumulators.
+
+
+class PassRig(NamedTuple):
+    """A rig driven one integration pass at a time (:func:`run_lanes`): ``init`` (the state at
+    ``t = 0``), ``begin(y, u1, u2) -> q`` (a period starting in ``y`` with the commands [V]
+    held: the rig's progress through the period), ``step(y, q) -> (y', q', period_done)`` (one
+    pass) and ``observe(y)``. :func:`pneuleg_jax.plant.clamped_passes` is the clamped cylinder's."""
+
+    init: Any
+    begin: Callable[..., Any]
+    step: Callable[[Any, Any], tuple[Any, Any, Any]]
+    observe: Callable[[Any], tuple]
+
+
+class Lane(NamedTuple):
+    """One lane of :func:`run_lanes` between passes."""
+
+    y: Any  # the rig's state
+    q: Any  # its progress through the period (``PassRig.begin``'s)
+    c: Any  # controller state
+    s: Any  # sensor state
+    acc: Any  # the accumulator
+    k: jnp.ndarray  # periods done (int32)
+    mid: jnp.ndarray  # bool: inside a period (the next pass does not start one)
+
+
+def _where(c, a, b):
+    return jax.tree.map(lambda ai, bi: jnp.where(c, ai, bi), a, b)
+
+
+def run_lanes(
+    rig: PassRig,
+    controller,
+    n_periods: int,
+    accumulate: Callable[..., Any],
+    init_acc: Any,
+    *,
+    sensor: Sensor = IDEAL,
+    xs: Any = None,
+) -> tuple[Any, Lane]:
+    """:func:`run`'s loop for a study that keeps, per lane, only an accumulator: the samples
+    are :func:`run`'s (``accumulate(acc, n, y_n, u_n, measured_n) -> acc`` is called at each
+    period's start ``n = 0..n_periods``, the last for the final state, where :func:`run`
+    records its rows), so the accumulator of a rollout folds :func:`run`'s rows exactly.
+
+    A ``lax.while_loop`` of rig passes (``rig.step``) until ``n_periods`` periods are done,
+    the controller sampling when a pass starts a period. Under ``vmap`` each lane runs its own
+    passes and lanes drift apart in time (one with an event inside a substep takes a pass
+    more for it); the loop runs until the last lane is done, finished lanes held. Forward only
+    (``while_loop``: no reverse mode). ``xs``: as :func:`run`'s. Returns ``(acc, final lane)``."""
+
+    def at(k):
+        return None if xs is None else jax.tree.map(lambda a: a[k], xs)
+
+    def body(L: Lane) -> Lane:
+        start = ~L.mid
+        u, measured, c, s = sample(rig.observe, controller, sensor, L.y, L.c, L.s, at(L.k))
+        acc = _where(start, accumulate(L.acc, L.k, L.y, u, measured), L.acc)
+        q = _where(start, rig.begin(L.y, *u), L.q)
+        y, q, done = rig.step(L.y, q)
+        k = L.k + done.astype(L.k.dtype)
+        return Lane(y, q, _where(start, c, L.c), _where(start, s, L.s), acc, k, ~done)
+
+    c0, s0, k0 = controller.init(), sensor.init(), jnp.zeros((), jnp.int32)
+    u0, _, _, _ = sample(rig.observe, controller, sensor, rig.init, c0, s0, at(k0))
+    L0 = Lane(rig.init, rig.begin(rig.init, *u0), c0, s0, init_acc, k0, jnp.zeros((), bool))
+    L = jax.lax.while_loop(lambda L: L.k < n_periods, body, L0)
+    u, measured, _, _ = sample(rig.observe, controller, sensor, L.y, L.c, L.s, at(L.k))
+    return accumulate(L.acc, L.k, L.y, u, measured), L

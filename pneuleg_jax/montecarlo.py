@@ -38,10 +38,12 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from . import loop, plant
+from .controller import energy_pd
 from .params import Gains, Params, Scenario, check_params
 from .rollout import closed_loop
 from .settings import DEFAULT_SETTINGS, Settings
-from .summary import summarize
+from .summary import SETTLING_BAND, summarize
 
 DEFAULT_VARY: tuple[str, ...] = ("Fc", "Fs", "Bv", "ps")
 """The paper's fluctuations: friction (``Fc Fs Bv``) and supply pressure (``ps``)."""
@@ -217,6 +219,61 @@ def _one(base: Params, g: Gains, sc: Scenario, values: dict, n_periods: int, st:
     return summarize(traj, sc)
 
 
+def _one_lanes(base: Params, g: Gains, sc: Scenario, values: dict, n_periods: int, st: Settings):
+    """:func:`_one`'s summary (bit for bit) from :func:`pneuleg_jax.loop.run_lanes`: the same
+    loop, start and samples as :func:`~pneuleg_jax.closed_loop`, one integration pass at a time,
+    folding :func:`summarize`'s quantities sample by sample instead of keeping the trajectory."""
+    p = base._replace(**values)
+    zero = jnp.zeros_like(jnp.asarray(sc.z0, dtype=jnp.result_type(float)))
+    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, zero, zero, p)
+    direction = jnp.where(sc.zd >= sc.z0, 1.0, -1.0)
+
+    def accumulate(acc, k, y, u, measured):
+        over, last_out, _ = acc
+        z, p1, p2 = plant.observe(y)
+        err = z - sc.zd
+        last_out = jnp.where(jnp.abs(err) > SETTLING_BAND, k, last_out)
+        return jnp.maximum(over, direction * err), last_out, (err, p1, p2)
+
+    acc0 = (jnp.full_like(zero, -jnp.inf), jnp.int32(-1), (zero, zero, zero))
+    rig = plant.clamped_passes(y0, g.Tc, p, st)
+    (over, last_out, (err, p1, p2)), _ = loop.run_lanes(
+        rig, energy_pd(p, g, sc), n_periods, accumulate, acc0
+    )
+    settle = (last_out + 1).astype(err.dtype) * g.Tc
+    return {
+        "overshoot_mm": jnp.maximum(over, 0.0) * 1e3,
+        "final_error_mm": err * 1e3,
+        "final_p1_error_MPa": (p1 - sc.p1d) * 1e-6,
+        "final_p2_error_MPa": (p2 - sc.p2d) * 1e-6,
+        "settling_time_s": jnp.where(last_out < n_periods, settle, jnp.inf),
+    }
+
+
+ENGINES = ("lanes", "vmap")
+ENGINE = "lanes"
+"""The engine's rollout: ``"lanes"`` (:func:`_one_lanes`, one pass per lane at a time, each
+device running its own loop; measured in bench/lanes_results.json) or ``"vmap"`` (:func:`_one`
+vmapped, every lane paying for both event segments of each substep)."""
+
+
+def _engine(engine: str, n_periods: int, st: Settings, mesh: Mesh) -> Callable:
+    """The batch ``(base, g, sc, values) -> summaries`` of ``engine`` (:data:`ENGINES`)."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine = {engine!r}: must be one of {', '.join(ENGINES)}")
+    one = _one_lanes if engine == "lanes" else _one
+    fn = jax.vmap(
+        lambda base, g, sc, values: one(base, g, sc, values, n_periods, st),
+        in_axes=(None, None, None, 0),
+    )
+    if engine == "vmap":
+        return fn
+    # Each device its own loop: its lanes wait for its slowest, not for the other devices'.
+    return jax.shard_map(
+        fn, mesh=mesh, in_specs=(P(), P(), P(), P("batch")), out_specs=P("batch"), check_vma=False
+    )
+
+
 def device_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     """A one-axis mesh (``"batch"``) over ``devices`` (default: every device JAX sees, all
     hosts under ``jax.distributed``)."""
@@ -227,16 +284,15 @@ def device_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
 _COMPILED: dict[tuple, Callable] = {}
 
 
-def _batched(mesh: Mesh, n_periods: int, st: Settings) -> Callable:
-    """The jitted, vmapped rollout for ``mesh`` (cached, so a repeated study does not re-trace)."""
-    key = (tuple(d.id for d in mesh.devices.flat), n_periods, st)
+def _batched(mesh: Mesh, n_periods: int, st: Settings, engine: str | None = None) -> Callable:
+    """The jitted batched rollout for ``mesh`` (cached, so a repeated study does not re-trace),
+    by ``engine`` (default :data:`ENGINE`)."""
+    engine = ENGINE if engine is None else engine
+    key = (tuple(d.id for d in mesh.devices.flat), n_periods, st, engine)
     if key not in _COMPILED:
         batch = NamedSharding(mesh, P("batch"))
         repl = NamedSharding(mesh, P())
-        fn = jax.vmap(
-            lambda base, g, sc, values: _one(base, g, sc, values, n_periods, st),
-            in_axes=(None, None, None, 0),
-        )
+        fn = _engine(engine, n_periods, st, mesh)
         _COMPILED[key] = jax.jit(fn, in_shardings=(repl, repl, repl, batch), out_shardings=batch)
     return _COMPILED[key]
 

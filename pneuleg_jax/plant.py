@@ -17,6 +17,11 @@ inside the substep, switches the mode there and repairs a missed event. The clam
 MODEL.md is :func:`clamped_mechanics`; the hopping rig's flight and stance
 (:mod:`pneuleg_jax.hopping_plant`) are another :class:`Mechanics` over a larger state, sharing the
 piston's stick-slip rule with the phase's ``(m_eff, F_app)`` (HOPPING.md).
+
+Under ``vmap`` the substep's two segments both run for every lane (its ``lax.cond`` becomes a
+select). :func:`hybrid_pass` is the same substep one segment at a time, and
+:func:`hybrid_passes` a rig of such passes for :func:`pneuleg_jax.loop.run_lanes`, where each
+lane runs its own passes and a lane without an event does not pay for the second segment.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from jax.flatten_util import ravel_pytree
 from . import chamber, mechanics, valve
 from .constants import P_ATM
 from .flow import FlowLaw, flow_law
-from .loop import Rig
+from .loop import PassRig, Rig
 from .params import Params
 from .settings import Settings
 
@@ -247,6 +252,56 @@ def hybrid_substep(y: Any, u1: jnp.ndarray, u2: jnp.ndarray, h: jnp.ndarray, mec
     return mech.repair(jax.lax.cond(event, second_segment, lambda y_a: y_a, y_a))
 
 
+class Pending(NamedTuple):
+    """Where a lane stands inside a substep (:func:`hybrid_pass`): ``cont`` (bool) once its
+    event is done and the rest of the substep is left, that rest ``h_left`` [s], and the
+    substep's frozen stiff parts ``lam`` (one per stiff field, ``p1 p2``) for the rest."""
+
+    cont: jnp.ndarray
+    h_left: jnp.ndarray
+    lam: tuple
+
+
+def no_pending(x: Any) -> Pending:
+    """The :class:`Pending` of a lane at a substep's start (``x``: the continuous state)."""
+    zero = jnp.zeros_like(x.p1)
+    return Pending(jnp.zeros(jnp.shape(zero), bool), zero, tuple(zero for _ in _STIFF))
+
+
+def _select(c: jnp.ndarray, a: Any, b: Any) -> Any:
+    """``a`` where ``c``, ``b`` elsewhere, leaf by leaf."""
+    return jax.tree.map(lambda ai, bi: jnp.where(c, ai, bi), a, b)
+
+
+def hybrid_pass(
+    y: Any, pending: Pending, u1: jnp.ndarray, u2: jnp.ndarray, h: jnp.ndarray, mech: Mechanics
+) -> tuple[Any, Pending, jnp.ndarray]:
+    """One pass of ETDRK4 stages of :func:`hybrid_substep`: from a substep's start (``pending``
+    :func:`no_pending`), the first segment (up to the predicted event, switching mode there, or
+    the whole substep); in the rest of a split substep (``pending.cont``), the second segment,
+    with the substep's stiff part. Returns ``(y', pending', done)``, ``done`` when the substep
+    is over (then repaired, as :func:`hybrid_substep` does); passes until ``done`` give
+    :func:`hybrid_substep`'s result bit for bit.
+
+    A batch whose lanes may stand at different points in time (a Monte Carlo study,
+    :func:`pneuleg_jax.loop.run_lanes`) runs one pass per lane at a time, so a lane without an
+    event does not pay for the second segment as it does in a vmapped :func:`hybrid_substep`."""
+    start = ~pending.cont
+    f = mech.field(y, u1, u2)
+    k1, lam = _stiff_part(y.x, f)
+    held = iter(pending.lam)
+    lam = tuple(None if li is None else jnp.where(start, li, next(held)) for li in lam)
+    t_event, info = mech.predict(y, k1)
+    event = start & (t_event <= h)
+    h_a = jnp.where(event, t_event, jnp.where(start, h, pending.h_left))
+    x_a = _etdrk4(y.x, k1, h_a, f, lam)
+    # At a substep's start the mode switch (a no-op without an event); the rest goes on as is.
+    y_a = _select(start, mech.switch(y, x_a, info, event), y._replace(x=x_a))
+    done = ~event
+    stiff = tuple(li for li in lam if li is not None)
+    return _select(done, mech.repair(y_a), y_a), Pending(event, h - h_a, stiff), done
+
+
 def clamped_mechanics(p: Params, law: FlowLaw, st: Settings) -> Mechanics:
     """MODEL.md's mechanics (the cylinder clamped to the frame) over :class:`PlantState`: the
     stick-slip rule with ``(m_eff, F_app) = (m, (p2 - p1) A - m g)`` and inelastic stops."""
@@ -384,3 +439,42 @@ def clamped_rig(
     (:func:`pneuleg_jax.loop.run`) drives it: one :func:`period` of ``Tc`` [s] per sample."""
     law = flow_law(p, st.flow, st.pr_lam) if law is None else law
     return Rig(y0, lambda y, u1, u2: period(y, u1, u2, Tc, p, st, law), observe)
+
+
+class InPeriod(NamedTuple):
+    """Where a lane stands inside a controller period (:func:`hybrid_passes`): the commands
+    held (saturated) [V], the substeps done, and where it stands in the current one."""
+
+    u1: jnp.ndarray
+    u2: jnp.ndarray
+    j: jnp.ndarray  # substeps done in this period (int32)
+    pending: Pending
+
+
+def hybrid_passes(y0, Tc, args, st: Settings, build, law: FlowLaw, observe) -> PassRig:
+    """:func:`hybrid_period`'s rig as :func:`pneuleg_jax.loop.run_lanes` drives it: one
+    :func:`hybrid_pass` at a time, ``st.n_sub`` substeps of ``Tc / n_sub`` per period, the
+    commands saturated at the period's start (eq. 7). The states after each period equal
+    :func:`hybrid_period`'s bit for bit. Forward only: no derivative rule (``st.ad``) applies."""
+    mech = build(args, law, st)
+    h = Tc / st.n_sub
+
+    def begin(y, u1, u2) -> InPeriod:
+        zero = jnp.zeros((), jnp.int32)
+        return InPeriod(valve.saturate(u1), valve.saturate(u2), zero, no_pending(y.x))
+
+    def step(y, q: InPeriod):
+        y, pending, done = hybrid_pass(y, q.pending, q.u1, q.u2, h, mech)
+        j = q.j + done.astype(q.j.dtype)
+        return y, q._replace(j=j, pending=pending), j >= st.n_sub
+
+    return PassRig(y0, begin, step, observe)
+
+
+def clamped_passes(
+    y0: PlantState, Tc: jnp.ndarray, p: Params, st: Settings, law: FlowLaw | None = None
+) -> PassRig:
+    """:func:`clamped_rig` one pass at a time (:func:`hybrid_passes`), for
+    :func:`pneuleg_jax.loop.run_lanes`."""
+    law = flow_law(p, st.flow, st.pr_lam) if law is None else law
+    return hybrid_passes(y0, Tc, p, st, _clamped, law, observe)
