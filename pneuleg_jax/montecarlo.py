@@ -13,9 +13,11 @@ The numerical core of ``pneuleg montecarlo`` (no matplotlib here). The design:
 - **Batching.** One rollout is :func:`~pneuleg_jax.closed_loop` followed by
   :func:`~pneuleg_jax.summarize`; ``jax.vmap`` maps it over the varied leaves (a dict of ``(n,)``
   arrays) while the base plant, gains and scenario stay unbatched arguments (never constants baked
-  into the compiled function, so a new base plant does not recompile). Samples run in chunks of a
-  fixed size (the last chunk padded), so memory is bounded by the chunk, not by ``N``, and one
-  compilation serves every chunk.
+  into the compiled function, so a new base plant does not recompile). By default (:data:`ENGINE`)
+  the same loop runs one integration pass per lane at a time (:func:`_one_lanes`, bit for bit
+  the same summaries), so a lane without an event does not pay for the event's second segment.
+  Samples run in chunks of a fixed size (the last chunk padded), so memory is bounded by the
+  chunk, not by ``N``, and one compilation serves every chunk.
 - **Sharding.** A chunk is laid out over a one-axis :class:`jax.sharding.Mesh` of every device
   JAX sees (``NamedSharding`` with ``PartitionSpec("batch")``); the chunk size is rounded up to a
   multiple of the device count. With two CPU devices (the ``pneuleg`` console script makes one
