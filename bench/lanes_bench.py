@@ -7,7 +7,9 @@ in time, each device its own loop). Both on the paper's 1 s scenario (1000 perio
 (``Fc Fs Bv ps``, uniform), ``--n`` samples per batch, sharded over every device; the summaries
 of both compared sample for sample.
 
-Then ``pneuleg montecarlo`` itself at two sizes for each engine (``--cli N1,N2``), in
+Then :func:`pneuleg_jax.montecarlo.run_values` (the engine's whole path) at two sizes
+(``--engine N1,N2``), in the same process, interleaved, by increment; and ``pneuleg montecarlo``
+itself at two sizes for each engine (``--cli N1,N2``), in
 subprocesses alternating engines, the rate taken as the increment ``(N2 - N1) / (t2 - t1)`` so
 start-up and compilation cancel.
 
@@ -54,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--cli", default="1024,9216", help="two sample counts for the CLI ('' skips)")
     ap.add_argument("--cli-repeats", type=int, default=2)
+    ap.add_argument("--engine", default="1024,5120", help="two sizes for run_values ('' skips)")
+    ap.add_argument("--engine-repeats", type=int, default=2)
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
 
@@ -110,6 +114,36 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(json.dumps({k: out[k] for k in ("rollouts_per_s", "speedup", "summaries_bit_identical")}))
 
+    if args.engine:  # the engine's whole path (chunks, dispatch, fetch), by increment
+        m1, m2 = (int(s) for s in args.engine.split(","))
+        big = mc.sample_values(jax.random.key(1), base, m2, 0.2)
+        sizes = {m1: {k: v[:m1] for k, v in big.items()}, m2: big}
+        t_run: dict[str, dict[int, list[float]]] = {e: {m1: [], m2: []} for e in ENGINES}
+        for _ in range(args.engine_repeats):
+            for m, vals in sizes.items():
+                for e in ENGINES:
+                    mc.ENGINE = e
+                    t0 = time.perf_counter()
+                    mc.run_values(base, g, sc, vals, n_periods, st, mesh=mesh)
+                    t_run[e][m].append(time.perf_counter() - t0)
+        eng = {
+            e: {
+                "wall_s": t_run[e],
+                "increment_rollouts_per_s": (m2 - m1)
+                / (statistics.median(t_run[e][m2]) - statistics.median(t_run[e][m1])),
+            }
+            for e in ENGINES
+        }
+        out["run_values"] = {
+            "what": f"montecarlo.run_values at {m1} and {m2} samples (default chunk), one "
+            "process, interleaved, medians, by increment",
+            **eng,
+            "speedup": eng["lanes"]["increment_rollouts_per_s"]
+            / eng["vmap"]["increment_rollouts_per_s"],
+            "load_average_after": os.getloadavg(),
+        }
+        print(json.dumps({e: eng[e]["increment_rollouts_per_s"] for e in ENGINES}))
+
     if args.cli:
         n1, n2 = (int(s) for s in args.cli.split(","))
         wall: dict[str, dict[int, list[float]]] = {e: {n1: [], n2: []} for e in ENGINES}
@@ -133,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             "load_average_after": os.getloadavg(),
         }
         print(json.dumps({e: cli[e]["increment_rollouts_per_s"] for e in ENGINES}))
+    elif Path(args.out).exists() and "cli" in (prev := json.loads(Path(args.out).read_text())):
+        out["cli"] = {**prev["cli"], "from_an_earlier_run": True}
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"-> {args.out}")
     return 0
