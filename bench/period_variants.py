@@ -271,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     batch = NamedSharding(mesh, P("batch"))
     dev_values = {k: jax.device_put(v, batch) for k, v in host.items()}
 
-    current = mc._batched(mesh, n_periods, st, dt)
+    current = mc._batched(mesh, n_periods, st, dt, engine="vmap")
     variant = batched(mesh, n_periods, st, dt)
     runs = {
         "current": lambda: current(base, g, sc, dev_values),

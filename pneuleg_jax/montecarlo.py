@@ -13,9 +13,11 @@ The numerical core of ``pneuleg montecarlo`` (no matplotlib here). The design:
 - **Batching.** One rollout is :func:`~pneuleg_jax.closed_loop` followed by
   :func:`~pneuleg_jax.summarize`; ``jax.vmap`` maps it over the varied leaves (a dict of ``(n,)``
   arrays) while the base plant, gains and scenario stay unbatched arguments (never constants baked
-  into the compiled function, so a new base plant does not recompile). Samples run in chunks of a
-  fixed size (the last chunk padded), so memory is bounded by the chunk, not by ``N``, and one
-  compilation serves every chunk.
+  into the compiled function, so a new base plant does not recompile). By default (:data:`ENGINE`)
+  the same loop runs one integration pass per lane at a time (:func:`_one_lanes`, bit for bit
+  the same summaries), so a lane without an event does not pay for the event's second segment.
+  Samples run in chunks of a fixed size (the last chunk padded), so memory is bounded by the
+  chunk, not by ``N``, and one compilation serves every chunk.
 - **Sharding.** A chunk is laid out over a one-axis :class:`jax.sharding.Mesh` of every device
   JAX sees (``NamedSharding`` with ``PartitionSpec("batch")``); the chunk size is rounded up to a
   multiple of the device count. With two CPU devices (the ``pneuleg`` console script makes one
@@ -43,7 +45,7 @@ from .controller import energy_pd
 from .params import Gains, Params, Scenario, check_params
 from .rollout import Trajectory
 from .settings import DEFAULT_SETTINGS, Settings
-from .summary import summarize
+from .summary import SETTLING_BAND, summarize
 
 DEFAULT_VARY: tuple[str, ...] = ("Fc", "Fs", "Bv", "ps")
 """The paper's fluctuations: friction (``Fc Fs Bv``) and supply pressure (``ps``)."""
@@ -267,6 +269,65 @@ def _one(base: Params, g: Gains, sc: Scenario, values: dict, n_periods: int, st:
     return summarize(cast(Trajectory, _Seen(t, res.rows, p1, p2)), sc)
 
 
+def _one_lanes(
+    base: Params, g: Gains, sc: Scenario, values: dict, n_periods: int, st: Settings, dtype
+):
+    """:func:`_one`'s summary (bit for bit) from :func:`pneuleg_jax.loop.run_lanes`: the same
+    loop, start and samples as :func:`~pneuleg_jax.closed_loop`, one integration pass at a time,
+    folding :func:`summarize`'s quantities sample by sample instead of keeping the trajectory;
+    cast to ``dtype`` first, as :func:`_one`."""
+    p, g, sc = _cast((base._replace(**values), g, sc), dtype)
+    zero = jnp.zeros((), dtype)
+    y0 = _cast(plant.initial_state(sc.z0, sc.p10, sc.p20, zero, zero, p), dtype)
+    direction = jnp.where(sc.zd >= sc.z0, 1.0, -1.0)
+
+    def accumulate(acc, k, y, u, measured):
+        over, last_out, _ = acc
+        z, p1, p2 = plant.observe(y)
+        err = z - sc.zd
+        last_out = jnp.where(jnp.abs(err) > SETTLING_BAND, k, last_out)
+        return jnp.maximum(over, direction * err), last_out, (err, p1, p2)
+
+    acc0 = (jnp.full_like(zero, -jnp.inf), jnp.int32(-1), (zero, zero, zero))
+    rig = plant.clamped_passes(y0, g.Tc, p, st)
+    (over, last_out, (err, p1, p2)), _ = loop.run_lanes(
+        rig, energy_pd(p, g, sc), n_periods, accumulate, acc0
+    )
+    settle = (last_out + 1).astype(err.dtype) * g.Tc
+    return {
+        "overshoot_mm": jnp.maximum(over, 0.0) * 1e3,
+        "final_error_mm": err * 1e3,
+        "final_p1_error_MPa": (p1 - sc.p1d) * 1e-6,
+        "final_p2_error_MPa": (p2 - sc.p2d) * 1e-6,
+        "settling_time_s": jnp.where(last_out < n_periods, settle, jnp.inf),
+    }
+
+
+ENGINES = ("lanes", "vmap")
+ENGINE = "lanes"
+"""The engine's rollout: ``"lanes"`` (:func:`_one_lanes`, one pass per lane at a time, each
+device running its own loop; measured in bench/lanes_results.json) or ``"vmap"`` (:func:`_one`
+vmapped, every lane paying for both event segments of each substep)."""
+
+
+def _engine(engine: str, n_periods: int, st: Settings, mesh: Mesh, dtype) -> Callable:
+    """The batch ``(base, g, sc, values) -> summaries`` of ``engine`` (:data:`ENGINES`) in
+    ``dtype``."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine = {engine!r}: must be one of {', '.join(ENGINES)}")
+    one = _one_lanes if engine == "lanes" else _one
+    fn = jax.vmap(
+        lambda base, g, sc, values: one(base, g, sc, values, n_periods, st, dtype),
+        in_axes=(None, None, None, 0),
+    )
+    if engine == "vmap":
+        return fn
+    # Each device its own loop: its lanes wait for its slowest, not for the other devices'.
+    return jax.shard_map(
+        fn, mesh=mesh, in_specs=(P(), P(), P(), P("batch")), out_specs=P("batch"), check_vma=False
+    )
+
+
 def device_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     """A one-axis mesh (``"batch"``) over ``devices`` (default: every device JAX sees, all
     hosts under ``jax.distributed``)."""
@@ -277,17 +338,18 @@ def device_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
 _COMPILED: dict[tuple, Callable] = {}
 
 
-def _batched(mesh: Mesh, n_periods: int, st: Settings, dtype=None) -> Callable:
-    """The jitted, vmapped rollout for ``mesh`` (cached, so a repeated study does not re-trace)."""
+def _batched(
+    mesh: Mesh, n_periods: int, st: Settings, dtype=None, engine: str | None = None
+) -> Callable:
+    """The jitted batched rollout for ``mesh`` in ``dtype`` (cached, so a repeated study does
+    not re-trace), by ``engine`` (default :data:`ENGINE`)."""
     dtype = _dtype(dtype)
-    key = (tuple(d.id for d in mesh.devices.flat), n_periods, st, dtype.name)
+    engine = ENGINE if engine is None else engine
+    key = (tuple(d.id for d in mesh.devices.flat), n_periods, st, dtype.name, engine)
     if key not in _COMPILED:
         batch = NamedSharding(mesh, P("batch"))
         repl = NamedSharding(mesh, P())
-        fn = jax.vmap(
-            lambda base, g, sc, values: _one(base, g, sc, values, n_periods, st, dtype),
-            in_axes=(None, None, None, 0),
-        )
+        fn = _engine(engine, n_periods, st, mesh, dtype)
         _COMPILED[key] = jax.jit(fn, in_shardings=(repl, repl, repl, batch), out_shardings=batch)
     return _COMPILED[key]
 
