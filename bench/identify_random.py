@@ -34,6 +34,7 @@ TOL_NULL_V = 0.02
 RATIO_OK = 1.5
 FREE = ("Fs", "Fc", "Bv", "tau_v", "Cd", "u0_1", "u0_2")
 OUT = Path(__file__).with_name("identify_random.json")
+VERDICT_OUT = Path(__file__).with_name("identify_random_verdict.json")
 
 
 def judge(rig, res, held, st) -> dict:
@@ -86,9 +87,35 @@ def judge(rig, res, held, st) -> dict:
             for c in ("p1", "p2")
         ),
         "params": params,
+        "free_run": rep["adequacy"]["free_run"],
+        "status_without_free_run": _without_free_run(rep),
+        "adequate_without_free_run": rep["adequacy"]["adequate_without_free_run"],
         "heldout_rms_z_m": {"fitted": e_fit, "true": e_true, "ratio": ratio},
         "misses": wrong,
     }
+
+
+def _without_free_run(rep) -> str:
+    """The status the report would have without the free-run test (``identify.freerun``)."""
+    a = rep["adequacy"]
+    if rep["status"] != "inadequate" or not a.get("adequate_without_free_run", False):
+        return rep["status"]
+    determined = all(q.get("determined", True) for q in rep["parameters"].values())
+    return "ok" if determined else "not_determined"
+
+
+def status_at(r: dict, t_max: float) -> str:
+    """A record's status with the free-run test at threshold ``t_max`` (from its recorded T)."""
+    s = r.get("status_without_free_run", r["status"])
+    if s in ("failed", "inadequate", "crashed"):
+        return s
+    return "inadequate" if _fails(r, t_max) else s
+
+
+def _fails(r: dict, t_max: float) -> bool:
+    return any(
+        q.get("tested") and max(q["T"].values()) > t_max for q in r.get("free_run", {}).values()
+    )
 
 
 def _flag(records: list[dict]) -> None:
@@ -159,6 +186,113 @@ def summarize(records: list[dict]) -> dict:
             q["poorly"] for r in ok for q in r["params"].values()
         ),
         "seconds_per_plant_median": float(np.median([r["seconds"] for r in records])),
+        "free_run_test": {f"T_MAX={t:g}": _at(records, t) for t in (3.0, 5.0, 12.0)},
+    }
+
+
+def _at(records: list[dict], t_max: float) -> dict:
+    """The verdict with the free-run test at ``t_max``: status counts, wrong answers reported
+    ok, and against the status without the test: refused plants that were ok and right (false
+    alarms) and ok and wrong (detections)."""
+    runs = [r for r in records if r["status"] != "crashed"]
+    st = {r["plant"]: status_at(r, t_max) for r in runs}
+    before = [r for r in runs if r.get("status_without_free_run") == "ok"]
+    right = [r for r in before if not r["unflagged_misses"]]
+    wrong = [r for r in before if r["unflagged_misses"]]
+    return {
+        "status_counts": {s: sum(v == s for v in st.values()) for s in sorted(set(st.values()))},
+        "wrong_answers_reported_ok": [
+            r["plant"] for r in runs if st[r["plant"]] == "ok" and r["unflagged_misses"]
+        ],
+        "ok_and_right_without_test": [r["plant"] for r in right],
+        "of_which_refused_false_alarm": [r["plant"] for r in right if st[r["plant"]] != "ok"],
+        "ok_and_wrong_without_test": [r["plant"] for r in wrong],
+        "of_which_refused_detected": [r["plant"] for r in wrong if st[r["plant"]] != "ok"],
+    }
+
+
+PAD_ROWS = 1800  # every calibration run is simulated this long, then cut: one compilation
+
+
+def _simulate_padded(rig, run, rng):
+    """``bench.random_rig.simulate``'s log (the same draws from ``rng``, the same rows), the
+    simulation padded to ``PAD_ROWS`` periods so that all runs share one compilation (the rig
+    is causal: the rows before the padding do not depend on it)."""
+    import jax.numpy as jnp
+
+    from bench import random_rig
+    from data.logs import make_log
+
+    n = max(run.n, PAD_ROWS)
+    noise = np.zeros((n, 2))
+    noise[: run.n] = rng.normal(0.0, rig.sigma_p, size=(run.n, 2))
+    u_open = np.full((n, 2), 5.0)
+    u_open[run.n - len(run.u_open) : run.n] = run.u_open
+    u_open[run.n :] = u_open[run.n - 1]
+    rows = random_rig._scan(
+        rig.p,
+        jnp.array([rig.u0_1, rig.u0_2]),
+        jnp.array([rig.lsb_p, rig.count_z]),
+        jnp.array([rig.leak, rig.dead_band, rig.lag]),
+        run.sc,
+        jnp.asarray(noise),
+        jnp.asarray(u_open),
+        run.pre,
+        run.closed,
+    )
+    z, p1, p2, u1, u2 = (np.asarray(r, float)[run.skip : run.n] for r in rows)
+    t = np.round(np.arange(len(z)) * random_rig.TC, 9)
+    return make_log(
+        t, np.clip(z, 0.0, rig.p.s), p1, p2, np.round(u1, 4), np.round(u2, 4),
+        meta={"source": f"bench.random_rig {run.kind}", "Tc_s": repr(random_rig.TC)},
+    )  # fmt: skip
+
+
+def calibrate(args, st) -> dict:
+    """The free-run statistic of :mod:`identify.freerun` on the TRUE model of fresh rigs without
+    an unmodelled effect (seeds ``[args.seed, i]``, pass a seed the benchmark does not use): its
+    distribution under a correct model, the false-alarm rate at ``freerun.T_MAX``."""
+    from bench import random_rig
+    from identify import core, freerun, noise
+
+    assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    rows = []
+    for i in range(args.plants):
+        rng = np.random.default_rng([args.seed, i])
+        n_logs = int(rng.integers(1, args.max_logs + 1))
+        durations = rng.uniform(args.min_s, args.max_s, n_logs)
+        rig, runs, held_run = random_rig.draw_case(rng, None, n_logs, durations)
+        logs = [_simulate_padded(rig, r, rng) for r in runs]
+        logs.append(_simulate_padded(rig, held_run, rng))
+        kinds = [r.kind for r in runs] + ["heldout"]
+        du1, du2 = rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
+        per = []
+        for log, kind in zip(logs, kinds, strict=True):
+            sig = {c: q["sigma"] for c, q in noise.estimate(log, assumed).items()}
+            n_max = -(-len(log) // 1000) * 1000
+            q = freerun.check_log(log, rig.p, du1, du2, st, n_max, sig)
+            q.pop("free", None)
+            per.append(q | {"kind": kind, "rows": len(log)})
+        t_max = [max(q["T"].values()) for q in per if q["tested"]]
+        rows.append({"plant": i, "logs": per, "max_T": max(t_max) if t_max else None})
+        print(f"calibration plant {i}: max T {rows[-1]['max_T']}", file=sys.stderr, flush=True)
+    tested = [r for r in rows if r["max_T"] is not None]
+    ts = np.array([r["max_T"] for r in tested])
+    per_log = np.array([max(q["T"].values()) for r in rows for q in r["logs"] if q["tested"]])
+    return {
+        "command": f"python -m bench.identify_random --calibrate --plants {args.plants}"
+        f" --seed {args.seed}",
+        "what": "identify.freerun's T (max over channels) of the TRUE parameters' free run on"
+        " fresh random rigs without unmodelled effect, every log (the design's and the"
+        " held-out step) that starts at rest",
+        "T_MAX": freerun.T_MAX,
+        "plants": len(rows),
+        "plants_tested": len(tested),
+        "logs_tested": int(per_log.size),
+        "plants_false_alarm": int(np.sum(ts > freerun.T_MAX)),
+        "logs_false_alarm": int(np.sum(per_log > freerun.T_MAX)),
+        "max_T_by_plant_sorted": sorted(float(x) for x in ts),
+        "per_plant": rows,
     }
 
 
@@ -177,10 +311,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--n-sub", type=int, default=None, help="the identifier's substeps (default: its own)"
     )
+    ap.add_argument(
+        "--calibrate", action="store_true", help="the free-run test's calibration (true model)"
+    )
     ap.add_argument("--resummarize", type=Path, metavar="FILE", help="recompute a run's summary")
     args = ap.parse_args(argv)
     if args.resummarize:
+        from identify import freerun
+
         doc = json.loads(args.resummarize.read_text())
+        for r in doc["plants"]:  # the status at today's threshold, from the recorded T
+            if "status_without_free_run" in r:
+                r["status"] = status_at(r, freerun.T_MAX)
+                before = r.get(
+                    "adequate_without_free_run",
+                    r["adequate"] or r["status_without_free_run"] in ("ok", "not_determined"),
+                )
+                r["adequate"] = before and not _fails(r, freerun.T_MAX)
         doc["summary"] = summarize(doc["plants"])
         args.resummarize.write_text(json.dumps(doc, indent=1, default=float))
         print(json.dumps(doc["summary"], indent=1, default=float))
@@ -194,6 +341,12 @@ def main(argv: list[str] | None = None) -> int:
     from pneuleg_jax import Params, Settings
 
     st = Settings() if args.n_sub is None else Settings(n_sub=args.n_sub)
+    if args.calibrate:
+        cal = calibrate(args, st)
+        old = json.loads(args.out.read_text()) if args.out.exists() else {}
+        old["calibration"] = cal
+        args.out.write_text(json.dumps(old, indent=1, default=float))
+        return 0
     only = None if args.only is None else {int(k) for k in args.only.split(",")}
     # One segment count for every plant: one compilation for all.
     rows = math.ceil(args.max_s / random_rig.TC) + 100

@@ -21,7 +21,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
-from . import core, initial, noise
+from . import core, freerun, initial, noise
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import IdentificationReport
@@ -184,9 +184,10 @@ def identify(
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
     iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees
-    (status "failed"), if the residuals are not the noise the logs show (status "inadequate",
-    :func:`identify.verdict.adequacy`), or if a free parameter is not determined by the logs
-    (status "not_determined", :func:`identify.verdict.excitation` and the curvature).
+    (status "failed"), if the residuals are not the noise the logs show or a log's free run
+    leaves it (status "inadequate", :func:`identify.verdict.adequacy`,
+    :mod:`identify.freerun`), or if a free parameter is not determined by the logs (status
+    "not_determined", :func:`identify.verdict.excitation` and the curvature).
     """
     if starts < 1:
         raise ValueError(f"starts = {starts}: must be >= 1")
@@ -342,19 +343,6 @@ def identify(
     lengths = [len(log) for log in logs]
     seg_tr, r_final = _segment_traces(fr.w, fr.deltas, segs, base, cfg, len(logs), lengths)
     stats = residual_stats(r_final, segs, names, cv.dof)
-    adequate = adequacy(stats, cv.s2)
-    verdicts: list[str] = []  # the data's verdicts, apart from the fit's own problems
-    if not adequate["adequate"]:
-        verdicts.append(
-            "the model does not explain these logs (worst: "
-            + ", ".join(adequate["worst_channels"] or adequate["worst_logs"])
-            + f"; chi^2/dof {cv.s2:.3g})"
-        )
-    if not_determined:
-        verdicts.append(
-            "not determined by these logs: "
-            + "; ".join(f"{n} ({why})" for n, why in not_determined.items())
-        )
     n_max = -(-max(len(log) for log in logs + heldout) // FREE_RUN_PAD) * FREE_RUN_PAD
     first = [int(np.flatnonzero(segs.log_index == i)[0]) for i in range(len(logs))]
     spool_eq = [np.asarray(fr.deltas)[k, 4:6] * core.LOCAL_SCALE[4:6] for k in first]
@@ -367,28 +355,22 @@ def identify(
         n: {"t": np.asarray(log.t), "seg": s, "free": f, "log": log}
         for n, log, s, f in zip(names, logs, seg_tr, free_tr, strict=True)
     }
+    # The free-run test (identify.freerun), on every log; a held-out log's free run is its
+    # validation (its initial spools are not fitted: of at rest for the first voltages and at
+    # null, the one whose free run is closer to the log, chosen per log and reported).
+    h_noise = [noise.estimate(log, assumed) for log in heldout]
+    runs_ = freerun.check_logs(
+        dict(zip(names + heldout_names, logs + heldout, strict=True)), p_fit, float(du1),
+        float(du2), st, n_max,
+        {n: {c: q[c]["sigma"] for c in noise.CHANNELS}
+         for n, q in zip(names + heldout_names, noise_est + h_noise, strict=True)},
+    )  # fmt: skip
     heldout_quality = {}
     if heldout:
-        # Validation is the free run: the held-out log replayed open loop from its first row.
-        # Its initial spools are not fitted: of "at rest for the first voltages" and "at null",
-        # the one whose free run is closer to the log (chosen per log, reported).
-        h_free, h_spools = [], []
-        for log in heldout:
-            h_runs = {
-                k: free_run(log, p_fit, float(du1), float(du2), st, n_max, k)
-                for k in ("rest", "null")
-            }
-            err = {
-                k: sum(float(np.mean(((f[c] - getattr(log, c)) * w) ** 2))
-                       for c, w in zip(noise.CHANNELS, sigmas.mean(axis=0) ** -1, strict=True))
-                for k, f in h_runs.items()
-            }  # fmt: skip
-            pick = min(err, key=err.get)
-            h_free.append(h_runs[pick])
-            h_spools.append(pick)
+        h_free = [runs_[n]["free"] for n in heldout_names]
         heldout_quality = _fit_quality(heldout_names, heldout, [None] * len(heldout), h_free)
-        for n, k in zip(heldout_names, h_spools, strict=True):
-            heldout_quality[n]["initial_spools"] = k
+        for n in heldout_names:
+            heldout_quality[n]["initial_spools"] = runs_[n]["initial_spools"]
         for n, log, f_ in zip(heldout_names, heldout, h_free, strict=True):
             traces[n] = {
                 "t": np.asarray(log.t),
@@ -397,6 +379,20 @@ def identify(
                 "log": log,
                 "heldout": True,
             }
+    adequate = adequacy(stats, cv.s2, runs_)
+    verdicts: list[str] = []  # the data's verdicts, apart from the fit's own problems
+    if not adequate["adequate"]:
+        verdicts.append(
+            "the model does not explain these logs (worst: "
+            + ", ".join(adequate["worst_channels"] or adequate["worst_logs"])
+            + f"; chi^2/dof {cv.s2:.3g})"
+        )
+        verdicts += adequate["free_run_reasons"]
+    if not_determined:
+        verdicts.append(
+            "not determined by these logs: "
+            + "; ".join(f"{n} ({why})" for n, why in not_determined.items())
+        )
     timing["fit_quality"] = time.perf_counter() - t
 
     # Second opinion.

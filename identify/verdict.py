@@ -10,7 +10,7 @@ import numpy as np
 from data.logs import RigLog
 from pneuleg_jax import Params
 
-from . import core, noise
+from . import core, freerun, noise
 
 CHI2_ADEQUATE = 2.0
 """chi^2/dof (against each log's own noise, :mod:`identify.noise`) above which the model does
@@ -57,10 +57,14 @@ def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: in
     return out
 
 
-def adequacy(stats: dict, s2: float) -> dict:
+def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None) -> dict:
     """Whether the model explains the logs: chi^2/dof overall and per log and channel against
-    the noise, and the pressure residuals' correlation in time (see the thresholds)."""
+    the noise, the pressure residuals' correlation in time (see the thresholds), and each log's
+    free run (``free_runs``: :func:`identify.freerun.check_logs`' results, the held-out logs'
+    included) against what noise and an uncertain start allow (``freerun.T_MAX``)."""
+    free_runs = free_runs or {}
     reasons = []
+    free_reasons = []
     worst_logs: list[str] = []
     worst_channels: list[str] = []
     if s2 > CHI2_ADEQUATE:
@@ -77,6 +81,17 @@ def adequacy(stats: dict, s2: float) -> dict:
                 worst_channels.append(f"{name} {c}")
                 if name not in worst_logs:
                     worst_logs.append(name)
+    for name, q in free_runs.items():
+        if q.get("tested") and not q["passed"]:
+            c = max(q["T"], key=q["T"].get)
+            free_reasons.append(
+                f"{name} free run: {c} error {q['T'][c]:.3g} times what the noise and the start"
+                f" allow (> {freerun.T_MAX:g})"
+            )
+            reasons.append(free_reasons[-1])
+            worst_channels.append(f"{name} {c} (free run)")
+            if name not in worst_logs:
+                worst_logs.append(name)
     by_log = {n: max(q["chi2_per_dof"] for q in per.values()) for n, per in stats.items()}
     ranked = sorted(by_log, key=by_log.get, reverse=True)
     ok = not reasons
@@ -84,7 +99,7 @@ def adequacy(stats: dict, s2: float) -> dict:
         "adequate": ok,
         "verdict": (
             "the model explains these logs: residuals at the noise level, pressure residuals"
-            " uncorrelated in time"
+            " uncorrelated in time, free runs within what the noise and the start allow"
             if ok
             else "the model does NOT explain these logs: " + "; ".join(reasons)
         ),
@@ -96,7 +111,11 @@ def adequacy(stats: dict, s2: float) -> dict:
             "chi2_per_dof": CHI2_ADEQUATE,
             "chi2_per_dof_log_or_channel": CHI2_ADEQUATE_LOG,
             "lag1_autocorrelation_pressure": LAG1_ADEQUATE,
+            "free_run_T": freerun.T_MAX,
         },
+        "free_run": freerun.report(free_runs),
+        "free_run_reasons": free_reasons,
+        "adequate_without_free_run": len(reasons) == len(free_reasons),
     }
 
 

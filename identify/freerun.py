@@ -1,0 +1,145 @@
+"""The free-run test of the adequacy verdict: does the identified model, replayed open loop over
+a whole log, stay as close to it as a correct model would?
+
+The multiple-shooting fit restarts the model every segment from fitted states, so a model can
+fit each 50 ms well and still drift away over a whole log (a friction law or valve lag that is
+slightly off, an unmodelled sensor lag). The free run (``identify.traces.free_run``: the log's
+recorded voltages, from its first row at rest) shows it, but a correct model does not follow a
+log exactly either: its start is known only to the noise (the encoder's count, the pressure
+noise) and a stick-slip piston amplifies that. So each channel's free-run error is judged
+against what the start's uncertainty alone gives:
+
+    T_c = mean((free_c - log_c)^2) / (sigma_c^2 + spread_c)
+
+``sigma_c`` the channel's noise (``identify.noise``), ``spread_c`` the mean square distance of
+``ENSEMBLE`` free runs from starts perturbed within that uncertainty (z0 uniform over one count,
+p10 p20 normal with their noise) to the free run itself. Under a correct model ``T_c`` is about
+one (pressures) or below (position: the ensemble's spread is mostly a pessimistic figure, but
+not always: a stick-slip piston's free run is heavy-tailed). The threshold ``T_MAX`` is
+calibrated on the true model of fresh random rigs of ``bench.random_rig``
+(``python -m bench.identify_random --calibrate``; figures at ``T_MAX``).
+
+A log whose piston moves at its first row (a log cut from a longer run) has no known start: a
+free run from rest says nothing about the model there, and the log is not tested (reported).
+The initial spools: of at rest for the first voltages and at null, the one whose free run is
+closer to the log (as for a held-out log).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from data.logs import RigLog
+from pneuleg_jax import Params, Settings, open_loop, valve
+
+from . import noise
+from .traces import free_run
+
+ENSEMBLE = 8  # perturbed starts per log
+T_MAX = 12.0
+"""Free-run error over (noise + start spread), per channel, above which a log is not explained.
+Calibrated on the TRUE model of 40 fresh rigs of ``bench.random_rig`` without unmodelled effect
+(``python -m bench.identify_random --calibrate --plants 40 --seed 1013``, every log that starts
+at rest, 68 logs; ``bench/identify_random_verdict.json`` "calibration"): the largest T per plant
+is below 1.8 in 29 of 40 and below 5 in 37, but the tail is heavy (11.0, 11.4, 11.5: held-out
+steps replayed open loop whose piston sticks elsewhere, one pressure after a cut): at 12 none of
+the 40 alarms (at 5, 3 of 40; at 3, 8 of 40). A threshold the calibration set itself placed:
+its false-alarm rate on fresh plants is estimated by 0 of 40 only loosely (95 % upper bound
+7 %). The price: only gross free-run failures are caught (``bench/identify_random_verdict.json``
+"summary", "free_run_test")."""
+START_ROWS = 10  # the piston must show no count change over a log's first rows to be tested
+SEED = 0  # the ensemble's perturbations are drawn from this seed: the verdict is repeatable
+
+
+def starts_at_rest(log: RigLog) -> bool:
+    """No count change over the first ``START_ROWS`` rows: the free run's start at rest holds."""
+    z = np.asarray(log.z[:START_ROWS])
+    return float(np.ptp(z)) == 0.0
+
+
+def _commands(log: RigLog, du1: float, du2: float, n_max: int):
+    pad = n_max - len(log)
+    u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
+    u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
+    return jnp.asarray(u1), jnp.asarray(u2)
+
+
+def replay(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
+           sigma: dict[str, float]):  # fmt: skip
+    """The free run with the initial spools (rest or null) closer to the log: (run, choice)."""
+    runs = {k: free_run(log, p, du1, du2, st, n_max, k) for k in ("rest", "null")}
+    err = {
+        k: sum(float(np.mean((f[c] - getattr(log, c)) ** 2)) / sigma[c] ** 2 for c in sigma)
+        for k, f in runs.items()
+    }
+    pick = min(err, key=err.get)
+    return runs[pick], pick
+
+
+def spread(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
+           sigma: dict[str, float], spools: str, centre: dict) -> dict[str, float]:  # fmt: skip
+    """Per channel: the mean square distance of ``ENSEMBLE`` free runs from perturbed starts to
+    the free run ``centre`` (see the module)."""
+    rng = np.random.default_rng(SEED)
+    q = sigma["z"] * np.sqrt(12.0)  # one count
+    z0 = log.z[0] + rng.uniform(-q / 2, q / 2, ENSEMBLE)
+    p10 = log.p1[0] + rng.normal(0.0, sigma["p1"], ENSEMBLE)
+    p20 = log.p2[0] + rng.normal(0.0, sigma["p2"], ENSEMBLE)
+    u1, u2 = _commands(log, du1, du2, n_max)
+    if spools == "null":
+        xv = (0.0, 0.0)
+    else:
+        xv = (float(valve.spool_rest(u1[0], p)), float(valve.spool_rest(u2[0], p)))
+    run = jax.vmap(
+        lambda a, b, c: open_loop(
+            p, u1, u2, log.Tc, a, b, c, st, jnp.asarray(xv[0]), jnp.asarray(xv[1])
+        )  # fmt: skip
+    )
+    tr = run(jnp.asarray(z0), jnp.asarray(p10), jnp.asarray(p20))
+    n = len(log)
+    return {
+        c: float(np.mean((np.asarray(getattr(tr, c))[:, :n] - centre[c][None]) ** 2))
+        for c in noise.CHANNELS
+    }
+
+
+def statistic(free: dict, log: RigLog, sigma: dict[str, float], spread_: dict[str, float]):
+    """Per channel ``T_c`` (see the module) of the free run ``free`` against ``log``."""
+    return {
+        c: float(np.mean((free[c] - np.asarray(getattr(log, c))) ** 2))
+        / (sigma[c] ** 2 + spread_[c])
+        for c in noise.CHANNELS
+    }
+
+
+def check_log(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
+              sigma: dict[str, float]) -> dict:  # fmt: skip
+    """One log's free run (``free``, with the ``initial_spools`` chosen) and its test: ``T`` per
+    channel, the position RMS [m], ``passed``; ``tested: False`` with the reason where the
+    log's start is unknown."""
+    free, pick = replay(log, p, du1, du2, st, n_max, sigma)
+    out = {"free": free, "initial_spools": pick,
+           "rms_z_m": float(np.sqrt(np.mean((free["z"] - log.z) ** 2)))}  # fmt: skip
+    if not starts_at_rest(log):
+        return out | {"tested": False, "reason": "the piston moves at its first row"}
+    s = spread(log, p, du1, du2, st, n_max, sigma, pick, free)
+    t = statistic(free, log, sigma, s)
+    return out | {
+        "tested": True,
+        "T": t,
+        "passed": max(t.values()) <= T_MAX,
+        "spread_rms": {c: float(np.sqrt(v)) for c, v in s.items()},
+    }
+
+
+def check_logs(logs: dict[str, RigLog], p: Params, du1: float, du2: float, st: Settings,
+               n_max: int, sigmas: dict[str, dict[str, float]]) -> dict[str, dict]:  # fmt: skip
+    """:func:`check_log` for each named log (``sigmas``: each log's noise per channel)."""
+    return {n: check_log(log, p, du1, du2, st, n_max, sigmas[n]) for n, log in logs.items()}
+
+
+def report(results: dict[str, dict]) -> dict:
+    """The JSON-ready part of :func:`check_logs`' results (no traces)."""
+    return {n: {k: v for k, v in q.items() if k != "free"} for n, q in results.items()}

@@ -1,0 +1,83 @@
+"""The adequacy verdict's free-run test (issue 13): the statistic of identify.freerun on
+synthetic free runs, and its place in the verdict."""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from identify import freerun, verdict
+
+N = 1000
+SIGMA = {"z": 3e-6, "p1": 2e3, "p2": 2e3}
+NO_SPREAD = {"z": 0.0, "p1": 0.0, "p2": 0.0}
+
+
+def _log(rng, truth):
+    """A "log": the truth plus white noise of SIGMA."""
+    return SimpleNamespace(**{c: truth[c] + rng.normal(0.0, SIGMA[c], N) for c in SIGMA})
+
+
+def _truth():
+    t = np.linspace(0.0, 1.0, N)
+    return {"z": 0.05 + 0.02 * t, "p1": 2e5 + 5e4 * t, "p2": 3e5 - 4e4 * t}
+
+
+def test_white_noise_passes():
+    # A correct model's free run with an exact start: log - free is white noise of SIGMA, so T
+    # is chi^2_N / N (mean 1, sd 0.045); P(T > T_MAX = 3) is below 1e-100: none of 200 fails.
+    rng = np.random.default_rng(1)
+    truth = _truth()
+    ts = [
+        max(freerun.statistic(truth, _log(rng, truth), SIGMA, NO_SPREAD).values())
+        for _ in range(200)
+    ]
+    assert max(ts) <= freerun.T_MAX
+    assert abs(np.mean(ts) - 1.0) < 0.1
+
+
+def test_spread_discounts_the_start():
+    # A free run off by what its start's uncertainty gives passes once the spread is counted.
+    rng = np.random.default_rng(2)
+    truth = _truth()
+    log = _log(rng, truth)
+    off = dict(truth, z=truth["z"] + 10 * SIGMA["z"])
+    assert freerun.statistic(off, log, SIGMA, NO_SPREAD)["z"] > freerun.T_MAX
+    spread = dict(NO_SPREAD, z=(10 * SIGMA["z"]) ** 2)
+    assert freerun.statistic(off, log, SIGMA, spread)["z"] <= freerun.T_MAX
+
+
+def test_drifting_or_biased_free_run_fails():
+    rng = np.random.default_rng(3)
+    truth = _truth()
+    log = _log(rng, truth)
+    drift = dict(truth, z=truth["z"] + np.linspace(0.0, 5 * SIGMA["z"], N))  # T about 9
+    bias = dict(truth, p1=truth["p1"] + 2 * SIGMA["p1"])  # T about 5
+    t_drift = freerun.statistic(drift, log, SIGMA, NO_SPREAD)
+    t_bias = freerun.statistic(bias, log, SIGMA, NO_SPREAD)
+    assert t_drift["z"] > freerun.T_MAX and t_drift["p1"] < 1.5
+    assert t_bias["p1"] > freerun.T_MAX and t_bias["z"] < 1.5
+
+
+def _q(t):
+    return {"tested": True, "T": t, "passed": max(t.values()) <= freerun.T_MAX}
+
+
+def test_a_failing_free_run_makes_the_model_inadequate():
+    good = {"chi2_per_dof": 1.0, "lag1_autocorrelation": 0.0, "rms": 1.0, "samples": 100}
+    stats = {"a": {"z": good, "p1": good, "p2": good}}
+    ok = _q({"z": 0.5, "p1": 1.0, "p2": 1.1})
+    bad = _q({"z": 0.5, "p1": 1.0, "p2": 9.0})
+    untested = {"tested": False, "reason": "the piston moves at its first row"}
+    v = verdict.adequacy(stats, 1.0, {"a": ok, "held": untested})
+    assert v["adequate"] and v["free_run_reasons"] == []
+    v = verdict.adequacy(stats, 1.0, {"a": ok, "held": bad})
+    assert not v["adequate"]
+    assert v["worst_logs"] == ["held"] and "held p2 (free run)" in v["worst_channels"]
+    assert "held free run: p2 error 9" in v["free_run_reasons"][0]
+    assert verdict.status_of([], v["adequate"], True) == "inadequate"
+
+
+def test_a_log_that_starts_moving_is_not_tested():
+    still = SimpleNamespace(z=np.r_[np.full(20, 0.1), np.linspace(0.1, 0.2, 50)])
+    moving = SimpleNamespace(z=np.linspace(0.1, 0.2, 70))
+    assert freerun.starts_at_rest(still) and not freerun.starts_at_rest(moving)
