@@ -285,14 +285,24 @@ def calibrate(args, st) -> dict:
         "what": "identify.freerun's T (max over channels) of the TRUE parameters' free run on"
         " fresh random rigs without unmodelled effect, every log (the design's and the"
         " held-out step) that starts at rest",
-        "T_MAX": freerun.T_MAX,
         "plants": len(rows),
         "plants_tested": len(tested),
         "logs_tested": int(per_log.size),
-        "plants_false_alarm": int(np.sum(ts > freerun.T_MAX)),
-        "logs_false_alarm": int(np.sum(per_log > freerun.T_MAX)),
         "max_T_by_plant_sorted": sorted(float(x) for x in ts),
         "per_plant": rows,
+    } | _alarms({"per_plant": rows}, freerun.T_MAX)
+
+
+def _alarms(cal: dict, t_max: float) -> dict:
+    """A calibration's false alarms (plants, logs whose largest T exceeds the threshold), at
+    ``t_max`` and at 3, 5 and 12."""
+    by_plant = [r["max_T"] for r in cal["per_plant"] if r["max_T"] is not None]
+    by_log = [max(q["T"].values()) for r in cal["per_plant"] for q in r["logs"] if q["tested"]]
+    return {
+        "T_MAX": t_max,
+        "plants_false_alarm": sum(t > t_max for t in by_plant),
+        "logs_false_alarm": sum(t > t_max for t in by_log),
+        "plants_false_alarm_at": {f"{t:g}": sum(x > t for x in by_plant) for t in (3, 5, 12)},
     }
 
 
@@ -320,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         from identify import freerun
 
         doc = json.loads(args.resummarize.read_text())
-        for r in doc["plants"]:  # the status at today's threshold, from the recorded T
+        for r in doc.get("plants", []):  # the status at today's threshold, from the recorded T
             if "status_without_free_run" in r:
                 r["status"] = status_at(r, freerun.T_MAX)
                 before = r.get(
@@ -328,9 +338,12 @@ def main(argv: list[str] | None = None) -> int:
                     r["adequate"] or r["status_without_free_run"] in ("ok", "not_determined"),
                 )
                 r["adequate"] = before and not _fails(r, freerun.T_MAX)
-        doc["summary"] = summarize(doc["plants"])
+        if "plants" in doc:
+            doc["summary"] = summarize(doc["plants"])
+        if "calibration" in doc:
+            doc["calibration"].update(_alarms(doc["calibration"], freerun.T_MAX))
         args.resummarize.write_text(json.dumps(doc, indent=1, default=float))
-        print(json.dumps(doc["summary"], indent=1, default=float))
+        print(json.dumps(doc.get("summary"), indent=1, default=float))
         return 0
     os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
     import jax
