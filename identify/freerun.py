@@ -45,10 +45,11 @@ Calibrated on the TRUE model of 40 fresh rigs of ``bench.random_rig`` without un
 at rest, 68 logs; ``bench/identify_random_verdict.json`` "calibration"): the largest T per plant
 is below 1.8 in 29 of 40 and below 5 in 37, but the tail is heavy (11.0, 11.4, 11.5: held-out
 steps replayed open loop whose piston sticks elsewhere, one pressure after a cut): at 12 none of
-the 40 alarms (at 5, 3 of 40; at 3, 8 of 40). A threshold the calibration set itself placed:
-its false-alarm rate on fresh plants is estimated by 0 of 40 only loosely (95 % upper bound
-7 %). The price: only gross free-run failures are caught (``bench/identify_random_verdict.json``
-"summary", "free_run_test")."""
+the 40 alarms (at 5, 3 of 40; at 3, 8 of 40). Checked on 40 further rigs it had not seen
+(``--seed 2013``, 72 logs; "calibration_validation"): none alarms at 12 (largest 9.3; at 5, 2
+of 40; at 3, 11 of 40), so 0 false alarms in 40 fresh plants (95 % upper bound 7 %). The price:
+only gross free-run failures are caught (``bench/identify_random_verdict.json`` "summary",
+"free_run_test")."""
 START_ROWS = 10  # the piston must show no count change over a log's first rows to be tested
 SEED = 0  # the ensemble's perturbations are drawn from this seed: the verdict is repeatable
 
