@@ -24,14 +24,14 @@ def _truth():
 
 def test_white_noise_passes():
     # A correct model's free run with an exact start: log - free is white noise of SIGMA, so T
-    # is chi^2_N / N (mean 1, sd 0.045); P(T > T_MAX = 3) is below 1e-100: none of 200 fails.
+    # is chi^2_N / N (mean 1, sd 0.045): P(T > 3) is below 1e-100, none of 200 exceeds even 3.
     rng = np.random.default_rng(1)
     truth = _truth()
     ts = [
         max(freerun.statistic(truth, _log(rng, truth), SIGMA, NO_SPREAD).values())
         for _ in range(200)
     ]
-    assert max(ts) <= freerun.T_MAX
+    assert max(ts) <= min(3.0, freerun.T_MAX)
     assert abs(np.mean(ts) - 1.0) < 0.1
 
 
@@ -40,9 +40,9 @@ def test_spread_discounts_the_start():
     rng = np.random.default_rng(2)
     truth = _truth()
     log = _log(rng, truth)
-    off = dict(truth, z=truth["z"] + 10 * SIGMA["z"])
+    off = dict(truth, z=truth["z"] + 2 * np.sqrt(freerun.T_MAX) * SIGMA["z"])
     assert freerun.statistic(off, log, SIGMA, NO_SPREAD)["z"] > freerun.T_MAX
-    spread = dict(NO_SPREAD, z=(10 * SIGMA["z"]) ** 2)
+    spread = dict(NO_SPREAD, z=4 * freerun.T_MAX * SIGMA["z"] ** 2)
     assert freerun.statistic(off, log, SIGMA, spread)["z"] <= freerun.T_MAX
 
 
@@ -50,8 +50,10 @@ def test_drifting_or_biased_free_run_fails():
     rng = np.random.default_rng(3)
     truth = _truth()
     log = _log(rng, truth)
-    drift = dict(truth, z=truth["z"] + np.linspace(0.0, 5 * SIGMA["z"], N))  # T about 9
-    bias = dict(truth, p1=truth["p1"] + 2 * SIGMA["p1"])  # T about 5
+    # Each 3 T_MAX times the noise's mean square: T about 3 T_MAX (the drift) or 1 + 3 T_MAX.
+    k = np.sqrt(3 * freerun.T_MAX)
+    drift = dict(truth, z=truth["z"] + np.linspace(0.0, np.sqrt(3) * k * SIGMA["z"], N))
+    bias = dict(truth, p1=truth["p1"] + k * SIGMA["p1"])
     t_drift = freerun.statistic(drift, log, SIGMA, NO_SPREAD)
     t_bias = freerun.statistic(bias, log, SIGMA, NO_SPREAD)
     assert t_drift["z"] > freerun.T_MAX and t_drift["p1"] < 1.5
@@ -66,14 +68,14 @@ def test_a_failing_free_run_makes_the_model_inadequate():
     good = {"chi2_per_dof": 1.0, "lag1_autocorrelation": 0.0, "rms": 1.0, "samples": 100}
     stats = {"a": {"z": good, "p1": good, "p2": good}}
     ok = _q({"z": 0.5, "p1": 1.0, "p2": 1.1})
-    bad = _q({"z": 0.5, "p1": 1.0, "p2": 9.0})
+    bad = _q({"z": 0.5, "p1": 1.0, "p2": 3 * freerun.T_MAX})
     untested = {"tested": False, "reason": "the piston moves at its first row"}
     v = verdict.adequacy(stats, 1.0, {"a": ok, "held": untested})
     assert v["adequate"] and v["free_run_reasons"] == []
     v = verdict.adequacy(stats, 1.0, {"a": ok, "held": bad})
     assert not v["adequate"]
     assert v["worst_logs"] == ["held"] and "held p2 (free run)" in v["worst_channels"]
-    assert "held free run: p2 error 9" in v["free_run_reasons"][0]
+    assert "held free run: p2 error" in v["free_run_reasons"][0]
     assert verdict.status_of([], v["adequate"], True) == "inadequate"
 
 
