@@ -206,14 +206,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--hops {K}: must be in 2..100 (the stability test needs two hops)")
     p, g, _, st = load_model(args, scenario=False)
     body, hop, shape = load_hop(args, p)
+    chunk = MAX_CHUNK if args.chunk is None else args.chunk  # --chunk unset: the largest batch
     flags = {"samples": "--samples", "spread": "--spread", "chunk": "--chunk", "vary": "--vary"}
     with flag_names(flags):
         vary = montecarlo.parse_vary(args.vary)
-        montecarlo.validate(p, args.samples, args.spread, vary, args.chunk)
+        montecarlo.validate(p, args.samples, args.spread, vary, chunk)
     values = montecarlo.sample_values(jax.random.key(args.seed), p, args.samples, args.spread,
                                       vary, args.dist)  # fmt: skip
     out = io.prepare_out(args.out)
-    study = run_hop_values(p, body, g, hop, shape, values, K, st, args.chunk)
+    study = run_hop_values(p, body, g, hop, shape, values, K, st, chunk)
     s = summary(study)
     rate = args.samples / study.run_s
     result = {
