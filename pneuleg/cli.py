@@ -153,6 +153,7 @@ def _one_line(exc: BaseException, staged: _Staging | None = None, shown: str = "
         text = f"{exc.filename}: {exc.strerror}"
     if staged is not None:
         text = text.replace(str(staged.path), shown)
+    text = text.replace("allow_unusual=True", "--allow-unusual")  # the library's term -> the flag
     return " ".join(text.split())
 
 

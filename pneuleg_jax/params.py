@@ -205,7 +205,7 @@ def check_plausible(tree: T) -> T:
 
 def _refuse(found: list[str]) -> None:
     if found:
-        raise ValueError("; ".join(found) + "; pass --allow-unusual if it is meant")
+        raise ValueError("; ".join(found) + "; pass allow_unusual=True if it is meant")
 
 
 GAINS_REQUIRED = Gains._fields

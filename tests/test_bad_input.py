@@ -127,6 +127,7 @@ CASES = [
     ([*SIM, "--params", "{params_ps_bar}"], 2, "ps = 5.2 Pa: did you mean 5.2 bar?", None),
     ([*SIM, "--params", "{params_s_mm}"], 2, "s = 250 m: did you mean 250 mm?", None),
     ([*SIM, "--params", "{params_m_huge}"], 2, "m = 1e+300 kg (plausible", "did you mean"),
+    ([*SIM, "--params", "{params_m_huge}"], 2, "pass --allow-unusual if", "allow_unusual="),
     ([*SIM, "--params", "{params_m_g}"], 2, "m = 1277 kg: did you mean 1277 g?", None),
     ([*SIM, "--params", "{params_A_mm2}"], 2, "did you mean 1649.34 mm^2?", None),
     ([*SIM, "--params", "{params_tau_ms}"], 2, "tau_v = 4.8 s: did you mean 4.8 ms?", None),

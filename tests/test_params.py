@@ -93,3 +93,9 @@ def test_settings_are_checked():
         pj.Settings(flow="laminar")
     with pytest.raises(ValueError, match="n_sub = 0"):
         pj.Settings(n_sub=0)
+
+
+def test_an_unusual_value_is_refused_in_the_librarys_own_terms():
+    with pytest.raises(ValueError, match=r"allow_unusual=True") as exc:
+        pp.params_from_dict({"m": 1e300}, allow_unusual=False)
+    assert "--" not in str(exc.value)  # the flag is the command line's business (pneuleg.cli)
