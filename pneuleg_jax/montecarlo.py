@@ -2,14 +2,7 @@
 
 The numerical core of ``pneuleg montecarlo`` (no matplotlib here). The design:
 
-- **Sampling.** A study varies a subset of :class:`~pneuleg_jax.Params` fields (default
-  ``Fc Fs Bv ps``, the paper's friction and supply fluctuations). Each varied field is
-  ``base * (1 + spread * xi)`` with ``xi`` drawn independently per field from a distribution on
-  ``[-1, 1]`` (``"uniform"``, ``"normal"`` (a normal of standard deviation 1/2 truncated at +-1,
-  i.e. sigma = spread / 2), ``"corners"`` (``xi = +-1``), or any callable
-  ``(key, shape) -> xi``). Draws come from an explicit ``jax.random`` key, one sub-key per field
-  (:func:`jax.random.fold_in` with the field's index in ``Params``), so the numbers of a field do
-  not change when another field is added to ``vary``, and a seed reproduces a study exactly.
+- **Sampling** (:mod:`pneuleg_jax.sampling`): which fields vary, drawn how, from which key.
 - **Batching.** One rollout is :func:`~pneuleg_jax.closed_loop` followed by
   :func:`~pneuleg_jax.summarize`; ``jax.vmap`` maps it over the varied leaves (a dict of ``(n,)``
   arrays) while the base plant, gains and scenario stay unbatched arguments (never constants baked
@@ -25,11 +18,11 @@ The numerical core of ``pneuleg montecarlo`` (no matplotlib here). The design:
   GPU the chunk runs there; under ``jax.distributed`` the mesh spans every host's devices (each
   process draws the same samples from the same seed, feeds its own shards, and the summaries
   are gathered to every process).
+- **Statistics** (:mod:`pneuleg_jax.study`): the finished :class:`Study` and what is reported.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple, cast
@@ -42,25 +35,55 @@ from jax.sharding import PartitionSpec as P
 
 from . import loop, plant
 from .controller import energy_pd
-from .params import Gains, Params, Scenario, check_params
+from .params import Gains, Params, Scenario
 from .rollout import Trajectory
+from .sampling import (
+    DEFAULT_VARY,
+    DISTRIBUTIONS,
+    Distribution,
+    grid_values,
+    parse_vary,
+    sample_values,
+    validate,
+)
 from .settings import DEFAULT_SETTINGS, Settings
+from .study import (
+    METRICS,
+    OVERSHOOT_THRESHOLD_MM,
+    Study,
+    metric_stats,
+    percentile,
+    sample_params,
+    statistics,
+    worst_indices,
+)
 from .summary import SETTLING_BAND, summarize
 
-DEFAULT_VARY: tuple[str, ...] = ("Fc", "Fs", "Bv", "ps")
-"""The paper's fluctuations: friction (``Fc Fs Bv``) and supply pressure (``ps``)."""
-
-METRICS: tuple[str, ...] = (
-    "overshoot_mm",
-    "final_error_mm",
-    "final_p1_error_MPa",
-    "final_p2_error_MPa",
-    "settling_time_s",
-)
-"""The quantities of ``summary.json`` (CONTRACT.md), in the order they are reported."""
-
-OVERSHOOT_THRESHOLD_MM = 1e-3
-"""A sample overshoots if ``overshoot_mm`` exceeds this [mm] (CONTRACT.md's ``n_overshoot``)."""
+__all__ = [  # the study's whole API in one place: sampling and statistics are re-exported
+    "DEFAULT_CHUNK",
+    "DEFAULT_VARY",
+    "DISTRIBUTIONS",
+    "ENGINE",
+    "ENGINES",
+    "METRICS",
+    "OVERSHOOT_THRESHOLD_MM",
+    "Distribution",
+    "Study",
+    "chunk_layout",
+    "default_chunk",
+    "device_mesh",
+    "grid_values",
+    "metric_stats",
+    "parse_vary",
+    "percentile",
+    "run_study",
+    "run_values",
+    "sample_params",
+    "sample_values",
+    "statistics",
+    "validate",
+    "worst_indices",
+]
 
 DEFAULT_CHUNK = 1024
 """Samples per compiled batch; a chunk keeps ``(periods + 1)`` positions per sample."""
@@ -76,150 +99,8 @@ def default_chunk(n_devices: int = 1) -> int:
     return LANES_PER_DEVICE * max(1, n_devices)
 
 
-DISTRIBUTIONS = ("uniform", "normal", "corners")
-
-Distribution = str | Callable[[jax.Array, tuple[int, ...]], jax.Array]
 Progress = Callable[[int, int, float], None]
 """``progress(done, total, elapsed_s)``, called after each chunk."""
-
-
-class Study(NamedTuple):
-    """A finished study: per-sample values of the varied fields and their summaries.
-
-    Attributes:
-        values: varied field -> ``(N,)`` numpy array of the sampled values (SI).
-        summaries: metric (:data:`METRICS`) -> ``(N,)`` numpy array.
-        wall_s: time of the rollouts, compilation included [s].
-        n_devices: devices the chunks were sharded over.
-        chunk: samples per compiled batch (after rounding to the device count).
-    """
-
-    values: dict[str, np.ndarray]
-    summaries: dict[str, np.ndarray]
-    wall_s: float
-    n_devices: int
-    chunk: int
-
-
-# --------------------------------------------------------------------------------------------
-# Validation and sampling
-
-
-def parse_vary(text: str | Sequence[str]) -> tuple[str, ...]:
-    """``"Fc,Fs,Bv,ps"`` (or a sequence) -> a tuple of Params fields, refusing unknown or repeated
-    names and an empty list with a ``ValueError``."""
-    names = [n.strip() for n in text.split(",")] if isinstance(text, str) else list(text)
-    names = [n for n in names if n]
-    if not names:
-        raise ValueError("vary: no parameter named; give e.g. Fc,Fs,Bv,ps")
-    unknown = [n for n in names if n not in Params._fields]
-    if unknown:
-        raise ValueError(
-            f"vary: unknown parameter(s) {', '.join(unknown)}; known: {' '.join(Params._fields)}"
-        )
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        raise ValueError(f"vary: parameter(s) named twice: {', '.join(repeated)}")
-    return tuple(names)
-
-
-def validate(
-    base: Params,
-    n_samples: int,
-    spread: float,
-    vary: Sequence[str] = DEFAULT_VARY,
-    chunk: int = DEFAULT_CHUNK,
-) -> None:
-    """Refuse a study before anything runs (``ValueError`` naming the argument and the value).
-
-    ``n_samples`` must be a positive integer, ``spread`` a finite number >= 0, ``chunk`` a
-    positive integer, and every varied field must stay physical (:func:`check_params`) at both
-    ends ``base * (1 +- spread)``: a spread >= 1 on a positive quantity (a mass, an area, the
-    supply) is refused, a spread of 1 on a friction coefficient (down to 0) is not.
-    """
-    if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer):
-        raise ValueError(f"samples = {n_samples!r}: must be an integer")
-    if n_samples < 1:
-        raise ValueError(f"samples = {n_samples}: must be >= 1")
-    if isinstance(chunk, bool) or not isinstance(chunk, int | np.integer) or chunk < 1:
-        raise ValueError(f"chunk = {chunk!r}: must be an integer >= 1")
-    if isinstance(spread, bool) or not isinstance(spread, int | float | np.floating):
-        raise ValueError(f"spread = {spread!r}: must be a number")
-    if not math.isfinite(spread) or spread < 0:
-        raise ValueError(
-            f"spread = {spread:g}: must be a finite number >= 0 (a fraction: 0.2 = +-20 %)"
-        )
-    vary = parse_vary(vary)
-    for name in vary:
-        value = float(getattr(base, name))
-        for factor in (1.0 - spread, 1.0 + spread):
-            try:
-                check_params(base._replace(**{name: value * factor}))
-            except ValueError as exc:
-                raise ValueError(
-                    f"spread = {spread:g}: {name} = {value:g} x {factor:g} is not physical ({exc})"
-                ) from None
-
-
-def _xi(key: jax.Array, n: int, dist: Distribution) -> jax.Array:
-    """``n`` draws on ``[-1, 1]`` of the distribution ``dist``."""
-    shape = (n,)
-    if callable(dist):
-        xi = jnp.asarray(dist(key, shape), dtype=jnp.result_type(float))
-        if xi.shape != shape:
-            raise ValueError(f"dist: returned shape {xi.shape}, expected {shape}")
-        return xi
-    if dist == "uniform":
-        return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
-    if dist == "normal":
-        return 0.5 * jax.random.truncated_normal(key, -2.0, 2.0, shape)
-    if dist == "corners":
-        return jnp.where(jax.random.bernoulli(key, 0.5, shape), 1.0, -1.0)
-    raise ValueError(f"dist = {dist!r}: must be one of {', '.join(DISTRIBUTIONS)} or a callable")
-
-
-def sample_values(
-    key: jax.Array,
-    base: Params,
-    n_samples: int,
-    spread: float,
-    vary: Sequence[str] = DEFAULT_VARY,
-    dist: Distribution = "uniform",
-) -> dict[str, np.ndarray]:
-    """Sampled values of the varied fields: ``base.<name> * (1 + spread * xi)``, ``xi`` on
-    ``[-1, 1]`` from ``dist``; field ``name`` uses ``fold_in(key, Params._fields.index(name))``.
-
-    Returns:
-        field -> ``(n_samples,)`` float64 numpy array (SI, the field's unit).
-    """
-    validate(base, n_samples, spread, vary)
-    out: dict[str, np.ndarray] = {}
-    for name in parse_vary(vary):
-        draws = _xi(jax.random.fold_in(key, Params._fields.index(name)), n_samples, dist)
-        xi = np.clip(np.asarray(draws, dtype=np.float64), -1.0, 1.0)  # a callable may stray
-        out[name] = float(getattr(base, name)) * (1.0 + spread * xi)
-    return out
-
-
-def grid_values(
-    base: Params, factors: Mapping[str | tuple[str, ...], Sequence[float] | np.ndarray]
-) -> dict[str, np.ndarray]:
-    """The full factorial grid ``base.<name> * factor`` over ``factors`` (field -> factors);
-    fields listed together in a tuple key, e.g. ``{("Fc", "Fs", "Bv"): f}``, move together.
-
-    Returns:
-        field -> ``(n,)`` array, ``n`` the product of the factor counts, the first key varying
-        slowest (``numpy.meshgrid(..., indexing="ij")`` order).
-    """
-    keys = list(factors)
-    axes = [np.asarray(factors[k], dtype=np.float64) for k in keys]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    out: dict[str, np.ndarray] = {}
-    for key, grid in zip(keys, mesh, strict=True):
-        for name in (key,) if isinstance(key, str) else key:
-            parse_vary([name])
-            out[name] = float(getattr(base, name)) * grid.ravel()
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -505,76 +386,3 @@ def run_study(
         done=done,
         on_chunk=on_chunk,
     )
-
-
-# --------------------------------------------------------------------------------------------
-# Statistics
-
-
-def percentile(x: np.ndarray, q: float) -> float:
-    """The ``q``-th percentile (linear between order statistics, numpy's default), with ``+inf``
-    sorted above every finite value: the result is ``inf`` if an order statistic it interpolates
-    from is ``inf``. (numpy would return ``nan`` between two infinities.) NaNs are excluded."""
-    x = np.sort(np.asarray(x, dtype=np.float64)[~np.isnan(x)])
-    if x.size == 0:
-        return float("nan")
-    pos = q / 100.0 * (x.size - 1)
-    lo, hi = int(math.floor(pos)), int(math.ceil(pos))
-    if not (math.isfinite(x[lo]) and math.isfinite(x[hi])):
-        return float(x[hi]) if math.isinf(x[hi]) else float(x[lo])
-    return float(x[lo] + (pos - lo) * (x[hi] - x[lo]))
-
-
-def metric_stats(x: np.ndarray) -> dict[str, float]:
-    """``{"max", "p99", "p50", "min"}`` of the samples ``x`` (signed; see :func:`percentile`)."""
-    finite = np.asarray(x, dtype=np.float64)
-    finite = finite[~np.isnan(finite)]
-    if finite.size == 0:
-        nan = float("nan")
-        return {"max": nan, "p99": nan, "p50": nan, "min": nan}
-    return {
-        "max": float(np.max(finite)),
-        "p99": percentile(finite, 99.0),
-        "p50": percentile(finite, 50.0),
-        "min": float(np.min(finite)),
-    }
-
-
-def statistics(study: Study) -> dict[str, Any]:
-    """CONTRACT.md's statistics of a study: ``n_overshoot``, ``metrics`` (max/p99/p50/min of each
-    summary quantity), plus ``n_failed`` (samples with a NaN summary, left out of the metrics) and
-    ``n_not_settled`` (samples that end outside the settling band: ``settling_time_s = inf``)."""
-    s = study.summaries
-    failed = np.zeros_like(s[METRICS[0]], dtype=bool)
-    for m in METRICS:
-        failed |= np.isnan(s[m])
-    ok = ~failed
-    return {
-        "n_overshoot": int(np.sum(s["overshoot_mm"][ok] > OVERSHOOT_THRESHOLD_MM)),
-        "n_failed": int(np.sum(failed)),
-        "n_not_settled": int(np.sum(np.isinf(s["settling_time_s"][ok]))),
-        "metrics": {m: metric_stats(s[m][ok]) for m in METRICS},
-    }
-
-
-def worst_indices(study: Study, k: int) -> dict[str, list[int]]:
-    """Indices of the ``k`` worst samples by ``|final_error_mm|``, by ``overshoot_mm`` and by the
-    larger ``|final_p*_error_MPa|`` (NaN samples first: a failed rollout is the worst of all)."""
-    s = study.summaries
-    scores = {
-        "final_error_mm": np.abs(s["final_error_mm"]),
-        "overshoot_mm": s["overshoot_mm"],
-        "pressure_error_MPa": np.maximum(
-            np.abs(s["final_p1_error_MPa"]), np.abs(s["final_p2_error_MPa"])
-        ),
-    }
-    out = {}
-    for name, score in scores.items():
-        score = np.where(np.isnan(score), np.inf, score)
-        out[name] = [int(i) for i in np.argsort(-score, kind="stable")[:k]]
-    return out
-
-
-def sample_params(base: Params, study: Study, i: int) -> Params:
-    """The plant of sample ``i`` of ``study`` (plain floats)."""
-    return base._replace(**{k: float(v[i]) for k, v in study.values.items()})
