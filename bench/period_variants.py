@@ -51,7 +51,16 @@ import numpy as np  # noqa: E402
 from jax.sharding import NamedSharding  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
-from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Settings, mechanics, plant, valve  # noqa: E402
+from pneuleg_jax import (  # noqa: E402
+    PAPER_GAINS,
+    PAPER_SCENARIO,
+    Params,
+    Settings,
+    etdrk4,  # noqa: E402
+    mechanics,
+    plant,
+    valve,
+)
 from pneuleg_jax import montecarlo as mc  # noqa: E402
 from pneuleg_jax.controller import energy_pd  # noqa: E402
 from pneuleg_jax.flow import flow_law  # noqa: E402
@@ -95,7 +104,7 @@ def one_pass(L: Lane, p: Params, g, sc, st: Settings, law, ctrl, n: int, directi
     def f(xx):
         return plant.rhs(xx, y.stuck, y.d, u1, u2, p, law, st)
 
-    k1, lam = plant._stiff_part(x, f)
+    k1, lam = etdrk4.stiff_part(x, f)
     lam = (None, None, jnp.where(start, lam[2], L.lam1), jnp.where(start, lam[3], L.lam2))
     lam = (*lam, None, None)
     # The event prediction of plant.substep (used only at a substep's start).
@@ -107,7 +116,7 @@ def one_pass(L: Lane, p: Params, g, sc, st: Settings, law, ctrl, n: int, directi
     event = start & (t_event <= h)
     h_a = jnp.where(event, t_event, jnp.where(start, h, L.h_left))
 
-    xa = plant._etdrk4(x, k1, h_a, f, lam)  # the one pass of stages
+    xa = etdrk4.etdrk4(x, k1, h_a, f, lam)  # the one pass of stages
 
     # The mode switch at the event (lanes with an event).
     hits_stop = ~y.stuck & (t_stop <= t_rest)

@@ -1,7 +1,8 @@
 """The plant's state, its right-hand side, and one controller period of integration.
 
-Integration: ``Settings.n_sub`` fixed substeps per controller period of exponential RK4 (ETDRK4:
-the chambers' stiff relaxation integrated exactly, the rest as explicit RK4). The spool lag and
+Integration: ``Settings.n_sub`` fixed substeps per controller period of exponential RK4 (ETDRK4,
+:mod:`pneuleg_jax.etdrk4`: the chambers' stiff relaxation integrated exactly, the rest as
+explicit RK4). The spool lag and
 the chambers are smooth inside a substep; the friction and the stops are not, so each substep
 predicts, from the state and its rate at the substep's start, whether the piston comes to rest,
 breaks away or reaches a stop within it. If so, the substep is split there: RK4 up to the event,
@@ -26,7 +27,6 @@ lane runs its own passes and a lane without an event does not pay for the second
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from functools import partial
 from typing import Any, NamedTuple
@@ -38,6 +38,7 @@ from jax.flatten_util import ravel_pytree
 
 from . import chamber, mechanics, valve
 from .constants import P_ATM
+from .etdrk4 import STIFF, etdrk4, stiff_part
 from .flow import FlowLaw, flow_law
 from .loop import PassRig, Rig
 from .params import Params
@@ -114,105 +115,6 @@ def rhs(
     return Continuous(z=v, v=jnp.where(stuck, 0.0, acc), p1=dp1, p2=dp2, xv1=dxv1, xv2=dxv2)
 
 
-def _phi123(z: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """``phi_1, phi_2, phi_3`` of ``z <= 0``: ``phi_k(z) = sum_j z^j / (j + k)!``.
-
-    Near 0, where the closed forms cancel, ``phi_3`` from its Taylor series and the others by
-    the exact recurrence ``phi_(k-1) = z phi_k + 1/(k-1)!`` (stable for small ``z``); the closed
-    forms elsewhere."""
-    small = z > -0.5
-    zs = jnp.where(small, -1.0, z)  # keeps the closed forms' 1/z out of the small branch
-    ez = jnp.exp(zs)
-    zt = jnp.where(small, z, 0.0)
-    s3 = jnp.zeros_like(zt)
-    for j in range(13, -1, -1):  # Horner: sum_j z^j / (j + 3)!, error < 0.5^14/17! near -0.5
-        s3 = s3 * zt + 1.0 / math.factorial(j + 3)
-    s2 = zt * s3 + 0.5
-    s1 = zt * s2 + 1.0
-    return (
-        jnp.where(small, s1, (ez - 1.0) / zs),
-        jnp.where(small, s2, (ez - 1.0 - zs) / zs**2),
-        jnp.where(small, s3, (ez - 1.0 - zs - 0.5 * zs**2) / zs**3),
-    )
-
-
-def _etdrk4(x: Continuous, k1: Continuous, h: jnp.ndarray, f, lam: tuple) -> Continuous:
-    """One exponential RK4 step (Cox and Matthews' ETDRK4) of length ``h`` from ``x``, with
-    ``k1 = f(x)`` known.
-
-    ``f`` is split into a diagonal linear part ``lam * x`` (``lam <= 0``, frozen over the step;
-    ``None`` for a component without one) and the rest ``N = f - lam x``; the linear part, and
-    its effect on ``N``, is integrated exactly through the ``phi`` functions. Fourth order;
-    without a linear part it is an explicit RK4. It stays stable for the chambers' stiff
-    relaxation towards the supply or the atmosphere (time constants of tens of microseconds for
-    a small chamber behind an open valve, which a classical RK4 step of Tc/2 amplifies instead
-    of damping: nearly harmless in the state, which the flow law keeps bounded, but fatal to its
-    derivatives)."""
-    E, Eh, qh, b1, b23, b4 = [], [], [], [], [], []
-    for li in lam:
-        if li is None:  # no linear part: the explicit limit phi_k(0) = 1/k!
-            E.append(1.0)
-            Eh.append(1.0)
-            qh.append(0.5 * h)
-            b1.append(h / 6.0)
-            b23.append(h / 3.0)
-            b4.append(h / 6.0)
-            continue
-        z = h * li
-        p1, p2, p3 = _phi123(z)
-        ph1, _, _ = _phi123(0.5 * z)
-        E.append(jnp.exp(z))
-        Eh.append(jnp.exp(0.5 * z))
-        qh.append(0.5 * h * ph1)
-        b1.append(h * (p1 - 3.0 * p2 + 4.0 * p3))
-        b23.append(h * (2.0 * p2 - 4.0 * p3))
-        b4.append(h * (4.0 * p3 - p2))
-
-    def N(y, fy):
-        return [fi if li is None else fi - li * yi for fi, li, yi in zip(fy, lam, y, strict=True)]
-
-    S = type(x)
-    n0 = N(x, k1)
-    a = S(*(e * xi + q * ni for e, xi, q, ni in zip(Eh, x, qh, n0, strict=True)))
-    na = N(a, f(a))
-    b = S(*(e * xi + q * ni for e, xi, q, ni in zip(Eh, x, qh, na, strict=True)))
-    nb = N(b, f(b))
-    c = S(
-        *(
-            e * ai + q * (2.0 * nbi - n0i)
-            for e, ai, q, nbi, n0i in zip(Eh, a, qh, nb, n0, strict=True)
-        )
-    )
-    nc = N(c, f(c))
-    return S(
-        *(
-            e * xi + c1 * u + c2 * (v + w) + c4 * y
-            for e, xi, c1, c2, c4, u, v, w, y in zip(E, x, b1, b23, b4, n0, na, nb, nc, strict=True)
-        )
-    )
-
-
-_STIFF = ("p1", "p2")  # the state's fields with a stiff linear part (the chamber pressures)
-
-
-def _stiff_part(x: Any, f) -> tuple[Any, tuple]:
-    """``f(x)`` and the diagonal stiff linear part for :func:`_etdrk4`: each chamber's
-    ``d(dp_i/dt)/dp_i`` (one forward-mode pass: ``dp_1/dt`` does not depend on ``p_2`` nor the
-    reverse), clipped to <= 0; ``None`` (no linear part) for the others, which are not stiff
-    at a step of ``Tc/2`` (the spool lag has ``h/tau_v`` of about 0.1). ``x`` is any state
-    NamedTuple with fields ``p1 p2``."""
-    tangent = type(x)(
-        *(
-            jnp.full_like(xi, 1.0 if f in _STIFF else 0.0)
-            for f, xi in zip(x._fields, x, strict=True)
-        )
-    )
-    fx, d = jax.jvp(f, (x,), (tangent,))
-    return fx, tuple(
-        jnp.minimum(getattr(d, name), 0.0) if name in _STIFF else None for name in x._fields
-    )
-
-
 class Mechanics(NamedTuple):
     """One rig's mechanics as the substep sees them (all closures over the rig's parameters).
 
@@ -235,19 +137,19 @@ def hybrid_substep(y: Any, u1: jnp.ndarray, u2: jnp.ndarray, h: jnp.ndarray, mec
     fields) by ``h`` [s] with the commands ``u1 u2`` held, splitting at the event ``mech``
     predicts inside the substep (module docstring)."""
     f_a = mech.field(y, u1, u2)
-    k1, lam = _stiff_part(y.x, f_a)
+    k1, lam = stiff_part(y.x, f_a)
     t_event, info = mech.predict(y, k1)
     event = t_event <= h
     h_a = jnp.where(event, t_event, h)
 
     # First segment, up to the event (or the whole substep); the mode switch there.
-    y_a = mech.switch(y, _etdrk4(y.x, k1, h_a, f_a, lam), info, event)
+    y_a = mech.switch(y, etdrk4(y.x, k1, h_a, f_a, lam), info, event)
 
     # Second segment, the rest of the substep in the new mode (zero length without an event).
     # Skipped when there is no event (unbatched); under vmap both branches run, as a select.
     def second_segment(y_a):
         f_b = mech.field(y_a, u1, u2)
-        return y_a._replace(x=_etdrk4(y_a.x, f_b(y_a.x), h - h_a, f_b, lam))
+        return y_a._replace(x=etdrk4(y_a.x, f_b(y_a.x), h - h_a, f_b, lam))
 
     return mech.repair(jax.lax.cond(event, second_segment, lambda y_a: y_a, y_a))
 
@@ -265,7 +167,7 @@ class Pending(NamedTuple):
 def no_pending(x: Any) -> Pending:
     """The :class:`Pending` of a lane at a substep's start (``x``: the continuous state)."""
     zero = jnp.zeros_like(x.p1)
-    return Pending(jnp.zeros(jnp.shape(zero), bool), zero, tuple(zero for _ in _STIFF))
+    return Pending(jnp.zeros(jnp.shape(zero), bool), zero, tuple(zero for _ in STIFF))
 
 
 def _select(c: jnp.ndarray, a: Any, b: Any) -> Any:
@@ -288,13 +190,13 @@ def hybrid_pass(
     event does not pay for the second segment as it does in a vmapped :func:`hybrid_substep`."""
     start = ~pending.cont
     f = mech.field(y, u1, u2)
-    k1, lam = _stiff_part(y.x, f)
+    k1, lam = stiff_part(y.x, f)
     held = iter(pending.lam)
     lam = tuple(None if li is None else jnp.where(start, li, next(held)) for li in lam)
     t_event, info = mech.predict(y, k1)
     event = start & (t_event <= h)
     h_a = jnp.where(event, t_event, jnp.where(start, h, pending.h_left))
-    x_a = _etdrk4(y.x, k1, h_a, f, lam)
+    x_a = etdrk4(y.x, k1, h_a, f, lam)
     # At a substep's start the mode switch (a no-op without an event); the rest goes on as is.
     y_a = _select(start, mech.switch(y, x_a, info, event), y._replace(x=x_a))
     done = ~event
