@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 import data
+from pneuleg_jax.hop_params import Body, body_from_dict
 from pneuleg_jax.params import (
     Gains,
     Params,
@@ -129,6 +130,14 @@ def load_gains(path: str | Path, allow_unusual: bool = False) -> Gains:
     gains were tuned on, ``plant``; the firmware's dead band, ``dead_band_J``) ignored; a ``Tc``
     outside :data:`pneuleg_jax.params.GAINS_PLAUSIBLE` refused unless ``allow_unusual``."""
     return _from_file(path, "gains", lambda d: gains_from_dict(d, False, allow_unusual))
+
+
+def load_body(path: str | Path | None) -> Body:
+    """The hopping rig's body (HOPPING.md) from ``params.json``'s rig keys; its plant keys are
+    ignored here. ``None`` (no params file): HOPPING.md's defaults."""
+    if path is None:
+        return Body()
+    return _from_file(path, "params", body_from_dict)
 
 
 def load_scenario(path: str | Path, params: Params) -> Scenario:

@@ -41,7 +41,6 @@ from pneuleg_jax.hop_params import (
     Body,
     Hop,
     HopShape,
-    body_from_dict,
     check_hop,
     flight_p2,
     hop_from_dict,
@@ -211,12 +210,7 @@ def export_command(
     the hop's flight set points are the set points."""
     if getattr(args, "scenario", None):
         raise ValueError("--scenario with --hop: the hop file's flight set points are used")
-    body = Body()
-    if args.params:
-        try:
-            body = body_from_dict(io.read_json_object(args.params, "params"))
-        except ValueError as exc:
-            raise ValueError(f"params file {args.params}: {exc}") from None
+    body = io.load_body(args.params or None)
     hop, shape = load_hop(args.hop, p, body)
     prov = fw.provenance(p, g, flight_scenario(p, hop), gains_file=args.gains,
                          params_file=args.params)  # fmt: skip

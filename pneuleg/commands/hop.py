@@ -13,7 +13,7 @@ from data import io
 from pneuleg import hop_plots
 from pneuleg.commands.common import add_model, add_out, check_finite, check_memory, load_model
 from pneuleg.runtime import CommandError
-from pneuleg_jax.hop_params import Body, Hop, HopShape, body_from_dict, check_hop, hop_from_dict
+from pneuleg_jax.hop_params import Body, Hop, HopShape, check_hop, hop_from_dict
 from pneuleg_jax.hopping import HopTrajectory, hop_rollout
 from pneuleg_jax.hopping_measures import hop_table, hops_json
 from pneuleg_jax.params import as_dict
@@ -44,12 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_hop(args: argparse.Namespace, p) -> tuple[Body, Hop, HopShape]:
     """The body (``params.json``'s rig keys) and the hop file, checked against the plant; a
     refusal names the file and the field."""
-    body = Body()
-    if args.params:
-        try:
-            body = body_from_dict(io.read_json_object(args.params, "params"))
-        except ValueError as exc:
-            raise ValueError(f"params file {args.params}: {exc}") from None
+    body = io.load_body(args.params or None)
     where = f"hop file {args.hop}" if args.hop else "HOPPING.md's default hop"
     try:
         values = io.read_json_object(args.hop, "hop") if args.hop else {}
