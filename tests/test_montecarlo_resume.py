@@ -9,7 +9,7 @@ import json
 import numpy as np
 
 from pneuleg.cli import main
-from pneuleg.commands.montecarlo import CHUNK_STORE, STOP_AFTER_CHUNKS
+from pneuleg.commands.montecarlo_chunks import CHUNK_STORE, STOP_AFTER_CHUNKS
 
 STUDY = ["montecarlo", "--samples", "9", "--spread", "0.2", "--chunk", "2", "--t-final", "0.2"]
 STUDY += ["--n-sub", "1", "--worst", "0"]

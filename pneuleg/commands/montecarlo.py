@@ -18,13 +18,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
-import json
 import os
-import shutil
 import sys
 import tempfile
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -40,6 +36,13 @@ from pneuleg.commands.common import (
     n_periods,
     seed,
     warn_if_other_plant,
+)
+from pneuleg.commands.montecarlo_chunks import (
+    STOP_AFTER_CHUNKS,
+    ChunkStore,
+    agree,
+    out_root,
+    study_key,
 )
 from pneuleg.commands.montecarlo_report import (
     histogram_figure,
@@ -60,8 +63,7 @@ from pneuleg.runtime import (
     stop_workers,
 )
 from pneuleg_jax import montecarlo
-from pneuleg_jax.params import Gains, Params, Scenario, as_dict
-from pneuleg_jax.settings import Settings
+from pneuleg_jax.params import as_dict
 
 BYTES_PER_SAMPLE = 1000
 """Memory a study keeps per sample [bytes]: the peak RSS grew by 400 B per sample from 1024 to
@@ -151,15 +153,7 @@ class _ProgressLine:
         self.stream.flush()
 
 
-CHUNK_STORE = ".pneuleg-montecarlo-chunks"
-"""Folder inside ``--out`` where a study keeps its finished chunks until it succeeds (one
-sub-folder per study, named by a hash of its inputs), so ``--resume`` can pick them up."""
-
 _WORKER_SKIP = {"out", "processes", "coordinator", "num_processes", "process_id", "quiet"}
-
-STOP_AFTER_CHUNKS = "PNEULEG_MONTECARLO_STOP_AFTER_CHUNKS"
-"""A test hook (environment variable): process 0 stops, as a Ctrl-C would, after this many
-chunks of its run, leaving them in the chunk store."""
 
 
 def _worker_argv(args: argparse.Namespace) -> list[str]:
@@ -180,91 +174,6 @@ def _worker_argv(args: argparse.Namespace) -> list[str]:
                 repr(value) if isinstance(value, float) else str(value),
             ]
     return argv
-
-
-def _out_root(staged: str) -> Path:
-    """The ``--out`` folder itself: the CLI runs a command in a staging folder inside it."""
-    path = Path(staged)
-    return path.parent if path.name.startswith(".pneuleg-montecarlo-") else path
-
-
-class _ChunkStore:
-    """Finished chunks of one study on disk (``<--out>/.pneuleg-montecarlo-chunks/<hash>/``,
-    one ``chunk-<i>.npz`` of its summaries each, written atomically), removed after success."""
-
-    def __init__(self, root: Path, key: str, n_chunks: int) -> None:
-        self.folder = root / CHUNK_STORE / key
-        self.n_chunks = n_chunks
-
-    def load(self) -> dict[int, dict[str, np.ndarray]]:
-        done = {}
-        for i in range(self.n_chunks):
-            path = self.folder / f"chunk-{i:06d}.npz"
-            try:
-                with np.load(path) as z:
-                    done[i] = {m: np.asarray(z[m]) for m in montecarlo.METRICS}
-            except (OSError, KeyError, ValueError):
-                continue  # missing or unreadable: run it again
-        return done
-
-    def save(self, i: int, summaries: dict[str, np.ndarray]) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
-        tmp = self.folder / f".chunk-{i:06d}.{os.getpid()}.npz"
-        np.savez(tmp, **summaries)
-        os.replace(tmp, self.folder / f"chunk-{i:06d}.npz")
-
-    def clear(self) -> None:
-        shutil.rmtree(self.folder, ignore_errors=True)
-        try:
-            self.folder.parent.rmdir()  # the store itself, once no study is left in it
-        except OSError:
-            pass
-
-
-def study_key(
-    params: Params,
-    gains: Gains,
-    scenario: Scenario,
-    settings: Settings,
-    n: int,
-    values: dict[str, np.ndarray],
-    dtype: str,
-    chunk: int,
-) -> str:
-    """A hash of everything a study's chunks depend on: the plant, gains, scenario, settings,
-    periods, float type, chunk size and the sampled values themselves (so the seed, spread,
-    distribution, sample count and varied fields too)."""
-    h = hashlib.sha256()
-    meta = {
-        "params": as_dict(params),
-        "gains": as_dict(gains),
-        "scenario": as_dict(scenario),
-        "settings": [settings.flow, settings.n_sub, settings.pr_lam, settings.ad],
-        "n_periods": n,
-        "dtype": dtype,
-        "chunk": chunk,
-        "varied": list(values),
-    }
-    h.update(json.dumps(meta, sort_keys=True).encode())
-    for name in values:
-        h.update(np.ascontiguousarray(values[name], dtype=np.float64).tobytes())
-    return h.hexdigest()[:20]
-
-
-def _agree(done: dict[int, dict[str, np.ndarray]], n_chunks: int) -> dict:
-    """Under ``jax.distributed``: every process takes process 0's set of finished chunks (the
-    others hold no chunk store: their entries are placeholders, never written out)."""
-    if jax.process_count() == 1:
-        return done
-    from jax.experimental import multihost_utils
-
-    mask = np.zeros(n_chunks, dtype=np.int32)
-    mask[list(done)] = 1
-    mask = np.asarray(multihost_utils.broadcast_one_to_all(mask))
-    if jax.process_index() == 0:
-        return done
-    nan = {m: np.full(1, np.nan) for m in montecarlo.METRICS}
-    return {int(i): nan for i in np.flatnonzero(mask)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -304,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
         chunk = montecarlo.default_chunk(n_dev) if args.chunk is None else args.chunk
         chunk, n_chunks = montecarlo.chunk_layout(args.samples, chunk, n_dev)
         key = study_key(params, gains, scenario, settings, n, values, args.dtype, chunk)
-        store = _ChunkStore(_out_root(args.out), key, n_chunks) if lead else None
+        store = ChunkStore(out_root(args.out), key, n_chunks) if lead else None
         done: dict[int, dict[str, np.ndarray]] = {}
         if store is not None:
             if args.resume:
@@ -314,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
                 )
             else:
                 store.clear()  # an earlier run's chunks of this study: not asked for
-        done = _agree(done, n_chunks)
+        done = agree(done, n_chunks)
         ran = [0]
         stop_after = int(os.environ.get(STOP_AFTER_CHUNKS, "0")) if lead else 0
 
