@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from bench.compare.shared import N_PERIODS
+from bench.machine_limit import FLOP_PER_CYCLE_F64, cpu_hz
 
 
 def _grad_rel_err(g, ref) -> float:
@@ -209,17 +208,6 @@ def summarize(r: dict) -> dict:
     return {"table": table, "goals": goals}
 
 
-def _cpu_hz() -> float:
-    """The cores' clock [Hz] from /proc/cpuinfo (2 GHz if unknown)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("cpu MHz"):
-                return float(line.split(":")[1]) * 1e6
-    except (OSError, ValueError):
-        pass
-    return 2.0e9
-
-
 def _fmt_s(x) -> str:
     if x is None:
         return "-"
@@ -330,7 +318,7 @@ def markdown(r: dict) -> str:
         jb, cs = w["jax_batch"], w["casadi_single"]
         flops = prof["one_period"]["flops"]
         gflops = flops * N_PERIODS * jb["N"] / jb["time_s"] / 1e9
-        peak = m["cores_usable"] * _cpu_hz() * 32 / 1e9
+        peak = m["cores_usable"] * cpu_hz() * FLOP_PER_CYCLE_F64 / 1e9
         sm_ratio = s["goals"]["same_model_batched_jax_smoothed_vs_casadi_best_per_trajectory"]
         lines += [
             "",
@@ -339,7 +327,8 @@ def markdown(r: dict) -> str:
             f"- Batched JAX runs {flops * N_PERIODS * jb['N'] / 1e9:.1f} Gflop in"
             f" {jb['time_s']:.2f} s ({gflops:.1f} GFLOP/s, {gflops / peak * 100:.0f} % of the"
             f" float64 peak of the {m['cores_usable']} usable core(s) at"
-            f" {_cpu_hz() / 1e9:.1f} GHz x 32 flop/cycle). Its {jb['N']}-wide kernels are not"
+            f" {cpu_hz() / 1e9:.1f} GHz x {FLOP_PER_CYCLE_F64} flop/cycle)."
+            f" Its {jb['N']}-wide kernels are not"
             f" dispatch-bound ({body['kernels']} kernels per period against"
             f" {jb['time_s'] / N_PERIODS * 1e3:.2f} ms per batch period); this bench does not"
             " split the rest (float64 exp and log, memory traffic between the kernels;"
