@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import identify_calibrate
+
 TOL = {"Fs": 0.10, "Fc": 0.10, "Bv": 0.10, "tau_v": 0.05, "Cd": 0.05}
 TOL_NULL_V = 0.02
 RATIO_OK = 1.5
@@ -211,101 +213,6 @@ def _at(records: list[dict], t_max: float) -> dict:
     }
 
 
-PAD_ROWS = 1800  # every calibration run is simulated this long, then cut: one compilation
-
-
-def _simulate_padded(rig, run, rng):
-    """``bench.random_rig.simulate``'s log (the same draws from ``rng``, the same rows), the
-    simulation padded to ``PAD_ROWS`` periods so that all runs share one compilation (the rig
-    is causal: the rows before the padding do not depend on it)."""
-    import jax.numpy as jnp
-
-    from bench import random_rig
-    from data.logs import make_log
-
-    n = max(run.n, PAD_ROWS)
-    noise = np.zeros((n, 2))
-    noise[: run.n] = rng.normal(0.0, rig.sigma_p, size=(run.n, 2))
-    u_open = np.full((n, 2), 5.0)
-    u_open[run.n - len(run.u_open) : run.n] = run.u_open
-    u_open[run.n :] = u_open[run.n - 1]
-    rows = random_rig._scan(
-        rig.p,
-        jnp.array([rig.u0_1, rig.u0_2]),
-        jnp.array([rig.lsb_p, rig.count_z]),
-        jnp.array([rig.leak, rig.dead_band, rig.lag]),
-        run.sc,
-        jnp.asarray(noise),
-        jnp.asarray(u_open),
-        run.pre,
-        run.closed,
-    )
-    z, p1, p2, u1, u2 = (np.asarray(r, float)[run.skip : run.n] for r in rows)
-    t = np.round(np.arange(len(z)) * random_rig.TC, 9)
-    return make_log(
-        t, np.clip(z, 0.0, rig.p.s), p1, p2, np.round(u1, 4), np.round(u2, 4),
-        meta={"source": f"bench.random_rig {run.kind}", "Tc_s": repr(random_rig.TC)},
-    )  # fmt: skip
-
-
-def calibrate(args, st) -> dict:
-    """The free-run statistic of :mod:`identify.freerun` on the TRUE model of fresh rigs without
-    an unmodelled effect (seeds ``[args.seed, i]``, pass a seed the benchmark does not use): its
-    distribution under a correct model, the false-alarm rate at ``freerun.T_MAX``."""
-    from bench import random_rig
-    from identify import core, freerun, noise
-
-    assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
-    rows = []
-    for i in range(args.plants):
-        rng = np.random.default_rng([args.seed, i])
-        n_logs = int(rng.integers(1, args.max_logs + 1))
-        durations = rng.uniform(args.min_s, args.max_s, n_logs)
-        rig, runs, held_run = random_rig.draw_case(rng, None, n_logs, durations)
-        logs = [_simulate_padded(rig, r, rng) for r in runs]
-        logs.append(_simulate_padded(rig, held_run, rng))
-        kinds = [r.kind for r in runs] + ["heldout"]
-        du1, du2 = rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
-        per = []
-        for log, kind in zip(logs, kinds, strict=True):
-            sig = {c: q["sigma"] for c, q in noise.estimate(log, assumed).items()}
-            n_max = -(-len(log) // 1000) * 1000
-            q = freerun.check_log(log, rig.p, du1, du2, st, n_max, sig)
-            q.pop("free", None)
-            per.append(q | {"kind": kind, "rows": len(log)})
-        t_max = [max(q["T"].values()) for q in per if q["tested"]]
-        rows.append({"plant": i, "logs": per, "max_T": max(t_max) if t_max else None})
-        print(f"calibration plant {i}: max T {rows[-1]['max_T']}", file=sys.stderr, flush=True)
-    tested = [r for r in rows if r["max_T"] is not None]
-    ts = np.array([r["max_T"] for r in tested])
-    per_log = np.array([max(q["T"].values()) for r in rows for q in r["logs"] if q["tested"]])
-    return {
-        "command": f"python -m bench.identify_random --calibrate --plants {args.plants}"
-        f" --seed {args.seed}",
-        "what": "identify.freerun's T (max over channels) of the TRUE parameters' free run on"
-        " fresh random rigs without unmodelled effect, every log (the design's and the"
-        " held-out step) that starts at rest",
-        "plants": len(rows),
-        "plants_tested": len(tested),
-        "logs_tested": int(per_log.size),
-        "max_T_by_plant_sorted": sorted(float(x) for x in ts),
-        "per_plant": rows,
-    } | _alarms({"per_plant": rows}, freerun.T_MAX)
-
-
-def _alarms(cal: dict, t_max: float) -> dict:
-    """A calibration's false alarms (plants, logs whose largest T exceeds the threshold), at
-    ``t_max`` and at 3, 5 and 12."""
-    by_plant = [r["max_T"] for r in cal["per_plant"] if r["max_T"] is not None]
-    by_log = [max(q["T"].values()) for r in cal["per_plant"] for q in r["logs"] if q["tested"]]
-    return {
-        "T_MAX": t_max,
-        "plants_false_alarm": sum(t > t_max for t in by_plant),
-        "logs_false_alarm": sum(t > t_max for t in by_log),
-        "plants_false_alarm_at": {f"{t:g}": sum(x > t for x in by_plant) for t in (3, 5, 12)},
-    }
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.identify_random", description=__doc__)
     ap.add_argument("--plants", type=int, default=30)
@@ -341,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         if "plants" in doc:
             doc["summary"] = summarize(doc["plants"])
         if "calibration" in doc:
-            doc["calibration"].update(_alarms(doc["calibration"], freerun.T_MAX))
+            doc["calibration"].update(identify_calibrate.alarms(doc["calibration"], freerun.T_MAX))
         args.resummarize.write_text(json.dumps(doc, indent=1, default=float))
         print(json.dumps(doc.get("summary"), indent=1, default=float))
         return 0
@@ -355,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
 
     st = Settings() if args.n_sub is None else Settings(n_sub=args.n_sub)
     if args.calibrate:
-        cal = calibrate(args, st)
+        cal = identify_calibrate.calibrate(args, st)
         old = json.loads(args.out.read_text()) if args.out.exists() else {}
         old["calibration"] = cal
         args.out.write_text(json.dumps(old, indent=1, default=float))
