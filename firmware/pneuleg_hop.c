@@ -3,11 +3,26 @@
 
 #define K_MAX INT32_C(1073741824) /* period counters saturate here (2^30) */
 
+/* The thrust length after a flight of k periods (switch seen off to seen on), in Q16 periods:
+ * n_q - K_AIR (k - N_AIR), clipped to [0, N_T_MAX] (64-bit: no overflow for any k). */
+static int32_t adjust_thrust(int32_t n_q, int32_t k)
+{
+    const int64_t err = (int64_t)k - PNEULEG_HOP_N_AIR;
+    int64_t n = (int64_t)n_q - (int64_t)PNEULEG_HOP_K_AIR_Q16 * err;
+    const int64_t n_max = (int64_t)PNEULEG_HOP_N_T_MAX << 16;
+    if (n < 0) n = 0;
+    if (n > n_max) n = n_max;
+    return (int32_t)n;
+}
+
 /* The transitions of one sample, in HOPPING.md's order; *k: periods since the phase began,
- * reset to 0 on a change. falling: z is below the previous sample's. */
-static int transition(int phase, int32_t *k, int sw, int falling)
+ * reset to 0 on a change. falling: z is below the previous sample's. *n_q: the coming thrust's
+ * length (Q16 periods), set from each hop's flight when HOP_N_AIR > 0; *hopped: a THRUST ended
+ * (the flight after the release is the drop's, not a hop's: it sets nothing). */
+static int transition(int phase, int32_t *k, int sw, int falling, int32_t *n_q, int *hopped)
 {
     if (phase == PNEULEG_HOP_FLIGHT && sw && *k >= PNEULEG_HOP_N_FLIGHT_MIN) {
+        if (PNEULEG_HOP_N_AIR > 0 && *hopped) *n_q = adjust_thrust(*n_q, *k);
         phase = PNEULEG_HOP_COMPRESSION;
         *k = 0;
     }
@@ -24,8 +39,15 @@ static int transition(int phase, int32_t *k, int sw, int falling)
     if (phase == PNEULEG_HOP_THRUST && !sw && *k >= PNEULEG_HOP_N_THRUST_MIN) {
         phase = PNEULEG_HOP_FLIGHT;
         *k = 0;
+        *hopped = 1;
     }
     return phase;
+}
+
+/* Whole periods of thrust: the Q16 length rounded, halves up. */
+static int32_t thrust_periods(int32_t n_q)
+{
+    return (int32_t)(((int64_t)n_q + 32768) >> 16);
 }
 
 static int32_t next_k(int32_t k)
@@ -49,6 +71,8 @@ void pneuleg_hop_init(pneuleg_hop_t *h)
     h->k = 0;
     h->z_prev = 0;
     h->has_prev = 0;
+    h->n_q = (int32_t)(PNEULEG_HOP_N_T << 16);
+    h->hopped = 0;
 }
 
 void pneuleg_hop_step_d(pneuleg_hop_t *h, double z_m, double p1_Pa, double p2_Pa, int sw,
@@ -57,11 +81,12 @@ void pneuleg_hop_step_d(pneuleg_hop_t *h, double z_m, double p1_Pa, double p2_Pa
     const pneuleg_real_t z = (pneuleg_real_t)z_m;
     const pneuleg_real_t u0 = clip_v((pneuleg_real_t)PNEULEG_U0);
     const int before = h->phase;
-    h->phase = transition(h->phase, &h->k, sw != 0, h->has_prev && z < h->z_prev);
+    h->phase = transition(h->phase, &h->k, sw != 0, h->has_prev && z < h->z_prev, &h->n_q,
+                          &h->hopped);
     if (h->phase == PNEULEG_HOP_FLIGHT) {
         if (before != PNEULEG_HOP_FLIGHT) pneuleg_ctrl_init(&h->pd); /* derivative restarts */
         pneuleg_ctrl_step_d(&h->pd, z_m, p1_Pa, p2_Pa, u1_V, u2_V);
-    } else if (h->phase == PNEULEG_HOP_THRUST && h->k < PNEULEG_HOP_N_T) {
+    } else if (h->phase == PNEULEG_HOP_THRUST && h->k < thrust_periods(h->n_q)) {
         *u1_V = clip_v((pneuleg_real_t)PNEULEG_U0 + (pneuleg_real_t)PNEULEG_HOP_DU);
         *u2_V = clip_v((pneuleg_real_t)PNEULEG_U0 - (pneuleg_real_t)PNEULEG_HOP_DU);
     } else {
@@ -103,17 +128,20 @@ void pneuleg_hop_q_init(pneuleg_hop_q_t *h)
     h->k = 0;
     h->z_prev = 0;
     h->has_prev = 0;
+    h->n_q = (int32_t)(PNEULEG_HOP_N_T << 16);
+    h->hopped = 0;
 }
 
 void pneuleg_hop_q_step(pneuleg_hop_q_t *h, int32_t z_q, int32_t p1_q, int32_t p2_q, int sw,
                         int32_t *u1_q, int32_t *u2_q)
 {
     const int before = h->phase;
-    h->phase = transition(h->phase, &h->k, sw != 0, h->has_prev && z_q < h->z_prev);
+    h->phase = transition(h->phase, &h->k, sw != 0, h->has_prev && z_q < h->z_prev, &h->n_q,
+                          &h->hopped);
     if (h->phase == PNEULEG_HOP_FLIGHT) {
         if (before != PNEULEG_HOP_FLIGHT) pneuleg_ctrl_q_init(&h->pd); /* derivative restarts */
         pneuleg_ctrl_q_step(&h->pd, z_q, p1_q, p2_q, u1_q, u2_q);
-    } else if (h->phase == PNEULEG_HOP_THRUST && h->k < PNEULEG_HOP_N_T) {
+    } else if (h->phase == PNEULEG_HOP_THRUST && h->k < thrust_periods(h->n_q)) {
         *u1_q = clip_q(PNEULEG_U0_IQ + PNEULEG_HOP_DU_IQ);
         *u2_q = clip_q(PNEULEG_U0_IQ - PNEULEG_HOP_DU_IQ);
     } else {

@@ -10,9 +10,13 @@
  *  COMPRESSION  both valves at the null u0. -> THRUST at the first sample with z below the
  *               previous sample's (trigger 0, maximum compression) or PNEULEG_HOP_N_D periods
  *               after the switch (trigger 1); -> FLIGHT if the switch goes off first (lost hop).
- *  THRUST       u1 = u0 + DU, u2 = u0 - DU (DU = 5 a_T) for PNEULEG_HOP_N_T periods, then the
- *               null. -> FLIGHT at the first sample with the switch off, at least
- *               PNEULEG_HOP_N_THRUST_MIN periods after THRUST began.
+ *  THRUST       u1 = u0 + DU, u2 = u0 - DU (DU = 5 a_T) for the thrust length (at first
+ *               PNEULEG_HOP_N_T periods), then the null. -> FLIGHT at the first sample with the
+ *               switch off, at least PNEULEG_HOP_N_THRUST_MIN periods after THRUST began.
+ * The flight-time regulator (PNEULEG_HOP_N_AIR > 0): each hop's flight, k periods from the
+ * switch seen off to seen on, changes the next thrust length by K_AIR (N_AIR - k) periods
+ * (Q16 integers, within 0..PNEULEG_HOP_N_T_MAX; the drop after init sets nothing), so the hop
+ * keeps its height on a plant whose supply or friction differ from the tuned one.
  * The transitions are taken in that order within one sample; the commands are the phase's the
  * sample ends in, clipped to 0..10 V. All times are whole periods (pneuleg.hop_firmware).
  *
@@ -38,6 +42,8 @@ typedef struct {
     int32_t k;             /* periods since the phase began (0 at its first sample) */
     pneuleg_real_t z_prev; /* the previous sample's z */
     int has_prev;          /* a previous sample exists */
+    int32_t n_q;           /* the coming thrust's length [Q16 periods] (HOP_N_AIR: adjusted) */
+    int hopped;            /* a THRUST has ended: the flight now is a hop's */
 } pneuleg_hop_t;
 
 void pneuleg_hop_init(pneuleg_hop_t *h);
@@ -56,6 +62,8 @@ typedef struct {
     int32_t k;
     int32_t z_prev; /* Q_Z */
     int has_prev;
+    int32_t n_q;
+    int hopped;
 } pneuleg_hop_q_t;
 
 void pneuleg_hop_q_init(pneuleg_hop_q_t *h);

@@ -13,6 +13,9 @@ holds what the state machine adds:
     HOP_N_FLIGHT_MIN   minimum flight, whole periods
     HOP_N_THRUST_MIN   minimum THRUST, whole periods
     HOP_DU             the thrust's command deviation 5 a_T [V], and in the Q format of u
+    HOP_N_AIR          flight time t_air to hold, whole periods (0: the thrust stays N_T)
+    HOP_K_AIR_Q16      thrust-length change per period of flight-time error k_air, Q16
+    HOP_N_T_MAX        longest adjusted thrust T_T_max, whole periods
 
 Whole periods are ``round(t / T_c)`` (halves up), as :func:`pneuleg_jax.hop_controller.whole`.
 The switch's delay ``n_d`` is physical (the sensor's and the wiring's), not the firmware's: it
@@ -35,7 +38,7 @@ from data import io
 from pneuleg import firmware as fw
 from pneuleg.firmware import files as fw_files
 from pneuleg_jax.controller import Controller
-from pneuleg_jax.hop_controller import THRUST_SPAN_V, Timing, machine, touchdown_switch
+from pneuleg_jax.hop_controller import AIR_Q, THRUST_SPAN_V, Timing, machine, touchdown_switch
 from pneuleg_jax.hop_params import (
     TRIGGERS,
     Body,
@@ -63,6 +66,9 @@ class HopConstants(NamedTuple):
     n_thrust_min: int
     du: float  # 5 a_T [V]
     du_iq: int  # du in Q_u
+    n_air: int = 0  # flight time to hold [whole periods]; 0: no adjustment
+    k_air_q16: int = 0  # k_air in Q16 (AIR_Q)
+    n_T_max: int = 0  # longest adjusted thrust [whole periods]
 
 
 class HopSpec(NamedTuple):
@@ -116,6 +122,17 @@ def hop_spec(
     du = THRUST_SPAN_V * float(hop.a_T)
     qu = ctrl.q["u"]
     fw.to_iq(p.u0 + du, qu, "u0 + 5 a_T")  # the thrust command must fit the command's format
+    n_air = whole_periods(hop.t_air, g.Tc, "t_air")
+    n_T_max = whole_periods(hop.T_T_max, g.Tc, "T_T_max") if n_air else n_T
+    k_air_q16 = math.floor(float(hop.k_air) * 2.0**AIR_Q + 0.5) if n_air else 0
+    longest = 2 ** (31 - AIR_Q) - 1  # the thrust length is held in Q16 periods (int32)
+    if n_T > longest:
+        raise ValueError(f"T_T = {hop.T_T!r} s: more than the firmware's {longest} periods")
+    if n_air and not (n_T <= n_T_max <= longest and 1 <= k_air_q16 <= 2**AIR_Q):
+        raise ValueError(
+            f"T_T_max = {hop.T_T_max!r} s, k_air = {hop.k_air!r}: the firmware's flight-time"
+            f" regulator needs T_T <= T_T_max <= {longest} periods and 0 < k_air <= 1"
+        )
     consts = HopConstants(
         trigger=TRIGGERS.index(shape.trigger),
         n_T=n_T,
@@ -124,6 +141,9 @@ def hop_spec(
         n_thrust_min=whole_periods(hop.t_thrust_min, g.Tc, "t_thrust_min"),
         du=du,
         du_iq=fw.to_iq(du, qu, "5 a_T"),
+        n_air=n_air,
+        k_air_q16=k_air_q16,
+        n_T_max=n_T_max,
     )
     return HopSpec(ctrl, consts, prov)
 
@@ -135,6 +155,9 @@ _HOP_DOC = {
     "N_D": "thrust delay t_d after the switch [whole periods] (trigger 1)",
     "N_FLIGHT_MIN": "minimum flight before COMPRESSION [whole periods]",
     "N_THRUST_MIN": "minimum THRUST before FLIGHT [whole periods]",
+    "N_AIR": "flight time t_air to hold [whole periods]; 0: the thrust stays HOP_N_T",
+    "K_AIR_Q16": "thrust-length change per period of flight-time error k_air, Q16",
+    "N_T_MAX": "longest adjusted thrust T_T_max [whole periods]",
 }
 
 
@@ -152,7 +175,8 @@ def hop_header(spec: HopSpec) -> str:
     lines += [" */", "#ifndef PNEULEG_HOP_CONSTS_H", "#define PNEULEG_HOP_CONSTS_H", ""]
     lines += ["#include <stdint.h>", ""]
     ints = (("TRIGGER", h.trigger), ("N_T", h.n_T), ("N_D", h.n_d),
-            ("N_FLIGHT_MIN", h.n_flight_min), ("N_THRUST_MIN", h.n_thrust_min))  # fmt: skip
+            ("N_FLIGHT_MIN", h.n_flight_min), ("N_THRUST_MIN", h.n_thrust_min),
+            ("N_AIR", h.n_air), ("K_AIR_Q16", h.k_air_q16), ("N_T_MAX", h.n_T_max))  # fmt: skip
     for name, value in ints:
         lines += [f"/* {_HOP_DOC[name]} */", f"#define PNEULEG_HOP_{name} INT32_C({value})"]
     qu = spec.ctrl.q["u"]
@@ -176,6 +200,9 @@ def hop_json(spec: HopSpec) -> dict[str, Any]:
         "n_d": h.n_d,
         "n_flight_min": h.n_flight_min,
         "n_thrust_min": h.n_thrust_min,
+        "n_air": h.n_air,
+        "k_air_q16": h.k_air_q16,
+        "n_T_max": h.n_T_max,
         "du_V": h.du,
         "du_q": spec.ctrl.q["u"],
         "du_iq": h.du_iq,
@@ -233,7 +260,9 @@ def export_command(
         f"{paths[0]}, {paths[1]}: Q z{q['z']} p{q['p']} u{q['u']}; trigger {TRIGGERS[h.trigger]},"
         f" thrust {h.n_T} periods at 5 a_T = {h.du:g} V, delay {h.n_d}, minimum flight"
         f" {h.n_flight_min}, minimum thrust {h.n_thrust_min} periods"
-    )
+        + (f"; flight time held at {h.n_air} periods (k_air {h.k_air_q16 / 2.0**AIR_Q:g}, thrust"
+           f" at most {h.n_T_max})" if h.n_air else "")
+    )  # fmt: skip
     return 0
 
 
@@ -257,7 +286,8 @@ def fixed_hop_controller(spec: HopSpec, *, emit_phase: bool = False) -> Controll
         return (jnp.clip(jnp.where(on, u0 + du, u0), lo, hi),
                 jnp.clip(jnp.where(on, u0 - du, u0), lo, hi))  # fmt: skip
 
-    tm = Timing(h.n_flight_min, h.n_thrust_min, h.n_d, h.n_T)
+    tm = Timing(h.n_flight_min, h.n_thrust_min, h.n_d, h.n_T, h.n_air, h.k_air_q16 / 2.0**AIR_Q,
+                h.n_T_max, whole_periods=True)  # fmt: skip
     return machine(Controller(init, step), null, thrust, tm, TRIGGERS[h.trigger], emit_phase)  # type: ignore[arg-type]
 
 

@@ -32,6 +32,18 @@ Choices where HOPPING.md is silent (each documented here, once):
   hop rather than a controller stuck at the null.
 - Minimum times are whole periods, ``round(t / T_c)`` (``k >= n`` periods since entry); they are
   discrete decisions with no gradient to carry.
+- **Holding the flight time** (``t_air > 0``; HOPPING.md's thrust is fixed). A fixed thrust
+  does not hold the apex when the supply or the friction differ from the tuned plant (+-20 %
+  of ``ps`` moves it by about +-40 %), and the DSP sees the hop's height only through the
+  switch: the flight time, ``k`` FLIGHT periods from the switch seen off to seen on (both
+  ``n_d`` late, so the delay cancels). At each FLIGHT -> COMPRESSION after a THRUST (the drop
+  from the release sets nothing) the coming thrust's length becomes ``length - k_air (k -
+  t_air / T_c)`` periods, within ``0 .. T_T_max / T_c``; it starts at ``T_T / T_c``. On the
+  DSP (``whole_periods``) the length is held in units of 2^-16 periods (``k_air`` rounded to
+  them, :data:`AIR_Q`) and the thrust lasts the length rounded to whole periods, so the float
+  controller and the firmware's integers agree exactly; without ``whole_periods`` the window's
+  end is the length itself. The flight count is a whole number: the rule carries no gradient
+  of the plant, only of ``t_air`` and ``k_air``.
 
 **Whole periods and continuity** (HOPPING.md, "On the DSP the switching times are whole
 periods"). The thrust is a window ``[w0, w0 + T_T / T_c)`` in periods from the THRUST entry
@@ -48,6 +60,7 @@ measured ``z`` (a discrete event: no continuity in any tunable).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import partial
 from typing import Any, NamedTuple
@@ -116,6 +129,8 @@ class HopState(NamedTuple):
     w0: jnp.ndarray  # THRUST: the window's start after the THRUST entry sample [periods], 0..1
     z_prev: jnp.ndarray  # the previous sample's z (maximum-compression trigger)
     flight: Any  # the flight law's state
+    length: jnp.ndarray  # the coming thrust's length [periods] (adjusted when t_air > 0)
+    hopped: jnp.ndarray  # bool: a THRUST has ended (the flight now is a hop's, not the drop)
 
 
 class Timing(NamedTuple):
@@ -124,7 +139,17 @@ class Timing(NamedTuple):
     n_flight_min: Any  # minimum flight [whole periods]
     n_thrust_min: Any  # minimum THRUST [whole periods]
     delay: Any  # thrust start after the switch [periods] (trigger "delay")
-    length: Any  # thrust length T_T / T_c [periods]
+    length: Any  # thrust length T_T / T_c [periods], the first hop's
+    n_air: Any = 0.0  # flight time to hold t_air / T_c [periods]; 0: the length stays
+    k_air: Any = 0.0  # length change per period of flight-time error [periods/period]
+    length_max: Any = math.inf  # longest adjusted thrust T_T_max / T_c [periods]
+    whole_periods: bool = False  # the thrust window is whole(length) periods (the DSP's)
+
+
+AIR_Q = 16
+"""The flight-time regulator's resolution on the DSP: thrust lengths in units of 2^-16
+periods, ``k_air`` rounded to a multiple of 2^-16 (:func:`timing` with ``whole_periods``), so
+that the regulator's arithmetic is exact in float64 and equal to the firmware's integers."""
 
 
 def whole(x):
@@ -136,9 +161,13 @@ def timing(hop: Hop, Tc, whole_periods: bool) -> Timing:
     """:class:`Timing` of ``hop`` at period ``Tc`` [s]; ``whole_periods`` rounds the thrust's
     start and length as the DSP does (the minimum times always are whole)."""
     delay, length = jnp.asarray(hop.t_d) / Tc, jnp.asarray(hop.T_T) / Tc
+    n_air, length_max = jnp.asarray(hop.t_air) / Tc, jnp.asarray(hop.T_T_max) / Tc
+    k_air = jnp.asarray(hop.k_air)
     if whole_periods:
-        delay, length = whole(delay), whole(length)
-    return Timing(whole(hop.t_flight_min / Tc), whole(hop.t_thrust_min / Tc), delay, length)
+        delay, length, n_air, length_max = (whole(x) for x in (delay, length, n_air, length_max))
+        k_air = whole(k_air * 2.0**AIR_Q) / 2.0**AIR_Q
+    return Timing(whole(hop.t_flight_min / Tc), whole(hop.t_thrust_min / Tc), delay, length,
+                  n_air, k_air, length_max, whole_periods)  # fmt: skip
 
 
 def machine(
@@ -164,6 +193,8 @@ def machine(
             jnp.zeros(()),
             jnp.full((), -jnp.inf),
             flight.init(),
+            jnp.asarray(tm.length, jnp.result_type(float)),
+            jnp.zeros((), bool),
         )
 
     def step(c: HopState, z, p1, p2, switch):
@@ -171,6 +202,10 @@ def machine(
         ph, k = c.phase, c.k
         # FLIGHT -> COMPRESSION: the switch on, after the minimum flight
         go = (ph == FLIGHT) & sw & (k >= tm.n_flight_min)
+        # the flight just ended (k periods, switch seen off to seen on) sets the next thrust
+        err = k.astype(c.length.dtype) - tm.n_air
+        adjusted = jnp.clip(c.length - tm.k_air * err, 0.0, tm.length_max)
+        length = jnp.where(go & c.hopped & (tm.n_air > 0), adjusted, c.length)
         ph, k = jnp.where(go, COMPRESSION, ph), jnp.where(go, 0, k)
         # COMPRESSION -> THRUST (trigger), or back to FLIGHT if the switch went off
         if trigger == "max_compression":
@@ -184,13 +219,14 @@ def machine(
         k = jnp.where(go | lost, 0, k)
         # THRUST -> FLIGHT: the switch off, after the minimum thrust time
         go = (ph == THRUST) & ~sw & (k >= tm.n_thrust_min)
-        ph, k = jnp.where(go, FLIGHT, ph), jnp.where(go, 0, k)
+        ph, k, hopped = jnp.where(go, FLIGHT, ph), jnp.where(go, 0, k), c.hopped | go
         # the commands of the phase the sample ends in
         entered = (ph == FLIGHT) & (c.phase != FLIGHT)
         fs = jax.tree.map(lambda a, b: jnp.where(entered, a, b), flight.init(), c.flight)
         u_f, fs_next = flight.step(fs, z, p1, p2)
         kf = k.astype(jnp.result_type(float))
-        f = jnp.clip(jnp.minimum(kf + 1.0, w0 + tm.length) - jnp.maximum(kf, w0), 0.0, 1.0)
+        window = whole(length) if tm.whole_periods else length
+        f = jnp.clip(jnp.minimum(kf + 1.0, w0 + window) - jnp.maximum(kf, w0), 0.0, 1.0)
         u_t, u_n = thrust(f), null()
         u = tuple(
             jnp.where(ph == FLIGHT, a, jnp.where(ph == THRUST, b, n))
@@ -198,7 +234,7 @@ def machine(
         )
         fs = jax.tree.map(lambda a, b: jnp.where(ph == FLIGHT, a, b), fs_next, fs)
         state = HopState(ph.astype(jnp.int32), jnp.minimum(k + 1, _K_MAX).astype(jnp.int32), w0,
-                         jnp.asarray(z, c.z_prev.dtype), fs)  # fmt: skip
+                         jnp.asarray(z, c.z_prev.dtype), fs, length, hopped)  # fmt: skip
         return ((*u, ph) if emit_phase else u), state
 
     return Controller(init, step)  # type: ignore[arg-type]
@@ -270,6 +306,7 @@ __all__ = [
     "COMPRESSION",
     "FLIGHT",
     "THRUST",
+    "AIR_Q",
     "THRUST_SPAN_V",
     "HopState",
     "SwitchState",

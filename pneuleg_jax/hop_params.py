@@ -49,6 +49,9 @@ class Hop(NamedTuple):
     t_flight_min: float = 0.020  # minimum flight before COMPRESSION may start [s]
     t_thrust_min: float = 0.005  # THRUST lasts at least this long [s]
     h0: float = 0.05  # foot height at release [m]
+    t_air: float = 0.0  # flight time the thrust length is adjusted to hold [s]; 0: fixed T_T
+    k_air: float = 0.25  # thrust-length change per flight-time error [s/s] (t_air > 0)
+    T_T_max: float = 0.08  # longest adjusted thrust [s] (t_air > 0)
 
 
 class HopShape(NamedTuple):
@@ -143,8 +146,17 @@ def check_hop(hop: Hop, p: Params, body: Body) -> Hop:
             name,
             f"above the supply pressure ps = {p.ps:g} Pa gauge; no valve opening reaches it",
         )
-    for name in ("t_d", "t_flight_min", "t_thrust_min", "h_hys"):
+    for name in ("t_d", "t_flight_min", "t_thrust_min", "h_hys", "t_air"):
         need(getattr(hop, name) >= 0.0, name, "must be >= 0")
+    if hop.t_air > 0.0:
+        need(
+            hop.t_air > hop.t_flight_min,
+            "t_air",
+            f"a flight time to hold must be longer than the minimum flight"
+            f" t_flight_min = {hop.t_flight_min:g} s (0 turns the adjustment off)",
+        )
+        need(0.0 < hop.k_air <= 1.0, "k_air", "must be in (0, 1] s/s (0.25 by default)")
+        need(hop.T_T_max >= hop.T_T, "T_T_max", f"must be at least T_T = {hop.T_T:g} s")
     need(
         0.0 < hop.h_on <= SWITCH_RANGE,
         "h_on",

@@ -36,6 +36,9 @@ CASES = {
     "delay": (PAPER_GAINS, Hop(t_d=0.004, T_T=0.0213, a_T=0.7), HopShape(trigger="delay"), {}),
     "other_q11": (OTHER_GAINS, Hop(z_f=0.08, p1f=0.3e6, T_T=0.024), HopShape(), {"q": 11}),
     "band": (PAPER_GAINS, Hop(a_T=0.9, t_flight_min=0.03), HopShape(), {"dead_band": (20.0, 12.0)}),
+    # the flight-time regulator: on the random trace's flights of 20..80 periods the thrust
+    # length moves every hop and reaches both of its bounds
+    "held": (PAPER_GAINS, Hop(T_T=0.012, t_air=0.05, k_air=0.37, T_T_max=0.03), HopShape(), {}),
 }
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -175,7 +178,7 @@ def jax_float(case, tr):
 
 # --- float: within rounding of JAX --------------------------------------------------------------
 @pytest.mark.parametrize("trace", ["hop", "random", "rollout"])
-@pytest.mark.parametrize("case", ["default", "delay", "other_q11"])
+@pytest.mark.parametrize("case", ["default", "delay", "other_q11", "held"])
 def test_float_hop_controller_matches_jax(libs, traces, case, trace):
     tr = traces[trace]
     u1, u2, ph = jax_float(case, tr)
@@ -209,6 +212,38 @@ def test_fixed_hop_controller_c_equals_emulation(libs, specs, traces, case, trac
     np.testing.assert_array_equal(c1, e1)
     np.testing.assert_array_equal(c2, e2)
     assert {FLIGHT, COMPRESSION, THRUST} <= set(eph.tolist())
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, end)`` of each run of True."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    return list(zip(edges[::2], edges[1::2], strict=True))
+
+
+def test_flight_time_regulator_follows_its_rule(libs, specs, traces):
+    """The "held" case on the random trace, C fixed point: every THRUST phase's thrust (samples
+    at u0 + DU) is as long as the rule predicts, re-derived here in Python integers: the length
+    starts at N_T (Q16 periods), each flight after a THRUST (k FLIGHT samples before the switch
+    is taken) moves it by K_AIR (N_AIR - k), clipped to 0..N_T_MAX, and a THRUST phase shorter
+    than the length cuts it. The lengths must vary and reach both bounds, or this proves little."""
+    spec = specs["held"]
+    h = spec.hop
+    q_tr, _ = on_grid(spec, traces["random"])
+    c1, _, ph = libs["held"].fixed(q_tr)
+    on = c1 > spec.ctrl.constants["U0"].iq + h.du_iq // 2
+    n_q, hopped, got, want, adjusted = h.n_T << 16, False, [], [], 0
+    runs = sorted([(r, THRUST) for r in _runs(ph == THRUST)] +
+                  [(r, FLIGHT) for r in _runs(ph == FLIGHT)])  # fmt: skip
+    for (a, b), phase in runs:
+        if phase == THRUST:
+            got.append(int(on[a:b].sum()))
+            want.append(min((n_q + 32768) >> 16, b - a))
+            hopped = hopped or (b < len(ph) and ph[b] == FLIGHT)
+        elif hopped and b < len(ph):  # a flight after a THRUST, ended by the switch
+            n_q = min(max(n_q - h.k_air_q16 * ((b - a) - h.n_air), 0), h.n_T_max << 16)
+            adjusted += 1
+    assert adjusted > 10 and got == want
+    assert len(set(got)) > 5 and 0 in got and h.n_T_max in got
 
 
 def test_fixed_float_wrapper_converts_like_iqmath(libs, specs, traces):

@@ -217,3 +217,49 @@ def test_apex_gradient_matches_central_differences():
         fd = (float(apex_j(theta0 + e)) - float(apex_j(theta0 - e))) / (2 * h)
         np.testing.assert_allclose(grad[i], fd, rtol=1e-5, err_msg=f"component {i}")
     assert grad[0] > 0 and grad[1] > 0 and grad[2] < 0 and grad[3] < 0
+
+
+def _flight_periods(phase: np.ndarray) -> list[int]:
+    """The DSP's flight count of each hop: FLIGHT samples before the switch ends the flight
+    (the release's drop left out: it comes before any THRUST)."""
+    out, k, hopped = [], 0, False
+    for a, b in zip(phase[:-1], phase[1:], strict=True):
+        k = k + 1 if a == 0 else 0
+        hopped |= a == 2 and b == 0
+        if a == 0 and b != 0 and hopped:
+            out.append(k)
+    return out
+
+
+def test_held_flight_time_keeps_the_apex_on_other_plants():
+    """``t_air``: the thrust length set hop by hop from the flight time. Held at the default
+    hop's own cycle (its median flight count on the nominal plant), a plant with 20 % less
+    supply and 20 % more friction, and one with 20 % more supply and less friction: hops 5..9
+    average within 2 periods of that flight and within 5 % of the nominal apex, where the fixed
+    thrust ends more than 10 % off; on the nominal plant hops 5.. stay within 3 mm of its
+    fixed-thrust cycle (the first regulated hops overshoot: the climb from the drop is short).
+    Why not tighter (measured with k_air 0.25): one whole period of thrust moves the flight by
+    about 5 periods (the hops dither by +-3 periods), and the same flight time means a 4 %
+    higher foot apex on the low-supply plant (measured; why is not separated here: a leg that
+    leaves the ground at another length is the likely reason)."""
+    n = 5600
+    fixed = hopping.hop_rollout(P, BODY, G, HOP, SHAPE, n, whole_periods=True)
+    nominal = hopping_measures.hop_table(fixed, HOP, P.g)
+    n_air = int(np.median(_flight_periods(np.asarray(fixed.phase))[2:]))
+    apex = float(np.median([r["apex_foot_m"] for r in nominal[3:]]))
+    held = HOP._replace(t_air=n_air * G.Tc)
+    low = P._replace(ps=0.8 * P.ps, Fc=1.2 * P.Fc, Fs=1.2 * P.Fs, Bv=1.2 * P.Bv)
+    high = P._replace(ps=1.2 * P.ps, Fc=0.8 * P.Fc, Fs=0.8 * P.Fs, Bv=0.8 * P.Bv)
+    for p in (low, high):
+        hop = held._replace(p2f=HOP.p1f + p.Fc / p.A)
+        runs = {}
+        for name, h in (("fixed", hop._replace(t_air=0.0)), ("held", hop)):
+            tr = hopping.hop_rollout(p, BODY, G, h, SHAPE, n, whole_periods=True)
+            runs[name] = (hopping_measures.hop_table(tr, h, p.g), np.asarray(tr.phase))
+        rows, phase = runs["held"]
+        assert len(rows) >= 9 and abs(np.mean(_flight_periods(phase)[3:8]) - n_air) <= 2
+        assert abs(np.mean([r["apex_foot_m"] for r in rows[4:9]]) / apex - 1.0) <= 0.05
+        assert abs(runs["fixed"][0][8]["apex_foot_m"] / apex - 1.0) > 0.10
+    tr = hopping.hop_rollout(P, BODY, G, held, SHAPE, n, whole_periods=True)
+    for a, b in zip(hopping_measures.hop_table(tr, held, P.g)[4:], nominal[4:], strict=False):
+        assert abs(a["apex_foot_m"] - b["apex_foot_m"]) <= 0.003
