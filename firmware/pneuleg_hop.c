@@ -17,12 +17,16 @@ static int32_t adjust_thrust(int32_t n_q, int32_t k)
 
 /* The transitions of one sample, in HOPPING.md's order; *k: periods since the phase began,
  * reset to 0 on a change. falling: z is below the previous sample's. *n_q: the coming thrust's
- * length (Q16 periods), set from each hop's flight when HOP_N_AIR > 0; *hopped: a THRUST ended
- * (the flight after the release is the drop's, not a hop's: it sets nothing). */
-static int transition(int phase, int32_t *k, int sw, int falling, int32_t *n_q, int *hopped)
+ * length (Q16 periods), set from a hop's flight when HOP_N_AIR > 0, from hop HOP_AIR_FROM_HOP
+ * on, when the count is more than HOP_AIR_DEAD from HOP_N_AIR; *thrusts: THRUSTs ended so far
+ * (counted up to HOP_AIR_FROM_HOP). */
+static int transition(int phase, int32_t *k, int sw, int falling, int32_t *n_q, int *thrusts)
 {
     if (phase == PNEULEG_HOP_FLIGHT && sw && *k >= PNEULEG_HOP_N_FLIGHT_MIN) {
-        if (PNEULEG_HOP_N_AIR > 0 && *hopped) *n_q = adjust_thrust(*n_q, *k);
+        const int32_t err = *k - PNEULEG_HOP_N_AIR; /* k <= 2^30: no overflow */
+        if (PNEULEG_HOP_N_AIR > 0 && *thrusts >= PNEULEG_HOP_AIR_FROM_HOP &&
+            (err > PNEULEG_HOP_AIR_DEAD || err < -PNEULEG_HOP_AIR_DEAD))
+            *n_q = adjust_thrust(*n_q, *k);
         phase = PNEULEG_HOP_COMPRESSION;
         *k = 0;
     }
@@ -39,15 +43,18 @@ static int transition(int phase, int32_t *k, int sw, int falling, int32_t *n_q, 
     if (phase == PNEULEG_HOP_THRUST && !sw && *k >= PNEULEG_HOP_N_THRUST_MIN) {
         phase = PNEULEG_HOP_FLIGHT;
         *k = 0;
-        *hopped = 1;
+        if (*thrusts < PNEULEG_HOP_AIR_FROM_HOP) ++*thrusts;
     }
     return phase;
 }
 
-/* Whole periods of thrust: the Q16 length rounded, halves up. */
-static int32_t thrust_periods(int32_t n_q)
+/* The thrust's share (Q16, 0..65536) of the period k periods into THRUST, for a length of n_q
+ * Q16 periods: whole periods 65536, the period holding the end its fraction, then 0. */
+static int32_t thrust_share(int32_t k, int32_t n_q)
 {
-    return (int32_t)(((int64_t)n_q + 32768) >> 16);
+    const int32_t whole = n_q >> 16;
+    if (k < whole) return INT32_C(65536);
+    return k == whole ? (n_q & INT32_C(0xFFFF)) : 0;
 }
 
 static int32_t next_k(int32_t k)
@@ -72,7 +79,7 @@ void pneuleg_hop_init(pneuleg_hop_t *h)
     h->z_prev = 0;
     h->has_prev = 0;
     h->n_q = (int32_t)(PNEULEG_HOP_N_T << 16);
-    h->hopped = 0;
+    h->thrusts = 0;
 }
 
 void pneuleg_hop_step_d(pneuleg_hop_t *h, double z_m, double p1_Pa, double p2_Pa, int sw,
@@ -82,13 +89,14 @@ void pneuleg_hop_step_d(pneuleg_hop_t *h, double z_m, double p1_Pa, double p2_Pa
     const pneuleg_real_t u0 = clip_v((pneuleg_real_t)PNEULEG_U0);
     const int before = h->phase;
     h->phase = transition(h->phase, &h->k, sw != 0, h->has_prev && z < h->z_prev, &h->n_q,
-                          &h->hopped);
+                          &h->thrusts);
     if (h->phase == PNEULEG_HOP_FLIGHT) {
         if (before != PNEULEG_HOP_FLIGHT) pneuleg_ctrl_init(&h->pd); /* derivative restarts */
         pneuleg_ctrl_step_d(&h->pd, z_m, p1_Pa, p2_Pa, u1_V, u2_V);
-    } else if (h->phase == PNEULEG_HOP_THRUST && h->k < thrust_periods(h->n_q)) {
-        *u1_V = clip_v((pneuleg_real_t)PNEULEG_U0 + (pneuleg_real_t)PNEULEG_HOP_DU);
-        *u2_V = clip_v((pneuleg_real_t)PNEULEG_U0 - (pneuleg_real_t)PNEULEG_HOP_DU);
+    } else if (h->phase == PNEULEG_HOP_THRUST && thrust_share(h->k, h->n_q) > 0) {
+        const pneuleg_real_t f = (pneuleg_real_t)thrust_share(h->k, h->n_q) / 65536;
+        *u1_V = clip_v((pneuleg_real_t)PNEULEG_U0 + (pneuleg_real_t)PNEULEG_HOP_DU * f);
+        *u2_V = clip_v((pneuleg_real_t)PNEULEG_U0 - (pneuleg_real_t)PNEULEG_HOP_DU * f);
     } else {
         *u1_V = u0;
         *u2_V = u0;
@@ -129,7 +137,7 @@ void pneuleg_hop_q_init(pneuleg_hop_q_t *h)
     h->z_prev = 0;
     h->has_prev = 0;
     h->n_q = (int32_t)(PNEULEG_HOP_N_T << 16);
-    h->hopped = 0;
+    h->thrusts = 0;
 }
 
 void pneuleg_hop_q_step(pneuleg_hop_q_t *h, int32_t z_q, int32_t p1_q, int32_t p2_q, int sw,
@@ -137,13 +145,15 @@ void pneuleg_hop_q_step(pneuleg_hop_q_t *h, int32_t z_q, int32_t p1_q, int32_t p
 {
     const int before = h->phase;
     h->phase = transition(h->phase, &h->k, sw != 0, h->has_prev && z_q < h->z_prev, &h->n_q,
-                          &h->hopped);
+                          &h->thrusts);
     if (h->phase == PNEULEG_HOP_FLIGHT) {
         if (before != PNEULEG_HOP_FLIGHT) pneuleg_ctrl_q_init(&h->pd); /* derivative restarts */
         pneuleg_ctrl_q_step(&h->pd, z_q, p1_q, p2_q, u1_q, u2_q);
-    } else if (h->phase == PNEULEG_HOP_THRUST && h->k < thrust_periods(h->n_q)) {
-        *u1_q = clip_q(PNEULEG_U0_IQ + PNEULEG_HOP_DU_IQ);
-        *u2_q = clip_q(PNEULEG_U0_IQ - PNEULEG_HOP_DU_IQ);
+    } else if (h->phase == PNEULEG_HOP_THRUST && thrust_share(h->k, h->n_q) > 0) {
+        const int64_t share = thrust_share(h->k, h->n_q);
+        const int32_t du = (int32_t)(((int64_t)PNEULEG_HOP_DU_IQ * share) >> 16);
+        *u1_q = clip_q(PNEULEG_U0_IQ + du);
+        *u2_q = clip_q(PNEULEG_U0_IQ - du);
     } else {
         *u1_q = clip_q(PNEULEG_U0_IQ);
         *u2_q = clip_q(PNEULEG_U0_IQ);

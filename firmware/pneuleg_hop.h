@@ -13,10 +13,12 @@
  *  THRUST       u1 = u0 + DU, u2 = u0 - DU (DU = 5 a_T) for the thrust length (at first
  *               PNEULEG_HOP_N_T periods), then the null. -> FLIGHT at the first sample with the
  *               switch off, at least PNEULEG_HOP_N_THRUST_MIN periods after THRUST began.
- * The flight-time regulator (PNEULEG_HOP_N_AIR > 0): each hop's flight, k periods from the
+ * The flight-time regulator (PNEULEG_HOP_N_AIR > 0): a hop's flight, k periods from the
  * switch seen off to seen on, changes the next thrust length by K_AIR (N_AIR - k) periods
- * (Q16 integers, within 0..PNEULEG_HOP_N_T_MAX; the drop after init sets nothing), so the hop
- * keeps its height on a plant whose supply or friction differ from the tuned one.
+ * (Q16 integers, within 0..PNEULEG_HOP_N_T_MAX), from hop PNEULEG_HOP_AIR_FROM_HOP on and
+ * when k is more than PNEULEG_HOP_AIR_DEAD from N_AIR, so the hop keeps its height on a plant
+ * whose supply or friction differ from the tuned one. The period that holds the length's end
+ * commands the fraction of DU (a whole-period length has none).
  * The transitions are taken in that order within one sample; the commands are the phase's the
  * sample ends in, clipped to 0..10 V. All times are whole periods (pneuleg.hop_firmware).
  *
@@ -43,7 +45,7 @@ typedef struct {
     pneuleg_real_t z_prev; /* the previous sample's z */
     int has_prev;          /* a previous sample exists */
     int32_t n_q;           /* the coming thrust's length [Q16 periods] (HOP_N_AIR: adjusted) */
-    int hopped;            /* a THRUST has ended: the flight now is a hop's */
+    int thrusts;           /* THRUSTs ended, counted up to HOP_AIR_FROM_HOP */
 } pneuleg_hop_t;
 
 void pneuleg_hop_init(pneuleg_hop_t *h);
@@ -63,7 +65,7 @@ typedef struct {
     int32_t z_prev; /* Q_Z */
     int has_prev;
     int32_t n_q;
-    int hopped;
+    int thrusts;
 } pneuleg_hop_q_t;
 
 void pneuleg_hop_q_init(pneuleg_hop_q_t *h);

@@ -16,6 +16,11 @@ holds what the state machine adds:
     HOP_N_AIR          flight time t_air to hold, whole periods (0: the thrust stays N_T)
     HOP_K_AIR_Q16      thrust-length change per period of flight-time error k_air, Q16
     HOP_N_T_MAX        longest adjusted thrust T_T_max, whole periods
+    HOP_AIR_FROM_HOP   the first hop whose flight sets the thrust
+    HOP_AIR_DEAD       flight counts this close to N_AIR [periods] leave the thrust
+
+(the last two are :data:`pneuleg_jax.hop_controller.AIR_FROM_HOP` and ``AIR_DEAD``, exported
+so that the C has no number of its own).
 
 Whole periods are ``round(t / T_c)`` (halves up), as :func:`pneuleg_jax.hop_controller.whole`.
 The switch's delay ``n_d`` is physical (the sensor's and the wiring's), not the firmware's: it
@@ -38,7 +43,15 @@ from data import io
 from pneuleg import firmware as fw
 from pneuleg.firmware import files as fw_files
 from pneuleg_jax.controller import Controller
-from pneuleg_jax.hop_controller import AIR_Q, THRUST_SPAN_V, Timing, machine, touchdown_switch
+from pneuleg_jax.hop_controller import (
+    AIR_DEAD,
+    AIR_FROM_HOP,
+    AIR_Q,
+    THRUST_SPAN_V,
+    Timing,
+    machine,
+    touchdown_switch,
+)
 from pneuleg_jax.hop_params import (
     TRIGGERS,
     Body,
@@ -158,6 +171,8 @@ _HOP_DOC = {
     "N_AIR": "flight time t_air to hold [whole periods]; 0: the thrust stays HOP_N_T",
     "K_AIR_Q16": "thrust-length change per period of flight-time error k_air, Q16",
     "N_T_MAX": "longest adjusted thrust T_T_max [whole periods]",
+    "AIR_FROM_HOP": "the first hop whose flight sets the thrust (the first climbs from the drop)",
+    "AIR_DEAD": "flight counts this close to HOP_N_AIR [periods] leave the thrust as it is",
 }
 
 
@@ -176,7 +191,8 @@ def hop_header(spec: HopSpec) -> str:
     lines += ["#include <stdint.h>", ""]
     ints = (("TRIGGER", h.trigger), ("N_T", h.n_T), ("N_D", h.n_d),
             ("N_FLIGHT_MIN", h.n_flight_min), ("N_THRUST_MIN", h.n_thrust_min),
-            ("N_AIR", h.n_air), ("K_AIR_Q16", h.k_air_q16), ("N_T_MAX", h.n_T_max))  # fmt: skip
+            ("N_AIR", h.n_air), ("K_AIR_Q16", h.k_air_q16), ("N_T_MAX", h.n_T_max),
+            ("AIR_FROM_HOP", AIR_FROM_HOP), ("AIR_DEAD", AIR_DEAD))  # fmt: skip
     for name, value in ints:
         lines += [f"/* {_HOP_DOC[name]} */", f"#define PNEULEG_HOP_{name} INT32_C({value})"]
     qu = spec.ctrl.q["u"]
@@ -282,12 +298,13 @@ def fixed_hop_controller(spec: HopSpec, *, emit_phase: bool = False) -> Controll
         return u0, u0
 
     def thrust(f):
-        on = f > 0.5  # whole periods: the window fraction is 0 or 1
-        return (jnp.clip(jnp.where(on, u0 + du, u0), lo, hi),
-                jnp.clip(jnp.where(on, u0 - du, u0), lo, hi))  # fmt: skip
+        # f: the window's share of the period, a multiple of 2^-AIR_Q (0 or 1 but for the last
+        # period of a held flight time's thrust): du f in Q_u, floored as the C's shift
+        part = (du * jnp.asarray(f * 2.0**AIR_Q).astype(i64)) >> AIR_Q
+        return jnp.clip(u0 + part, lo, hi), jnp.clip(u0 - part, lo, hi)
 
     tm = Timing(h.n_flight_min, h.n_thrust_min, h.n_d, h.n_T, h.n_air, h.k_air_q16 / 2.0**AIR_Q,
-                h.n_T_max, whole_periods=True)  # fmt: skip
+                h.n_T_max)  # fmt: skip
     return machine(Controller(init, step), null, thrust, tm, TRIGGERS[h.trigger], emit_phase)  # type: ignore[arg-type]
 
 

@@ -34,16 +34,19 @@ Choices where HOPPING.md is silent (each documented here, once):
   discrete decisions with no gradient to carry.
 - **Holding the flight time** (``t_air > 0``; HOPPING.md's thrust is fixed). A fixed thrust
   does not hold the apex when the supply or the friction differ from the tuned plant (+-20 %
-  of ``ps`` moves it by about +-40 %), and the DSP sees the hop's height only through the
-  switch: the flight time, ``k`` FLIGHT periods from the switch seen off to seen on (both
-  ``n_d`` late, so the delay cancels). At each FLIGHT -> COMPRESSION after a THRUST (the drop
-  from the release sets nothing) the coming thrust's length becomes ``length - k_air (k -
-  t_air / T_c)`` periods, within ``0 .. T_T_max / T_c``; it starts at ``T_T / T_c``. On the
-  DSP (``whole_periods``) the length is held in units of 2^-16 periods (``k_air`` rounded to
-  them, :data:`AIR_Q`) and the thrust lasts the length rounded to whole periods, so the float
-  controller and the firmware's integers agree exactly; without ``whole_periods`` the window's
-  end is the length itself. The flight count is a whole number: the rule carries no gradient
-  of the plant, only of ``t_air`` and ``k_air``.
+  on ``Fc Fs Bv ps`` moves it from 124 to 304 mm for a 200 mm hop), and the DSP sees the hop's
+  height only through the switch: the flight time, ``k`` FLIGHT periods from the switch seen
+  off to seen on (both ``n_d`` late, so the delay cancels). At each FLIGHT -> COMPRESSION from
+  hop :data:`AIR_FROM_HOP` on, a count more than :data:`AIR_DEAD` periods from ``t_air / T_c``
+  makes the coming thrust ``length - k_air (k - t_air / T_c)`` periods long, within ``0 ..
+  T_T_max / T_c``; it starts at ``T_T / T_c``. The length is a number of periods with a
+  fraction: the period that holds its end carries the fraction as a proportionally scaled
+  command (a command value, which the DSP can give; the switching times stay whole periods),
+  because whole periods alone move the apex in steps of about 5 mm and the rule dithers
+  between them (measured). On the DSP (``whole_periods``) the length is held in units of 2^-16
+  periods (``k_air`` rounded to them, :data:`AIR_Q`), so the float controller and the
+  firmware's integers agree exactly. The flight count is a whole number: the rule carries no
+  gradient of the plant, only of ``t_air`` and ``k_air``.
 
 **Whole periods and continuity** (HOPPING.md, "On the DSP the switching times are whole
 periods"). The thrust is a window ``[w0, w0 + T_T / T_c)`` in periods from the THRUST entry
@@ -53,8 +56,9 @@ overlap of ``[j, j + 1)`` with the window (0..1). The spool input integral is th
 scaled deviation, continuous in ``T_T``; for the ``delay`` trigger the window starts at
 ``t_d / T_c`` periods after the switch (``w0`` its fraction), continuous in ``t_d``. With
 ``whole_periods=True`` (what the DSP, the firmware and the reported numbers use) ``T_T / T_c``
-and ``t_d / T_c`` are rounded to whole periods first, and every ``f_j`` is 0 or 1; where they
-already are whole the two agree exactly. The ``max_compression`` start is a sample of the
+and ``t_d / T_c`` are rounded to whole periods first, and every ``f_j`` is 0 or 1 (but for the
+last of a held flight time's thrust, above); where they already are whole the two agree
+exactly. The ``max_compression`` start is a sample of the
 measured ``z`` (a discrete event: no continuity in any tunable).
 """
 
@@ -130,7 +134,7 @@ class HopState(NamedTuple):
     z_prev: jnp.ndarray  # the previous sample's z (maximum-compression trigger)
     flight: Any  # the flight law's state
     length: jnp.ndarray  # the coming thrust's length [periods] (adjusted when t_air > 0)
-    hopped: jnp.ndarray  # bool: a THRUST has ended (the flight now is a hop's, not the drop)
+    thrusts: jnp.ndarray  # int32: THRUSTs ended so far, counted up to AIR_FROM_HOP
 
 
 class Timing(NamedTuple):
@@ -143,13 +147,23 @@ class Timing(NamedTuple):
     n_air: Any = 0.0  # flight time to hold t_air / T_c [periods]; 0: the length stays
     k_air: Any = 0.0  # length change per period of flight-time error [periods/period]
     length_max: Any = math.inf  # longest adjusted thrust T_T_max / T_c [periods]
-    whole_periods: bool = False  # the thrust window is whole(length) periods (the DSP's)
 
 
 AIR_Q = 16
 """The flight-time regulator's resolution on the DSP: thrust lengths in units of 2^-16
 periods, ``k_air`` rounded to a multiple of 2^-16 (:func:`timing` with ``whole_periods``), so
 that the regulator's arithmetic is exact in float64 and equal to the firmware's integers."""
+
+AIR_FROM_HOP = 2
+"""The first hop whose flight sets the thrust: the first hop climbs from the drop at ``h0``,
+its flight says nothing about the thrust (measured: acting on it overshoots the tuned plant's
+second and third hops by 20 to 40 mm)."""
+
+AIR_DEAD = 2
+"""Flight counts within this many periods of ``t_air / T_c`` leave the thrust as it is: the
+count's own jitter on the tuned plant with a fixed thrust (the 200 mm hop of ``pneuleg tune
+--hop``: 386 to 389 periods over hops 2..7; with 1 the rule chases that jitter and the tuned
+plant's hops move by up to 3 mm, measured)."""
 
 
 def whole(x):
@@ -167,7 +181,7 @@ def timing(hop: Hop, Tc, whole_periods: bool) -> Timing:
         delay, length, n_air, length_max = (whole(x) for x in (delay, length, n_air, length_max))
         k_air = whole(k_air * 2.0**AIR_Q) / 2.0**AIR_Q
     return Timing(whole(hop.t_flight_min / Tc), whole(hop.t_thrust_min / Tc), delay, length,
-                  n_air, k_air, length_max, whole_periods)  # fmt: skip
+                  n_air, k_air, length_max)  # fmt: skip
 
 
 def machine(
@@ -194,7 +208,7 @@ def machine(
             jnp.full((), -jnp.inf),
             flight.init(),
             jnp.asarray(tm.length, jnp.result_type(float)),
-            jnp.zeros((), bool),
+            jnp.zeros((), jnp.int32),
         )
 
     def step(c: HopState, z, p1, p2, switch):
@@ -205,7 +219,8 @@ def machine(
         # the flight just ended (k periods, switch seen off to seen on) sets the next thrust
         err = k.astype(c.length.dtype) - tm.n_air
         adjusted = jnp.clip(c.length - tm.k_air * err, 0.0, tm.length_max)
-        length = jnp.where(go & c.hopped & (tm.n_air > 0), adjusted, c.length)
+        held = (tm.n_air > 0) & (c.thrusts >= AIR_FROM_HOP) & (jnp.abs(err) > AIR_DEAD)
+        length = jnp.where(go & held, adjusted, c.length)
         ph, k = jnp.where(go, COMPRESSION, ph), jnp.where(go, 0, k)
         # COMPRESSION -> THRUST (trigger), or back to FLIGHT if the switch went off
         if trigger == "max_compression":
@@ -219,14 +234,14 @@ def machine(
         k = jnp.where(go | lost, 0, k)
         # THRUST -> FLIGHT: the switch off, after the minimum thrust time
         go = (ph == THRUST) & ~sw & (k >= tm.n_thrust_min)
-        ph, k, hopped = jnp.where(go, FLIGHT, ph), jnp.where(go, 0, k), c.hopped | go
+        ph, k = jnp.where(go, FLIGHT, ph), jnp.where(go, 0, k)
+        thrusts = jnp.minimum(c.thrusts + go, AIR_FROM_HOP)
         # the commands of the phase the sample ends in
         entered = (ph == FLIGHT) & (c.phase != FLIGHT)
         fs = jax.tree.map(lambda a, b: jnp.where(entered, a, b), flight.init(), c.flight)
         u_f, fs_next = flight.step(fs, z, p1, p2)
         kf = k.astype(jnp.result_type(float))
-        window = whole(length) if tm.whole_periods else length
-        f = jnp.clip(jnp.minimum(kf + 1.0, w0 + window) - jnp.maximum(kf, w0), 0.0, 1.0)
+        f = jnp.clip(jnp.minimum(kf + 1.0, w0 + length) - jnp.maximum(kf, w0), 0.0, 1.0)
         u_t, u_n = thrust(f), null()
         u = tuple(
             jnp.where(ph == FLIGHT, a, jnp.where(ph == THRUST, b, n))
@@ -234,7 +249,8 @@ def machine(
         )
         fs = jax.tree.map(lambda a, b: jnp.where(ph == FLIGHT, a, b), fs_next, fs)
         state = HopState(ph.astype(jnp.int32), jnp.minimum(k + 1, _K_MAX).astype(jnp.int32), w0,
-                         jnp.asarray(z, c.z_prev.dtype), fs, length, hopped)  # fmt: skip
+                         jnp.asarray(z, c.z_prev.dtype), fs, length,
+                         thrusts.astype(jnp.int32))  # fmt: skip
         return ((*u, ph) if emit_phase else u), state
 
     return Controller(init, step)  # type: ignore[arg-type]
@@ -306,6 +322,8 @@ __all__ = [
     "COMPRESSION",
     "FLIGHT",
     "THRUST",
+    "AIR_DEAD",
+    "AIR_FROM_HOP",
     "AIR_Q",
     "THRUST_SPAN_V",
     "HopState",

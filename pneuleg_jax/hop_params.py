@@ -50,7 +50,7 @@ class Hop(NamedTuple):
     t_thrust_min: float = 0.005  # THRUST lasts at least this long [s]
     h0: float = 0.05  # foot height at release [m]
     t_air: float = 0.0  # flight time the thrust length is adjusted to hold [s]; 0: fixed T_T
-    k_air: float = 0.25  # thrust-length change per flight-time error [s/s] (t_air > 0)
+    k_air: float = 0.15  # thrust-length change per flight-time error [s/s] (t_air > 0)
     T_T_max: float = 0.08  # longest adjusted thrust [s] (t_air > 0)
 
 
@@ -155,7 +155,7 @@ def check_hop(hop: Hop, p: Params, body: Body) -> Hop:
             f"a flight time to hold must be longer than the minimum flight"
             f" t_flight_min = {hop.t_flight_min:g} s (0 turns the adjustment off)",
         )
-        need(0.0 < hop.k_air <= 1.0, "k_air", "must be in (0, 1] s/s (0.25 by default)")
+        need(0.0 < hop.k_air <= 1.0, "k_air", "must be in (0, 1] s/s (0.15 by default)")
         need(hop.T_T_max >= hop.T_T, "T_T_max", f"must be at least T_T = {hop.T_T:g} s")
     need(
         0.0 < hop.h_on <= SWITCH_RANGE,

@@ -21,6 +21,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from .hop_controller import FLIGHT, THRUST
 from .hop_params import Hop
 from .hopping import HopTrajectory
 
@@ -54,6 +55,20 @@ def apex_heights(traj: HopTrajectory, g: Any, windows: list[tuple[int, int]]):
             up = jnp.maximum(u[idx], 0.0)
             out.append(h[idx] + up * up / (2.0 * g))
     return jnp.stack(feet) if feet else jnp.zeros(0), jnp.stack(bodies) if bodies else jnp.zeros(0)
+
+
+def flight_counts(phase: np.ndarray) -> list[int]:
+    """The hop controller's flight count of each hop, as its flight-time rule sees it
+    (:mod:`pneuleg_jax.hop_controller`, ``t_air``): the FLIGHT samples before the switch ends a
+    flight that follows a THRUST (the drop from the release is left out)."""
+    ph = np.asarray(phase)
+    out, k, hopped = [], 0, False
+    for a, b in zip(ph[:-1], ph[1:], strict=True):
+        k = k + 1 if a == FLIGHT else 0
+        hopped = hopped or (a == THRUST and b == FLIGHT)
+        if a == FLIGHT and b != FLIGHT and hopped:
+            out.append(k)
+    return out
 
 
 def hop_table(traj: HopTrajectory, hop: Hop, g: float) -> list[dict]:

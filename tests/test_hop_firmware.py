@@ -221,29 +221,36 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def test_flight_time_regulator_follows_its_rule(libs, specs, traces):
-    """The "held" case on the random trace, C fixed point: every THRUST phase's thrust (samples
-    at u0 + DU) is as long as the rule predicts, re-derived here in Python integers: the length
-    starts at N_T (Q16 periods), each flight after a THRUST (k FLIGHT samples before the switch
-    is taken) moves it by K_AIR (N_AIR - k), clipped to 0..N_T_MAX, and a THRUST phase shorter
-    than the length cuts it. The lengths must vary and reach both bounds, or this proves little."""
+    """The "held" case on the random trace, C fixed point: every THRUST sample's command is the
+    one the rule predicts, re-derived here in Python integers: the length starts at N_T (Q16
+    periods); a flight (k FLIGHT samples before the switch is taken) after AIR_FROM_HOP THRUSTs
+    and more than AIR_DEAD from N_AIR moves it by K_AIR (N_AIR - k), clipped to 0..N_T_MAX; the
+    THRUST's first whole periods command u0 + DU, the period holding the end u0 + DU times its
+    fraction (floored in Q_u), the rest u0. The lengths must move, reach both bounds and have a
+    fraction, or this proves little."""
     spec = specs["held"]
-    h = spec.hop
+    h, c = spec.hop, spec.ctrl.constants
     q_tr, _ = on_grid(spec, traces["random"])
-    c1, _, ph = libs["held"].fixed(q_tr)
-    on = c1 > spec.ctrl.constants["U0"].iq + h.du_iq // 2
-    n_q, hopped, got, want, adjusted = h.n_T << 16, False, [], [], 0
+    c1, c2, ph = libs["held"].fixed(q_tr)
+    u0 = c["U0"].iq
+    n_q, thrusts, lengths = h.n_T << 16, 0, []
     runs = sorted([(r, THRUST) for r in _runs(ph == THRUST)] +
                   [(r, FLIGHT) for r in _runs(ph == FLIGHT)])  # fmt: skip
     for (a, b), phase in runs:
         if phase == THRUST:
-            got.append(int(on[a:b].sum()))
-            want.append(min((n_q + 32768) >> 16, b - a))
-            hopped = hopped or (b < len(ph) and ph[b] == FLIGHT)
-        elif hopped and b < len(ph):  # a flight after a THRUST, ended by the switch
-            n_q = min(max(n_q - h.k_air_q16 * ((b - a) - h.n_air), 0), h.n_T_max << 16)
-            adjusted += 1
-    assert adjusted > 10 and got == want
-    assert len(set(got)) > 5 and 0 in got and h.n_T_max in got
+            share = [65536 if j < n_q >> 16 else (n_q & 0xFFFF if j == n_q >> 16 else 0)
+                     for j in range(b - a)]  # fmt: skip
+            want = np.array([(h.du_iq * f) >> 16 for f in share])
+            np.testing.assert_array_equal(c1[a:b] - u0, want)
+            np.testing.assert_array_equal(u0 - c2[a:b], want)
+            lengths.append(n_q)
+            thrusts += b < len(ph) and ph[b] == FLIGHT
+        elif thrusts >= hf.AIR_FROM_HOP and b < len(ph):  # a hop's flight, ended by the switch
+            err = (b - a) - h.n_air
+            if abs(err) > hf.AIR_DEAD:
+                n_q = min(max(n_q - h.k_air_q16 * err, 0), h.n_T_max << 16)
+    assert len(set(lengths)) > 5 and 0 in lengths and h.n_T_max << 16 in lengths
+    assert any(n & 0xFFFF for n in lengths)
 
 
 def test_fixed_float_wrapper_converts_like_iqmath(libs, specs, traces):

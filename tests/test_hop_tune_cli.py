@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from pneuleg.cli import main
@@ -46,7 +47,7 @@ def test_bad_hop_tuning_input_is_one_line_and_exit_2(tmp_path, capsys, argv, hop
     assert not out.exists()
 
 
-@pytest.mark.parametrize("flag", [["--target-apex", "0.2"], ["--hop-free", "a_T"]])
+@pytest.mark.parametrize("flag", [["--target-apex", "0.2"], ["--hop-free", "a_T"], ["--hold-apex"]])
 def test_hop_options_without_hop_are_refused(tmp_path, capsys, flag):
     out = tmp_path / "out"
     assert main(["tune", *flag, "--out", str(out)]) == 2
@@ -78,6 +79,43 @@ def test_a_missed_target_exits_3_with_the_report(tmp_path, capsys, monkeypatch):
     assert r["remeasured"]["tuned"]["n_hops"] >= 1 and r["free"] == ["T_T", "a_T"]
     assert (out / "hop_tuning.png").stat().st_size > 5_000
     assert not (out / "hop.json").exists()
+
+
+def test_hold_apex_sets_the_flight_time_from_the_cycle_and_checks_fresh_plants(
+    tmp_path, capsys, monkeypatch
+):
+    """``--hold-apex`` on the surrogate's thrust: the report's ``t_air`` is the flight count of
+    the fixed-thrust hop of 3..7 nearest the target apex, in whole periods; the tuned hop is
+    re-measured with it, the fixed-thrust one beside it, the fresh plants are checked, and a
+    written hop.json carries ``t_air`` (whether the surrogate's thrust passes is not the
+    point)."""
+
+    def surrogate(body, g, shape, target, st=None):
+        def measure(hop, p):
+            c = hop.a_T * hop.T_T
+            return th.HopMeasure(0.2 * (c / 0.028) ** 0.8, hop.a_T * c, 0.05 + 0.0 * c)
+
+        return measure
+
+    monkeypatch.setattr(tune_hop.th, "cycle_measure", surrogate)
+    out = tmp_path / "out"
+    argv = ["tune", "--hop", _hop(tmp_path), "--hop-free", "a_T", "--max-evals", "6",
+            "--hold-apex", "--fresh", "6", "--out", str(out)]  # fmt: skip
+    rc = main(argv)
+    r = json.loads((out / "hop_tuning.json").read_text())
+    held = r["hold_apex"]
+    counts = held["flight_counts"][tune_hop.FIRST_HOP - 1 : tune_hop.LAST_HOP]
+    apex = r["hold_apex"]["fixed_thrust"]["apex_foot_m"][tune_hop.FIRST_HOP - 1 :]
+    nearest = int(np.argmin(np.abs(np.array(apex) - 0.2)))
+    assert len(counts) == len(apex) == 5 and held["n_air"] == counts[nearest]
+    assert held["t_air_s"] == pytest.approx(held["n_air"] * 1e-3, abs=1e-12)
+    assert held["fixed_thrust"]["n_hops"] == r["remeasured"]["tuned"]["n_hops"] == 7
+    assert r["robust_check"]["N"] == 6
+    if rc == 0:
+        hop = json.loads((out / "hop.json").read_text())
+        assert hop["t_air"] == pytest.approx(held["t_air_s"]) and hop["k_air"] == 0.15
+    else:
+        assert rc == 3 and "missed its target apex" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # about 4 min on 2 shared cores: 40 Jacobians of the hybrid rollout

@@ -234,15 +234,16 @@ def _flight_periods(phase: np.ndarray) -> list[int]:
 def test_held_flight_time_keeps_the_apex_on_other_plants():
     """``t_air``: the thrust length set hop by hop from the flight time. Held at the default
     hop's own cycle (its median flight count on the nominal plant), a plant with 20 % less
-    supply and 20 % more friction, and one with 20 % more supply and less friction: hops 5..9
+    supply and 20 % more friction, and one with 20 % more supply and less friction: hops 8..12
     average within 2 periods of that flight and within 5 % of the nominal apex, where the fixed
-    thrust ends more than 10 % off; on the nominal plant hops 5.. stay within 3 mm of its
-    fixed-thrust cycle (the first regulated hops overshoot: the climb from the drop is short).
-    Why not tighter (measured with k_air 0.25): one whole period of thrust moves the flight by
-    about 5 periods (the hops dither by +-3 periods), and the same flight time means a 4 %
-    higher foot apex on the low-supply plant (measured; why is not separated here: a leg that
-    leaves the ground at another length is the likely reason)."""
-    n = 5600
+    thrust ends more than 10 % off; on the nominal plant hops 6.. stay within 3 mm of its
+    fixed-thrust cycle. Measured (k_air 0.15, dead band 2): the low plant's flight settles at
+    412 periods from hop 7 (it climbs from 129 mm), the high one's at 412..414; the same flight
+    time means a 2 % higher foot apex on the low-supply plant, 2 % lower on the high one (why
+    is not separated here: a leg that leaves the ground at another length is the likely
+    reason); the nominal plant's held hops sit 1..2 mm above its fixed ones (its second hop's
+    flight, 409, still climbing, moves the thrust)."""
+    n = 6600
     fixed = hopping.hop_rollout(P, BODY, G, HOP, SHAPE, n, whole_periods=True)
     nominal = hopping_measures.hop_table(fixed, HOP, P.g)
     n_air = int(np.median(_flight_periods(np.asarray(fixed.phase))[2:]))
@@ -257,9 +258,9 @@ def test_held_flight_time_keeps_the_apex_on_other_plants():
             tr = hopping.hop_rollout(p, BODY, G, h, SHAPE, n, whole_periods=True)
             runs[name] = (hopping_measures.hop_table(tr, h, p.g), np.asarray(tr.phase))
         rows, phase = runs["held"]
-        assert len(rows) >= 9 and abs(np.mean(_flight_periods(phase)[3:8]) - n_air) <= 2
-        assert abs(np.mean([r["apex_foot_m"] for r in rows[4:9]]) / apex - 1.0) <= 0.05
-        assert abs(runs["fixed"][0][8]["apex_foot_m"] / apex - 1.0) > 0.10
+        assert len(rows) >= 12 and abs(np.mean(_flight_periods(phase)[7:12]) - n_air) <= 2
+        assert abs(np.mean([r["apex_foot_m"] for r in rows[7:12]]) / apex - 1.0) <= 0.05
+        assert abs(runs["fixed"][0][9]["apex_foot_m"] / apex - 1.0) > 0.10
     tr = hopping.hop_rollout(P, BODY, G, held, SHAPE, n, whole_periods=True)
-    for a, b in zip(hopping_measures.hop_table(tr, held, P.g)[4:], nominal[4:], strict=False):
+    for a, b in zip(hopping_measures.hop_table(tr, held, P.g)[5:], nominal[5:], strict=False):
         assert abs(a["apex_foot_m"] - b["apex_foot_m"]) <= 0.003

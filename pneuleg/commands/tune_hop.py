@@ -1,5 +1,5 @@
-"""Tune a hop: ``pneuleg tune --hop HOP.json [--target-apex M] [--hop-free LIST] [--robust N
---spread X [--seed S] [--fresh N]]``.
+"""Tune a hop: ``pneuleg tune --hop HOP.json [--target-apex M] [--hop-free LIST] [--robust N]
+[--hold-apex] [--spread X] [--seed S] [--fresh N]``.
 
 :func:`tune.hop.tune_hop` chooses ``T_T`` and the ``--hop-free`` tunables (``a_T p1f`` by
 default) of the hop file for the target apex height with the least air per hop and
@@ -14,10 +14,17 @@ brought onto the target, :attr:`tune.hop.HopTuning.on_target_start`), and, when 
 apex of hop :data:`LAST_HOP` on ``--fresh`` new plants drawn as the Monte Carlo draws them
 (:func:`pneuleg_jax.montecarlo.sample_values`, seed ``S + 1``).
 
+``--hold-apex``: the tuned hop then holds its own flight time (:func:`hold_flight_time`:
+``t_air`` from its cycle's flight count nearest the target; the thrust length follows each
+hop's flight on another plant), is re-measured so (the fixed-thrust hop reported beside it) and
+checked on the fresh plants. A fixed thrust cannot hold the apex over +-20 % of the supply (it
+moves by about +-40 %); a robust tuning (``--robust``) only centres the samples' mean.
+
 Verdict: nominally every re-measured hop within :data:`NOMINAL_TOL` of the target with no
 bottoming; robustly every fresh plant's apex within :data:`ROBUST_REL` of it (the issue's 2 mm
-and 5 %). A tuning that misses writes ``hop_tuning.json`` and the figure but no ``hop.json``,
-exit 3. Writes ``hop.json`` (the tuned hop), ``hop_tuning.json``, ``hop_tuning.png``.
+and 5 %); with ``--hold-apex`` both. A tuning that misses writes ``hop_tuning.json`` and the
+figure but no ``hop.json``, exit 3. Writes ``hop.json`` (the tuned hop), ``hop_tuning.json``,
+``hop_tuning.png``.
 """
 
 from __future__ import annotations
@@ -38,7 +45,7 @@ from pneuleg.runtime import CommandError
 from pneuleg_jax import montecarlo
 from pneuleg_jax.hop_params import Body, Hop, HopShape
 from pneuleg_jax.hopping import hop_rollout
-from pneuleg_jax.hopping_measures import hop_table
+from pneuleg_jax.hopping_measures import flight_counts, hop_table
 from pneuleg_jax.params import Gains, Params, as_dict
 from pneuleg_jax.settings import Settings
 from tune import hop as th
@@ -68,13 +75,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"--hop: tunables beside T_T ({','.join(FREE)}; of"
                              f" {','.join(th.SCALES)})")  # fmt: skip
     parser.add_argument("--fresh", type=int, metavar="N",
-                        help=f"--hop --robust: fresh plants of the check ({FRESH})")  # fmt: skip
+                        help=f"--hop --robust or --hold-apex: fresh plants of the check"
+                             f" ({FRESH})")  # fmt: skip
+    parser.add_argument("--hold-apex", action="store_true",
+                        help="--hop: the tuned hop holds its flight time (t_air: the thrust"
+                             " follows each hop's flight), checked on --fresh plants")  # fmt: skip
 
 
 def refuse_hop_options(args: argparse.Namespace) -> None:
     """Without ``--hop``: refuse the hop tuning's options (they would do nothing)."""
     for flag, value in (("--target-apex", args.target_apex), ("--hop-free", args.hop_free),
-                        ("--fresh", args.fresh)):  # fmt: skip
+                        ("--fresh", args.fresh),
+                        ("--hold-apex", args.hold_apex or None)):  # fmt: skip
         if value is not None:
             raise ValueError(f"{flag}: has no effect without --hop F (a hop tuning)")
 
@@ -92,11 +104,12 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"{flag}: has no effect with --hop (a hop tuning)")
     if args.robust < 0 or args.robust == 1:
         raise ValueError(f"--robust {args.robust}: must be 0 (nominal) or >= 2 samples")
-    if not args.robust:
+    if not (args.robust or args.hold_apex):
         for flag, value in (("--spread", args.spread), ("--seed", args.seed),
                             ("--fresh", args.fresh)):  # fmt: skip
             if value is not None:
-                raise ValueError(f"{flag}: has no effect without --robust N (nominal tuning)")
+                raise ValueError(f"{flag}: has no effect without --robust N or --hold-apex"
+                                 " (a nominal tuning, no fresh plants)")  # fmt: skip
     if args.fresh is not None and args.fresh < 1:
         raise ValueError(f"--fresh {args.fresh}: must be >= 1")
     if args.max_evals < 1:
@@ -118,10 +131,40 @@ def _log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def remeasure(p: Params, body: Body, g: Gains, hop: Hop, shape: HopShape, st: Settings) -> list:
-    """Hops 1..:data:`LAST_HOP` from the release with the DSP's whole periods (hop_table rows)."""
+def remeasure(p: Params, body: Body, g: Gains, hop: Hop, shape: HopShape, st: Settings,
+              counts: bool = False):  # fmt: skip
+    """Hops 1..:data:`LAST_HOP` from the release with the DSP's whole periods (hop_table rows;
+    with ``counts`` also the controller's flight count of each, ``flight_counts``)."""
     n = montecarlo_hop.horizon(hop, p, float(g.Tc), LAST_HOP)
-    return hop_table(hop_rollout(p, body, g, hop, shape, n, st, True), hop, p.g)[:LAST_HOP]
+    traj = hop_rollout(p, body, g, hop, shape, n, st, True)
+    rows = hop_table(traj, hop, p.g)[:LAST_HOP]
+    return (rows, flight_counts(np.asarray(traj.phase))[:LAST_HOP]) if counts else rows
+
+
+def hold_flight_time(p: Params, body: Body, g: Gains, hop: Hop, shape: HopShape,
+                     st: Settings, target: float) -> tuple[Hop, dict]:  # fmt: skip
+    """``hop`` with ``t_air`` set from its own cycle on plant ``p`` (whole periods): the flight
+    count of the fixed-thrust hop of :data:`FIRST_HOP`..:data:`LAST_HOP` whose apex is nearest
+    ``target`` [m] (the counts jitter by +-1 period, about 1 mm of apex: the median would
+    leave the held hop up to 2 mm off), so that the thrust length follows each hop's flight on
+    other plants (:mod:`pneuleg_jax.hop_controller`); ``k_air`` and ``T_T_max`` as the hop file
+    gives them. Raises ``ValueError`` when the fixed thrust does not complete those hops."""
+    rows, counts = remeasure(p, body, g, hop._replace(t_air=0.0), shape, st, counts=True)
+    used = range(FIRST_HOP - 1, LAST_HOP)
+    if len(counts) < LAST_HOP or len(rows) < LAST_HOP:
+        raise ValueError(f"--hold-apex: the tuned hop completed {len(rows)} hops of {LAST_HOP}")
+    nearest = min(used, key=lambda i: abs(rows[i]["apex_foot_m"] - target))
+    n_air = int(counts[nearest])
+    held = hop._replace(t_air=n_air * float(g.Tc), T_T_max=max(hop.T_T_max, hop.T_T))
+    return held, {
+        "t_air_s": held.t_air,
+        "n_air": n_air,
+        "flight_counts": counts,
+        "k_air": float(held.k_air),
+        "T_T_max_s": float(held.T_T_max),
+        "from": f"the flight count of hop {nearest + 1}, the fixed-thrust hop of"
+        f" {FIRST_HOP}..{LAST_HOP} nearest the target",
+    }
 
 
 def _hops_summary(rows: list, target: float) -> dict:
@@ -144,8 +187,10 @@ def _hops_summary(rows: list, target: float) -> dict:
 
 def tune_for_target(p: Params, body: Body, g: Gains, hop0: Hop, shape: HopShape, target: float,
                     st: Settings, free=FREE, samples: Params | None = None, max_evals: int = 80,
-                    log=_log) -> tuple[Hop, dict]:  # fmt: skip
-    """Tune, re-measure tuned and untuned with whole periods; ``(tuned hop, report)``."""
+                    log=_log, hold_apex: bool = False) -> tuple[Hop, dict]:  # fmt: skip
+    """Tune, re-measure tuned and untuned with whole periods; ``(tuned hop, report)``. With
+    ``hold_apex`` the tuned hop holds its own flight time (:func:`hold_flight_time`) and is
+    re-measured so; the fixed-thrust one is reported beside it."""
     t0 = time.perf_counter()
     measure = th.cycle_measure(body, g, shape, target, st)
     res = th.tune_hop(measure, hop0, p, target, free=free, samples=samples, margin=MARGIN,
@@ -155,6 +200,13 @@ def tune_for_target(p: Params, body: Body, g: Gains, hop0: Hop, shape: HopShape,
     untuned = hop0._replace(T_T=float(start_T))
     tuned_rows = remeasure(p, body, g, tuned, shape, st)
     untuned_rows = remeasure(p, body, g, untuned, shape, st)
+    held = None
+    if hold_apex and res.feasible:
+        fixed_rows = tuned_rows
+        tuned, held = hold_flight_time(p, body, g, tuned, shape, st, target)
+        tuned_rows = remeasure(p, body, g, tuned, shape, st)
+        held["fixed_thrust"] = _hops_summary(fixed_rows, target)
+        log(f"tune --hop: holding the flight time at {held['n_air']} periods")
     t_hops = _hops_summary(tuned_rows, target)
     nominal_ok = bool(
         res.feasible and t_hops["max_abs_apex_error_m"] is not None
@@ -182,6 +234,7 @@ def tune_for_target(p: Params, body: Body, g: Gains, hop0: Hop, shape: HopShape,
             "tuned": t_hops,
             "untuned": _hops_summary(untuned_rows, target),
         },
+        "hold_apex": held,
         "nominal_within_m": NOMINAL_TOL,
         "nominal_ok": nominal_ok,
         "history": res.history,
@@ -221,35 +274,45 @@ def run(args: argparse.Namespace) -> int:
     p, g, _, st = load_model(args, scenario=False)
     body, hop0, shape = load_hop(args, p)
     samples, spread, seed, fresh = None, th.SPREAD, 0, FRESH
-    if args.robust:
+    checked = bool(args.robust or args.hold_apex)  # the fresh plants' check runs
+    if checked:
         spread = th.SPREAD if args.spread is None else args.spread
         seed = 0 if args.seed is None else args.seed
         fresh = FRESH if args.fresh is None else args.fresh
         with flag_names({"spread": "--spread"}):
-            montecarlo.validate(p, args.robust, spread, th.VARY)
+            montecarlo.validate(p, max(args.robust, 2), spread, th.VARY)
+    if args.robust:
         samples = th.plant_samples(p, args.robust, seed, spread)
     out = prepare_out(args.out)
     kind = f"robust, {args.robust} plants +-{spread:g}" if args.robust else "nominal"
     _log(f"tune --hop: {kind}, target apex {target * 1e3:g} mm, T_T and {', '.join(free)}")
     tuned, report = tune_for_target(p, body, g, hop0, shape, target, st, free, samples,
-                                    args.max_evals)  # fmt: skip
+                                    args.max_evals, hold_apex=args.hold_apex)  # fmt: skip
     ok = report["nominal_ok"]
-    if args.robust:
+    if checked:
         _log(f"tune --hop: checking on {fresh} fresh plants")
         report["robust_check"] = robust_check(p, body, g, tuned, shape, target, st, fresh,
                                               spread, seed)  # fmt: skip
         ok = report["feasible"] and report["robust_check"]["ok"]
+        if args.hold_apex:  # the plant it was tuned on must hop on target too
+            ok = ok and report["nominal_ok"]
     report.update(ok=ok, params=as_dict(p), body=dict(body._asdict()), gains=as_dict(g),
                   hop_file=args.hop)  # fmt: skip
     io.write_json(out / "hop_tuning.json", report)
     figure(out / "hop_tuning.png", report)
     t = report["remeasured"]["tuned"]
     if not ok:
-        why = (f"{report['robust_check']['N'] - report['robust_check']['n_within']} of"
-               f" {report['robust_check']['N']} fresh plants outside {ROBUST_REL:.0%}"
-               if args.robust and report["feasible"] else
-               f"largest re-measured apex error {_mm(t['max_abs_apex_error_m'])} mm"
-               f" (limit {NOMINAL_TOL * 1e3:g}), feasible {report['feasible']}")  # fmt: skip
+        why = []
+        nominal_counts = args.hold_apex or not args.robust
+        if not report["feasible"] or (nominal_counts and not report["nominal_ok"]):
+            why.append(f"largest re-measured apex error {_mm(t['max_abs_apex_error_m'])} mm"
+                       f" (limit {NOMINAL_TOL * 1e3:g}), feasible"
+                       f" {report['feasible']}")  # fmt: skip
+        if checked and not report["robust_check"]["ok"]:
+            rc = report["robust_check"]
+            why.append(f"{rc['N'] - rc['n_within']} of {rc['N']} fresh plants outside"
+                       f" {ROBUST_REL:.0%}")  # fmt: skip
+        why = "; ".join(why)
         raise CommandError(f"the hop tuning missed its target apex {target * 1e3:g} mm: {why};"
                            " hop_tuning.json written, no hop.json")  # fmt: skip
     io.write_json(out / "hop.json", {**tuned._asdict(), **shape._asdict()})
