@@ -374,6 +374,14 @@ def test_whole_periods_and_header():
     assert c["ZD"].value == 0.05 and c["P1D"].value == 0.25e6
     assert c["P2D"].value == pytest.approx(0.25e6 + P.Fc / P.A, rel=1e-15)
     assert hf.hop_json(spec)["n_T"] == 30
+    # the flight-time regulator's constants, off by default and exported when t_air > 0
+    assert "#define PNEULEG_HOP_N_AIR INT32_C(0)" in text
+    held = hf.hop_spec(P, PAPER_GAINS, Hop(t_air=0.3874, k_air=0.15, T_T_max=0.0805), HopShape())
+    assert (held.hop.n_air, held.hop.k_air_q16, held.hop.n_T_max) == (387, 9830, 81)
+    text = hf.hop_header(held)
+    assert "#define PNEULEG_HOP_N_AIR INT32_C(387)" in text
+    assert "#define PNEULEG_HOP_K_AIR_Q16 INT32_C(9830)" in text
+    assert "#define PNEULEG_HOP_N_T_MAX INT32_C(81)" in text
 
 
 @pytest.mark.parametrize(
@@ -385,6 +393,9 @@ def test_whole_periods_and_header():
         (Hop(t_d=-0.001), HopShape(trigger="delay"), "t_d"),
         (Hop(t_flight_min=float("inf")), HopShape(), "t_flight_min"),
         (Hop(), HopShape(trigger="late"), "trigger"),
+        (Hop(t_air=0.4, T_T_max=0.02), HopShape(), "T_T_max"),
+        (Hop(t_air=0.4, k_air=1.5), HopShape(), "k_air"),
+        (Hop(t_air=0.4, T_T_max=40.0), HopShape(), "T_T_max"),
     ],
 )
 def test_bad_hop_constants_are_refused(hop, shape, match):
