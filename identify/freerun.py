@@ -35,7 +35,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings, open_loop, valve
 
 from . import noise
-from .traces import free_run
+from .traces import _fit_quality, free_run
 
 ENSEMBLE = 8  # perturbed starts per log
 T_MAX = 12.0
@@ -144,3 +144,25 @@ def check_logs(logs: dict[str, RigLog], p: Params, du1: float, du2: float, st: S
 def report(results: dict[str, dict]) -> dict:
     """The JSON-ready part of :func:`check_logs`' results (no traces)."""
     return {n: {k: v for k, v in q.items() if k != "free"} for n, q in results.items()}
+
+
+def heldout(results: dict[str, dict], names: list[str], logs: list[RigLog]) -> tuple[dict, dict]:
+    """The held-out ``logs``' validation from their free runs in :func:`check_logs`' results:
+    their fit quality (free-run NRMSE, with the initial spools chosen) and their traces for the
+    figures, by name."""
+    quality: dict[str, dict] = {}
+    traces: dict[str, dict] = {}
+    if logs:
+        h_free = [results[n]["free"] for n in names]
+        quality = _fit_quality(names, logs, [None] * len(logs), h_free)
+        for n in names:
+            quality[n]["initial_spools"] = results[n]["initial_spools"]
+        for n, log, f_ in zip(names, logs, h_free, strict=True):
+            traces[n] = {
+                "t": np.asarray(log.t),
+                "seg": None,
+                "free": f_,
+                "log": log,
+                "heldout": True,
+            }
+    return quality, traces

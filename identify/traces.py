@@ -65,6 +65,23 @@ def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max
     return {k: np.asarray(getattr(tr, k))[:n] for k in ("z", "p1", "p2")}
 
 
+def fitted(fr: core.FitResult, segs: core.Segments, base: Params, cfg: core.Config,
+           logs: list[RigLog], p: Params, du1: float, du2: float, st: Settings,
+           n_max: int):  # fmt: skip
+    """Per fitted log: the multiple-shooting prediction of the fit ``fr``, the free run of the
+    plant ``p`` from the initial spools the fit estimated, and those spools (two voltage
+    equivalents, from the log's first segment); and the weighted residuals. Returns
+    ``(segment traces, free runs, spools, residuals)``."""
+    lengths = [len(log) for log in logs]
+    seg_tr, r = _segment_traces(fr.w, fr.deltas, segs, base, cfg, len(logs), lengths)
+    first = [int(np.flatnonzero(segs.log_index == i)[0]) for i in range(len(logs))]
+    spool_eq = [np.asarray(fr.deltas)[k, 4:6] * core.LOCAL_SCALE[4:6] for k in first]
+    free_tr = [
+        free_run(log, p, du1, du2, st, n_max, e) for log, e in zip(logs, spool_eq, strict=True)
+    ]
+    return seg_tr, free_tr, spool_eq, r
+
+
 def _fit_quality(names, logs, seg_traces, free_traces):
     out = {}
     for name, log, seg, fr in zip(names, logs, seg_traces, free_traces, strict=True):

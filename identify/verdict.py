@@ -1,16 +1,20 @@
-"""Verdicts on a fit from its residuals and its logs: does the model explain them (adequacy),
-and which free parameters can these logs not determine at all (excitation)."""
+"""Verdicts on a fit: the fit's own problems (convergence, the loss, the bounds), from its
+residuals and its logs whether the model explains them (adequacy), and which free parameters
+these logs cannot determine at all (excitation)."""
 
 from __future__ import annotations
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from data.logs import RigLog
 from pneuleg_jax import Params
 
 from . import core, freerun, noise
+from .lm import FitResult
 
 CHI2_ADEQUATE = 2.0
 """chi^2/dof (against each log's own noise, :mod:`identify.noise`) above which the model does
@@ -25,6 +29,42 @@ correlated in time" (white sensor noise: about 0; the encoder's channel is not t
 quantisation error is correlated whenever the piston is slow)."""
 STILL_COUNTS = 2  # a piston whose reading spans at most this many counts "never moves"
 VALVE_STILL_V = 0.02  # V: a valve whose command stays this close to its null "never leaves it"
+
+
+def fit_problems(fr: FitResult, cost_given: float, iters: int, free: tuple[str, ...],
+                 values: dict[str, float]) -> tuple[list[str], list[str]]:  # fmt: skip
+    """The fit ``fr``'s own problems: not converged (``iters``: its iteration limit), the loss
+    not reduced from ``cost_given`` (at the given parameters), a free parameter at a bound
+    (``values``: the fitted ones). Returns ``(problems, the free parameters at a bound)``."""
+    problems: list[str] = []
+    if not fr.converged:
+        if fr.at_limit:
+            problems.append(f"the fit stopped on its iteration limit ({iters}) before converging")
+        else:
+            problems.append("the fit could not reduce the loss further but has not converged")
+    if not fr.cost < cost_given:
+        problems.append(
+            f"the loss was not reduced ({cost_given:.6g} at the given parameters,"
+            f" {fr.cost:.6g} at the end)"
+        )
+    sig = np.asarray(jax.nn.sigmoid(jnp.asarray(fr.w)))
+    at_bound = [
+        n for n, s in zip(free, sig, strict=True) if s < core.AT_BOUND or s > 1 - core.AT_BOUND
+    ]
+    for n in at_bound:
+        b = core.coordinate_bound(n, free)
+        if b is core.FS_RATIO:
+            problems.append(
+                f"Fs / Fc = {values['Fs'] / values['Fc']:.6g} ended at a bound ({b.lo:g}..{b.hi:g})"
+                + (
+                    ": no static friction above the Coulomb friction is seen"
+                    if values["Fs"] / values["Fc"] < 1.01
+                    else ""
+                )
+            )
+        else:
+            problems.append(f"{n} = {values[n]:.6g} {b.unit} ended at a bound ({b.lo:g}..{b.hi:g})")
+    return problems, at_bound
 
 
 def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: int) -> dict:
@@ -141,6 +181,26 @@ def excitation(logs: list[RigLog], base: Params, free: tuple[str, ...], du: dict
             if n in free:
                 out[n] = "neither valve leaves its null in these logs"
     return out
+
+
+def data_verdicts(adequate: dict, not_determined: dict[str, str], s2: float) -> list[str]:
+    """The data's verdicts, apart from the fit's own problems: the model does not explain the
+    logs (:func:`adequacy`'s result ``adequate``; ``s2`` the chi^2/dof), free parameters not
+    determined (``not_determined``: name -> why)."""
+    verdicts: list[str] = []
+    if not adequate["adequate"]:
+        verdicts.append(
+            "the model does not explain these logs (worst: "
+            + ", ".join(adequate["worst_channels"] or adequate["worst_logs"])
+            + f"; chi^2/dof {s2:.3g})"
+        )
+        verdicts += adequate["free_run_reasons"]
+    if not_determined:
+        verdicts.append(
+            "not determined by these logs: "
+            + "; ".join(f"{n} ({why})" for n, why in not_determined.items())
+        )
+    return verdicts
 
 
 def status_of(fit_problems: list[str], adequate: bool, determined: bool) -> str:
