@@ -302,17 +302,17 @@ def run(args: argparse.Namespace) -> int:
     figure(out / "hop_tuning.png", report)
     t = report["remeasured"]["tuned"]
     if not ok:
-        why = []
+        reasons = []
         nominal_counts = args.hold_apex or not args.robust
         if not report["feasible"] or (nominal_counts and not report["nominal_ok"]):
-            why.append(f"largest re-measured apex error {_mm(t['max_abs_apex_error_m'])} mm"
-                       f" (limit {NOMINAL_TOL * 1e3:g}), feasible"
-                       f" {report['feasible']}")  # fmt: skip
+            reasons.append(f"largest re-measured apex error {_mm(t['max_abs_apex_error_m'])}"
+                           f" mm (limit {NOMINAL_TOL * 1e3:g}), feasible"
+                           f" {report['feasible']}")  # fmt: skip
         if checked and not report["robust_check"]["ok"]:
             rc = report["robust_check"]
-            why.append(f"{rc['N'] - rc['n_within']} of {rc['N']} fresh plants outside"
-                       f" {ROBUST_REL:.0%}")  # fmt: skip
-        why = "; ".join(why)
+            reasons.append(f"{rc['N'] - rc['n_within']} of {rc['N']} fresh plants outside"
+                           f" {ROBUST_REL:.0%}")  # fmt: skip
+        why = "; ".join(reasons)
         raise CommandError(f"the hop tuning missed its target apex {target * 1e3:g} mm: {why};"
                            " hop_tuning.json written, no hop.json")  # fmt: skip
     io.write_json(out / "hop.json", {**tuned._asdict(), **shape._asdict()})
