@@ -81,6 +81,7 @@ def test_a_missed_target_exits_3_with_the_report(tmp_path, capsys, monkeypatch):
     assert not (out / "hop.json").exists()
 
 
+@pytest.mark.slow  # 40 s in the suite (three re-measured rollouts and a hopping batch compile)
 def test_hold_apex_sets_the_flight_time_from_the_cycle_and_checks_fresh_plants(
     tmp_path, capsys, monkeypatch
 ):
