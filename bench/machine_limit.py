@@ -13,9 +13,33 @@ import os
 import time
 from pathlib import Path
 
-# Peak double-precision rate per core and cycle of this machine's cores (Xeon, AVX-512 with two
-# FMA units: 2 units x 8 doubles x 2 operations). Used for the estimate only.
-FLOP_PER_CYCLE_F64 = 32
+
+def flop_per_cycle_f64(cpuinfo: str | None = None) -> int:
+    """Peak double-precision flops per core and cycle of this machine's cores, from
+    /proc/cpuinfo (an estimate, for the peak figures only): two FMA units x the vector width
+    in doubles x 2. Intel with AVX-512: 32; AMD family 25 (Zen 3 and 4: Zen 4's AVX-512 runs
+    on 256-bit units): 16; a later AMD with AVX-512 (Zen 5): 32; AVX2 and FMA: 16; else 8.
+    The project's machine was a Xeon (32) until 2026-12-21, an EPYC of family 25 (16) since."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    first = cpuinfo.split("\n\n", 1)[0]
+    fields = dict(
+        (k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in first.splitlines())
+    )
+    flags = set(fields.get("flags", "").split())
+    amd = fields.get("vendor_id") == "AuthenticAMD"
+    family = int(fields.get("cpu family", "0") or 0)
+    if "avx512f" in flags and not (amd and family <= 25):
+        return 32
+    if {"avx2", "fma"} <= flags or "avx512f" in flags:
+        return 16
+    return 8
+
+
+FLOP_PER_CYCLE_F64 = flop_per_cycle_f64()
 # A vectorised exp/log/pow/sqrt/divide costs far more than one flop; XLA counts them apart as
 # "transcendentals". This weight (flop-equivalents each, typical of polynomial SIMD kernels) is
 # a rough figure for the second estimate, stated as such.
