@@ -14,40 +14,6 @@ import numpy as np
 PAD_ROWS = 1800  # every calibration run is simulated this long, then cut: one compilation
 
 
-def _simulate_padded(rig, run, rng):
-    """``bench.random_rig.simulate``'s log (the same draws from ``rng``, the same rows), the
-    simulation padded to ``PAD_ROWS`` periods so that all runs share one compilation (the rig
-    is causal: the rows before the padding do not depend on it)."""
-    import jax.numpy as jnp
-
-    from bench import random_rig
-    from data.logs import make_log
-
-    n = max(run.n, PAD_ROWS)
-    noise = np.zeros((n, 2))
-    noise[: run.n] = rng.normal(0.0, rig.sigma_p, size=(run.n, 2))
-    u_open = np.full((n, 2), 5.0)
-    u_open[run.n - len(run.u_open) : run.n] = run.u_open
-    u_open[run.n :] = u_open[run.n - 1]
-    rows = random_rig._scan(
-        rig.p,
-        jnp.array([rig.u0_1, rig.u0_2]),
-        jnp.array([rig.lsb_p, rig.count_z]),
-        jnp.array([rig.leak, rig.dead_band, rig.lag]),
-        run.sc,
-        jnp.asarray(noise),
-        jnp.asarray(u_open),
-        run.pre,
-        run.closed,
-    )
-    z, p1, p2, u1, u2 = (np.asarray(r, float)[run.skip : run.n] for r in rows)
-    t = np.round(np.arange(len(z)) * random_rig.TC, 9)
-    return make_log(
-        t, np.clip(z, 0.0, rig.p.s), p1, p2, np.round(u1, 4), np.round(u2, 4),
-        meta={"source": f"bench.random_rig {run.kind}", "Tc_s": repr(random_rig.TC)},
-    )  # fmt: skip
-
-
 def calibrate(args, st) -> dict:
     """The free-run statistic of :mod:`identify.freerun` on the TRUE model of fresh rigs without
     an unmodelled effect (seeds ``[args.seed, i]``, pass a seed the benchmark does not use): its
@@ -62,8 +28,8 @@ def calibrate(args, st) -> dict:
         n_logs = int(rng.integers(1, args.max_logs + 1))
         durations = rng.uniform(args.min_s, args.max_s, n_logs)
         rig, runs, held_run = random_rig.draw_case(rng, None, n_logs, durations)
-        logs = [_simulate_padded(rig, r, rng) for r in runs]
-        logs.append(_simulate_padded(rig, held_run, rng))
+        logs = [random_rig.simulate(rig, r, rng, PAD_ROWS) for r in runs]
+        logs.append(random_rig.simulate(rig, held_run, rng, PAD_ROWS))
         kinds = [r.kind for r in runs] + ["heldout"]
         du1, du2 = rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
         per = []

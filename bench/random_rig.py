@@ -205,11 +205,17 @@ def _scan(rig_p, nulls, sensors, effect, sc, noise, u_open, pre, closed: bool):
     return res.rows
 
 
-def simulate(rig: Rig, run: Run, rng: np.random.Generator) -> RigLog:
-    """The log a rig records of ``run`` (SI), from row ``run.skip`` on."""
-    noise = rng.normal(0.0, rig.sigma_p, size=(run.n, 2))
-    u_open = np.full((run.n, 2), 5.0)
-    u_open[run.n - len(run.u_open) :] = run.u_open
+def simulate(rig: Rig, run: Run, rng: np.random.Generator, pad_to: int = 0) -> RigLog:
+    """The log a rig records of ``run`` (SI), from row ``run.skip`` on. ``pad_to``: simulate at
+    least that many periods and cut (the last voltages held, no noise after the log), so that
+    runs of other lengths share one compilation; the rig is causal, so the log's rows are the
+    same numbers and ``rng`` makes the same draws."""
+    n = max(run.n, pad_to)
+    noise = np.zeros((n, 2))
+    noise[: run.n] = rng.normal(0.0, rig.sigma_p, size=(run.n, 2))
+    u_open = np.full((n, 2), 5.0)
+    u_open[run.n - len(run.u_open) : run.n] = run.u_open
+    u_open[run.n :] = u_open[run.n - 1]
     rows = _scan(
         rig.p,
         jnp.array([rig.u0_1, rig.u0_2]),
@@ -221,9 +227,8 @@ def simulate(rig: Rig, run: Run, rng: np.random.Generator) -> RigLog:
         run.pre,
         run.closed,
     )
-    z, p1, p2, u1, u2 = (np.asarray(r, float)[run.skip :] for r in rows)
-    n = len(z)
-    t = np.round(np.arange(n) * TC, 9)
+    z, p1, p2, u1, u2 = (np.asarray(r, float)[run.skip : run.n] for r in rows)
+    t = np.round(np.arange(len(z)) * TC, 9)
     return make_log(
         t,
         np.clip(z, 0.0, rig.p.s),

@@ -4,6 +4,7 @@ Marked slow: even two plants with one short log each compile the batched rollout
 (about 2.5 min on this loaded 2-core CPU) before their fits (about 15 s each).
 """
 
+import copy
 import json
 
 import numpy as np
@@ -20,8 +21,14 @@ def test_random_rig_starts_as_drawn():
     first = random_rig.draw_run(rng, rig.p, 0.3, "step_first_row")
     pre = random_rig.draw_run(rng, rig.p, 0.3, "step_pretrigger")
     assert first.pre == 0 and first.skip == 0 and pre.pre >= 10
+    twin = copy.deepcopy(rng)
     log = random_rig.simulate(rig, pre, rng)  # one simulation: it compiles (about 20 s)
     assert len(log) == pre.n
+    # padded to more periods (the calibration's one compilation), the same log to the bit
+    padded = random_rig.simulate(rig, pre, twin, pad_to=pre.n + 37)
+    for name in ("t", "z", "p1", "p2", "u1", "u2"):
+        np.testing.assert_array_equal(getattr(padded, name), getattr(log, name))
+    assert rng.random() == twin.random()  # the same draws taken
     np.testing.assert_array_equal(log.u1[: pre.pre], 5.0)
     assert abs(log.u1[pre.pre] - 5.0) > 0.05  # the step's first command
     for key, (lo, hi) in {"Fc": (3, 25), "Bv": (40, 300), "tau_v": (2e-3, 10e-3)}.items():
