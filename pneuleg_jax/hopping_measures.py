@@ -62,13 +62,13 @@ def flight_counts(phase: np.ndarray) -> list[int]:
     (:mod:`pneuleg_jax.hop_controller`, ``t_air``): the FLIGHT samples before the switch ends a
     flight that follows a THRUST (the drop from the release is left out)."""
     ph = np.asarray(phase)
-    out, k, hopped = [], 0, False
-    for a, b in zip(ph[:-1], ph[1:], strict=True):
-        k = k + 1 if a == FLIGHT else 0
-        hopped = hopped or (a == THRUST and b == FLIGHT)
-        if a == FLIGHT and b != FLIGHT and hopped:
-            out.append(k)
-    return out
+    thrust_ends = np.flatnonzero((ph[:-1] == THRUST) & (ph[1:] == FLIGHT))
+    if thrust_ends.size == 0:
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ph == FLIGHT, [0]]).astype(np.int8)))
+    start, end = edges[::2], edges[1::2]
+    ended = (start > thrust_ends[0]) & (end < ph.size)  # after a THRUST, the switch ended it
+    return [int(n) for n in (end - start)[ended]]
 
 
 def hop_table(traj: HopTrajectory, hop: Hop, g: float) -> list[dict]:

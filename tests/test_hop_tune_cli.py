@@ -20,6 +20,20 @@ def _hop(tmp_path, obj=None):
     return str(path)
 
 
+def _surrogate(c_on_target: float):
+    """A stand-in for ``tune.hop.cycle_measure`` (analytic, fast; not the rig): the apex is on
+    the 0.2 m target where the thrust's ``a_T T_T`` is ``c_on_target`` [s]."""
+
+    def surrogate(body, g, shape, target, st=None):
+        def measure(hop, p):
+            c = hop.a_T * hop.T_T
+            return th.HopMeasure(0.2 * (c / c_on_target) ** 0.8, hop.a_T * c, 0.05 + 0.0 * c)
+
+        return measure
+
+    return surrogate
+
+
 @pytest.mark.parametrize(
     ("argv", "hop", "needle"),
     [
@@ -60,14 +74,7 @@ def test_a_missed_target_exits_3_with_the_report(tmp_path, capsys, monkeypatch):
     rig, re-measured with whole periods, does not hop to 0.2 m: exit 3, the report and the
     figure written, no hop.json."""
 
-    def surrogate(body, g, shape, target, st=None):
-        def measure(hop, p):
-            c = hop.a_T * hop.T_T
-            return th.HopMeasure(0.2 * (c / 0.01) ** 0.8, hop.a_T * c, 0.05 + 0.0 * c)
-
-        return measure
-
-    monkeypatch.setattr(tune_hop.th, "cycle_measure", surrogate)
+    monkeypatch.setattr(tune_hop.th, "cycle_measure", _surrogate(0.01))
     out = tmp_path / "out"
     argv = ["tune", "--hop", _hop(tmp_path), "--hop-free", "a_T", "--max-evals", "20",
             "--out", str(out)]  # fmt: skip
@@ -91,14 +98,7 @@ def test_hold_apex_sets_the_flight_time_from_the_cycle_and_checks_fresh_plants(
     written hop.json carries ``t_air`` (whether the surrogate's thrust passes is not the
     point)."""
 
-    def surrogate(body, g, shape, target, st=None):
-        def measure(hop, p):
-            c = hop.a_T * hop.T_T
-            return th.HopMeasure(0.2 * (c / 0.028) ** 0.8, hop.a_T * c, 0.05 + 0.0 * c)
-
-        return measure
-
-    monkeypatch.setattr(tune_hop.th, "cycle_measure", surrogate)
+    monkeypatch.setattr(tune_hop.th, "cycle_measure", _surrogate(0.028))
     out = tmp_path / "out"
     argv = ["tune", "--hop", _hop(tmp_path), "--hop-free", "a_T", "--max-evals", "6",
             "--hold-apex", "--fresh", "6", "--out", str(out)]  # fmt: skip

@@ -141,21 +141,21 @@ def remeasure(p: Params, body: Body, g: Gains, hop: Hop, shape: HopShape, st: Se
     return (rows, flight_counts(np.asarray(traj.phase))[:LAST_HOP]) if counts else rows
 
 
-def hold_flight_time(p: Params, body: Body, g: Gains, hop: Hop, shape: HopShape,
-                     st: Settings, target: float) -> tuple[Hop, dict]:  # fmt: skip
-    """``hop`` with ``t_air`` set from its own cycle on plant ``p`` (whole periods): the flight
-    count of the fixed-thrust hop of :data:`FIRST_HOP`..:data:`LAST_HOP` whose apex is nearest
-    ``target`` [m] (the counts jitter by +-1 period, about 1 mm of apex: the median would
-    leave the held hop up to 2 mm off), so that the thrust length follows each hop's flight on
-    other plants (:mod:`pneuleg_jax.hop_controller`); ``k_air`` and ``T_T_max`` as the hop file
-    gives them. Raises ``ValueError`` when the fixed thrust does not complete those hops."""
-    rows, counts = remeasure(p, body, g, hop._replace(t_air=0.0), shape, st, counts=True)
+def hold_flight_time(hop: Hop, rows: list, counts: list, Tc: float,
+                     target: float) -> tuple[Hop, dict]:  # fmt: skip
+    """``hop`` with ``t_air`` set from its own fixed-thrust cycle (``rows`` and ``counts`` of
+    :func:`remeasure` with ``counts``, period ``Tc`` [s]): the flight count of the hop of
+    :data:`FIRST_HOP`..:data:`LAST_HOP` whose apex is nearest ``target`` [m] (the counts jitter
+    by +-1 period, about 1 mm of apex: the median would leave the held hop up to 2 mm off), so
+    that the thrust length follows each hop's flight on other plants
+    (:mod:`pneuleg_jax.hop_controller`); ``k_air`` and ``T_T_max`` as the hop file gives them.
+    Raises ``ValueError`` when the fixed thrust did not complete those hops."""
     used = range(FIRST_HOP - 1, LAST_HOP)
     if len(counts) < LAST_HOP or len(rows) < LAST_HOP:
         raise ValueError(f"--hold-apex: the tuned hop completed {len(rows)} hops of {LAST_HOP}")
     nearest = min(used, key=lambda i: abs(rows[i]["apex_foot_m"] - target))
     n_air = int(counts[nearest])
-    held = hop._replace(t_air=n_air * float(g.Tc), T_T_max=max(hop.T_T_max, hop.T_T))
+    held = hop._replace(t_air=n_air * Tc, T_T_max=max(hop.T_T_max, hop.T_T))
     return held, {
         "t_air_s": held.t_air,
         "n_air": n_air,
@@ -198,15 +198,15 @@ def tune_for_target(p: Params, body: Body, g: Gains, hop0: Hop, shape: HopShape,
     tuned = Hop(**res.hop._asdict())
     start_T = res.on_target_start.T if res.on_target_start is not None else float(hop0.T_T)
     untuned = hop0._replace(T_T=float(start_T))
-    tuned_rows = remeasure(p, body, g, tuned, shape, st)
     untuned_rows = remeasure(p, body, g, untuned, shape, st)
     held = None
     if hold_apex and res.feasible:
-        fixed_rows = tuned_rows
-        tuned, held = hold_flight_time(p, body, g, tuned, shape, st, target)
-        tuned_rows = remeasure(p, body, g, tuned, shape, st)
+        fixed = tuned._replace(t_air=0.0)
+        fixed_rows, counts = remeasure(p, body, g, fixed, shape, st, counts=True)
+        tuned, held = hold_flight_time(fixed, fixed_rows, counts, float(g.Tc), target)
         held["fixed_thrust"] = _hops_summary(fixed_rows, target)
         log(f"tune --hop: holding the flight time at {held['n_air']} periods")
+    tuned_rows = remeasure(p, body, g, tuned, shape, st)
     t_hops = _hops_summary(tuned_rows, target)
     nominal_ok = bool(
         res.feasible and t_hops["max_abs_apex_error_m"] is not None
