@@ -48,6 +48,7 @@ def _surrogate(c_on_target: float):
         (["--robust", "1"], {}, "--robust 1: must be 0 (nominal) or >= 2"),
         (["--robust", "4", "--spread", "1.5"], {}, "--spread 1.5: Fc = 10 x -0.5 is not physical"),
         (["--robust", "4", "--fresh", "0"], {}, "--fresh 0: must be >= 1"),
+        (["--robust", "4", "--hold-apex"], {}, "--hold-apex with --robust N: the held flight"),
         ([], {"T_T": -0.01}, "T_T = -0.01: must be > 0 s"),
         ([], {"z_f": 0.5}, "z_f = 0.5: must be inside the stroke"),
         ([], {"h0": 0.001}, "h0 = 0.001: below the switch's range"),

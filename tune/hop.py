@@ -4,7 +4,8 @@ no bottoming, by gradient through the hybrid rollout (issue 15, "Tuning a hop").
 For a measured hop (:class:`HopMeasure`: the foot's apex height, the air used and the piston's
 highest position in stance, of the hop the caller's ``measure`` picks, e.g. the last of a
 settled cycle), over the plant samples ``i`` (the nominal plant alone, or robustly ``n``
-plants with ``F_c F_s B_v p_s`` within +-20 %, :func:`plant_samples`, one ``vmap``):
+plants with ``F_c F_s B_v p_s`` within +-20 %, :func:`plant_samples`; their measures one
+``vmap``, their Jacobians under ``lax.map``):
 
     minimise    mean_i air_i
     subject to  mean_i apex_i = target,   z_max_i <= s - margin,   A_MIN <= a_T <= 1
@@ -243,13 +244,25 @@ def tune_hop(
     scale = np.array([SCALES[f] for f in free])
     lo_b, hi_b = (np.array([BOUNDS[f][i] for f in free]) for i in (0, 1))
 
-    def means(x):
-        hop = with_values(hop0, p, free, x[:-1] * scale, jnp.exp(x[-1]))
-        m = run(hop)
-        v = jnp.stack([jnp.mean(m.apex), jnp.mean(m.air)])
-        return v, (v, jnp.max(m.z_max))
+    def one(x, q: Params):
+        m = measure(with_values(hop0, p, free, x[:-1] * scale, jnp.exp(x[-1])), q)
+        v = jnp.stack([m.apex, m.air])
+        return v, (v, m.z_max)
 
-    jac = jax.jit(jax.jacfwd(means, has_aux=True))  # forward mode: one pass per column
+    one_jac = jax.jacfwd(one, has_aux=True)  # forward mode: one pass per column
+
+    def means_jac(x):
+        """d (mean apex, mean air) / dx, the means and the largest z_max over the samples.
+        Robustly each plant's Jacobian under ``lax.map`` (the mean of the Jacobians is the
+        Jacobian of the mean): the ``jacfwd`` of a ``vmap`` of the hybrid rollout over 2 plants
+        took 232 s to compile and 5.5 s an evaluation, per plant under ``lax.map`` 23 s and
+        0.32 s (this 2-core CPU, ``python -m bench.hop_jacobian``)."""
+        if samples is None:
+            return one_jac(x, p)
+        d, (v, zm) = jax.lax.map(lambda q: one_jac(x, q), samples)
+        return jnp.mean(d, 0), (jnp.mean(v, 0), jnp.max(zm))
+
+    jac = jax.jit(means_jac)
     history: list = []
 
     def evaluate(theta: np.ndarray, T: float) -> Point:

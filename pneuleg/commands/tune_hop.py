@@ -110,6 +110,10 @@ def _check_args(args: argparse.Namespace) -> None:
             if value is not None:
                 raise ValueError(f"{flag}: has no effect without --robust N or --hold-apex"
                                  " (a nominal tuning, no fresh plants)")  # fmt: skip
+    if args.robust and args.hold_apex:  # measured: t_air 366 periods, all 1000 fresh 10 % low
+        raise ValueError("--hold-apex with --robust N: the held flight time is the tuned hop's"
+                         " own on the nominal plant, on target only when tuned nominally; drop"
+                         " --robust (holding the flight time is what makes it robust)")  # fmt: skip
     if args.fresh is not None and args.fresh < 1:
         raise ValueError(f"--fresh {args.fresh}: must be >= 1")
     if args.max_evals < 1:
