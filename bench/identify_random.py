@@ -9,10 +9,13 @@ model, the same rule for the held-out log's initial spools). Written after every
 interrupted run keeps what finished.
 
 A wrong answer reported ok: status ok while a parameter that the report neither flags as not
-determined nor as poorly determined (its 95 % interval wider than +-10 %, a null's than +-0.02 V:
-``identify.fit.POOR_REL_STD``, ``POOR_NULL_V``, re-derived here from the interval) misses its
+determined nor as poorly determined (``identify.table.poorly_determined``: its 95 % interval
+wider than +-10 %, tau_v's and Cd's than +-5 %, a null's than +-0.02 V, re-derived here from the
+interval) misses its
 tolerance (10 % friction terms, 5 % tau_v and Cd, 0.02 V the nulls), or the held-out error ratio
-exceeds 1.5. The strict count (any miss in an ok plant, flagged or not) is reported beside it.
+exceeds 1.5 while the report calls that free run determined (``identify.prediction``: the fit's
+intervals move it by less than a third of its error). The strict count (any miss in an ok
+plant, flagged or not) is reported beside it.
 ``--resummarize FILE`` recomputes the summary of a saved run.
 """
 
@@ -93,6 +96,9 @@ def judge(rig, res, held, st) -> dict:
         "status_without_free_run": _without_free_run(rep),
         "adequate_without_free_run": rep["adequacy"]["adequate_without_free_run"],
         "heldout_rms_z_m": {"fitted": e_fit, "true": e_true, "ratio": ratio},
+        # the report's own verdict: is the held-out free run determined well enough to test
+        # the fit (identify.prediction)? A ratio miss where it says not is a flagged miss.
+        "heldout_free_run_determined": rep["heldout_fit"][name]["free_run_determined"],
         "misses": wrong,
     }
 
@@ -123,23 +129,24 @@ def _fails(r: dict, t_max: float) -> bool:
 def _flag(records: list[dict]) -> None:
     """Per parameter: ``poorly`` (the identifier's rule, from the 95 % interval) and ``flagged``
     (not determined or poorly determined); per plant: the misses the report did not flag."""
-    from identify.fit import POOR_NULL_V, POOR_REL_STD, Z95
+    from identify.table import Z95, poorly_determined
 
     for r in records:
         for n, q in r["params"].items():
             ci = q["ci95"]
             if not ci:
                 q["poorly"] = False
-            elif n.startswith("u0_"):
-                q["poorly"] = (ci[1] - ci[0]) / 2 > POOR_NULL_V
-            else:
-                q["poorly"] = math.log(ci[1] / ci[0]) / (2 * Z95) > POOR_REL_STD
+            else:  # every free parameter but the nulls has a log coordinate
+                rel = 0.0 if n.startswith("u0_") else math.log(ci[1] / ci[0]) / (2 * Z95)
+                q["poorly"] = bool(poorly_determined(n, rel, (ci[1] - ci[0]) / 2))
             q["flagged"] = (not q["determined"]) or q["poorly"]
         unflagged = [
             n for n, q in r["params"].items() if not q["flagged"] and not q["within_tolerance"]
         ]
         ratio = r["heldout_rms_z_m"].get("ratio", 0.0)
-        r["unflagged_misses"] = unflagged + (["heldout"] if ratio > RATIO_OK else [])
+        held = r.get("heldout_free_run_determined", {"determined": True})  # older runs: no flag
+        unflagged += ["heldout"] if ratio > RATIO_OK and held["determined"] else []
+        r["unflagged_misses"] = unflagged
         r["wrong_answer_reported_ok"] = r["status"] == "ok" and bool(r["unflagged_misses"])
 
 
@@ -184,6 +191,9 @@ def summarize(records: list[dict]) -> dict:
         "heldout_ratio_ok_plants": sorted(r["heldout_rms_z_m"]["ratio"] for r in ok),
         "wrong_answers_reported_ok": sum(r["wrong_answer_reported_ok"] for r in records),
         "ok_plants_with_any_miss_flagged_or_not": sum(bool(r["misses"]) for r in ok),
+        "ok_plants_heldout_free_run_not_determined": sum(
+            not r.get("heldout_free_run_determined", {"determined": True})["determined"] for r in ok
+        ),
         "ok_params_flagged_poorly_determined": sum(
             q["poorly"] for r in ok for q in r["params"].values()
         ),

@@ -25,7 +25,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
-from . import core, freerun, noise, record, traces
+from . import core, freerun, noise, prediction, record, traces
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import INTERVAL_SCOPE as INTERVAL_SCOPE
@@ -266,6 +266,14 @@ def identify(
          for n, q in zip(names + heldout_names, noise_est + h_noise, strict=True)},
     )  # fmt: skip
     heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
+    # Does each held-out free run test the fit, or do the intervals already move it as far
+    # as it is from the log (identify.prediction)?
+    sets = prediction.draws(values, cv.cov_xi, free, prediction.ENSEMBLE)
+    for n, log in zip(heldout_names, heldout, strict=True):
+        q = prediction.judge(log, runs_[n], p_fit, base.u0, sets, st, n_max)
+        heldout_quality[n]["free_run_determined"] = q
+        if not q["determined"]:
+            heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])
     traces_.update(h_traces)
     adequate = adequacy(stats, cv.s2, runs_)
     verdicts = data_verdicts(adequate, not_determined, cv.s2)  # apart from the fit's problems

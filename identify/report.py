@@ -82,6 +82,7 @@ def value_lines(report: Mapping[str, Any]) -> list[str]:
             else f"not determined: {r.get('reason')}"
         )
         out.append(f"  {n} = {r['value']:.5g} {r['unit']}  {tail}")
+    out += [f"  note: {q['note']}" for q in report.get("heldout_fit", {}).values() if "note" in q]
     return out
 
 
@@ -148,6 +149,7 @@ def markdown(report: Mapping[str, Any], figures: dict[str, str], truth: dict | N
         " segment from its fitted start; free run = the whole log open loop from its first row.",
         "",
     ]
+    lines += [f"Note: {q['note']}." for q in report["heldout_fit"].values() if "note" in q]
     for n, f in figures.items():
         lines += [f"![{n}]({f})", ""]
     return "\n".join(lines)

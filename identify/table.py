@@ -16,9 +16,25 @@ CORRELATION_FLAG = 0.95  # |correlation| above which a pair is reported as not s
 REL_STD_FLAG = 0.5  # relative standard deviation above which a parameter is "not determined"
 POOR_REL_STD = 0.05
 """Relative standard deviation above which a determined parameter is "poorly determined" (its
-95 % interval wider than about +-10 %); for a valve null, a 95 % half-width above
-``POOR_NULL_V``."""
+95 % interval wider than about +-10 %, the accuracy asked of the friction terms); for a valve
+null, a 95 % half-width above ``POOR_NULL_V``; for the parameters of :data:`POOR_REL_STD_BY`
+their own figure."""
+POOR_REL_STD_BY = {"tau_v": 0.025, "Cd": 0.025}
+"""The valve's time constant and discharge coefficient are asked to 5 % (issue 13), so an
+interval wider than about +-5 % flags them: a tau_v of +-8.5 % that ends 5.8 % off was reported
+determined before (``bench/identify_random.json`` plant 24)."""
 POOR_NULL_V = 0.02  # V
+
+
+def poorly_determined(name: str, std_relative: float, half_width_95: float) -> bool:
+    """Whether a determined parameter's interval is too wide for the accuracy asked of it: a
+    valve null (``u0_*``) by its 95 % half-width [V], any other by its relative standard
+    deviation (:data:`POOR_REL_STD`, :data:`POOR_REL_STD_BY`)."""
+    if name.startswith("u0_"):
+        return half_width_95 > POOR_NULL_V
+    return std_relative > POOR_REL_STD_BY.get(name, POOR_REL_STD)
+
+
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the normal distribution
 
 
@@ -78,11 +94,7 @@ def parameter_table(
         table[n].update(determined=False, reason=why, ci95=None)
     for i, n in enumerate(free):
         table[n].setdefault("determined", True)
-        poor = (
-            Z95 * std[i] > POOR_NULL_V
-            if n.startswith("u0_")
-            else table[n]["std_relative"] > POOR_REL_STD
-        )
+        poor = poorly_determined(n, table[n]["std_relative"], Z95 * std[i])
         table[n]["poorly_determined"] = bool(table[n]["determined"] and poor)
     poor_list = [n for n in free if table[n]["poorly_determined"]]
 
@@ -122,8 +134,8 @@ def parameter_table(
         )
     if poor_list:
         verdict_lines.append(
-            "Poorly determined (95 % interval wider than +-10 %, a valve null's than"
-            f" +-{POOR_NULL_V:g} V): " + ", ".join(poor_list) + "."
+            "Poorly determined (95 % interval wider than +-10 %, tau_v's and Cd's than +-5 %,"
+            f" a valve null's than +-{POOR_NULL_V:g} V): " + ", ".join(poor_list) + "."
         )
     if "Fs" in free and "Fc" in free and values["Fs"] <= values["Fc"]:
         verdict_lines.append(

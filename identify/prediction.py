@@ -1,0 +1,100 @@
+"""How well the fit's intervals determine a log's free run: can that free run test the fit?
+
+A held-out log validates an identification by its free run (the log's voltages replayed open
+loop, :func:`identify.traces.free_run`): a fitted model whose free run stays as close to the
+log as the true model's would is as good as the truth for that log. But the open-loop replay
+of a closed-loop step integrates every error of the flow into the position, and a stick-slip
+piston turns a small shift into a different place to stick: on the randomized benchmark,
+parameters drawn around the TRUTH within the fit's own 95 % intervals gave free runs more than
+1.5 times the truth's error on 30 to 65 % of draws for five of eight plants (and a median of
+4.8 times for one), so the 1.5x criterion there says nothing about the fit.
+
+So each held-out log's free run is repeated for ``ENSEMBLE`` parameter sets drawn from the
+fit's covariance (normal in the coordinates ``xi``, :mod:`identify.coords`; parameters the logs
+do not determine held at their values, they are reported as such), from the same start and
+initial spools, and each draw's position error ``e_k`` against the log is set beside the fit's
+``e``. Were the truth one of these draws, the 1.5x criterion would read ``e / e_k``: the log's
+free run is reported *determined* (a test of the fit) when at most ``1 - QUANTILE`` of the draws
+beat the fit by more than :data:`RATIO` (the ``QUANTILE`` of ``e / e_k`` at most ``RATIO``);
+otherwise the report says that models within the fit's intervals differ by more than that on
+this log, so its free run cannot validate the parameters (the log may hold what the fitted
+logs lack: fit it too). The draws' RMS distance from the fitted free run is reported beside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data.logs import RigLog
+from pneuleg_jax import Params, Settings
+
+from . import coords
+from .traces import free_run
+
+ENSEMBLE = 16  # parameter draws per log
+QUANTILE = 0.9  # of the ratios e / e_k, compared with RATIO
+SEED = 1  # the draws' seed: the verdict is repeatable
+RATIO = 1.5  # the held-out criterion: a correct model's free run within 1.5x of the truth's
+
+
+def draws(values: dict[str, float], cov_xi: np.ndarray, free: tuple[str, ...], n: int,
+          seed: int = SEED) -> list[dict[str, float]]:  # fmt: skip
+    """``n`` sets of the free parameters' values drawn from ``N(xi, cov_xi)`` in the fit's
+    coordinates; a coordinate with an infinite or undefined variance (not determined) is held
+    at its value."""
+    xi0 = coords.values_to_xi(values, free)
+    seen = np.isfinite(np.diag(cov_xi))
+    c = np.where(np.outer(seen, seen), np.nan_to_num(cov_xi, posinf=0.0), 0.0)
+    ev, V = np.linalg.eigh(0.5 * (c + c.T))
+    L = V * np.sqrt(np.clip(ev, 0.0, None))[None, :]
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        xi = xi0 + L @ rng.standard_normal(len(free))
+        vals = coords.xi_to_values(xi, free)
+        out.append(dict(zip(free, (float(v) for v in vals), strict=True)))
+    return out
+
+
+def spread(log: RigLog, p: Params, u0: float, sets: list[dict[str, float]], st: Settings,
+           n_max: int, spools, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """For each parameter set of ``sets`` (on the plant ``p``, valve nulls ``u0_*`` relative to
+    ``u0``), the free run from the same start and initial ``spools``: its position RMS distance
+    [m] from ``centre`` (the fitted free run's ``z``) and its position RMS error [m] against the
+    log."""
+    n = len(log)
+    d, e = [], []
+    for vals in sets:
+        q = p._replace(**{k: v for k, v in vals.items() if k in Params._fields})
+        du1, du2 = vals.get("u0_1", u0) - u0, vals.get("u0_2", u0) - u0
+        z = free_run(log, q, du1, du2, st, n_max, spools)["z"][:n]
+        d.append(float(np.sqrt(np.mean((z - centre) ** 2))))
+        e.append(float(np.sqrt(np.mean((z - np.asarray(log.z)) ** 2))))
+    return np.asarray(d), np.asarray(e)
+
+
+def judge(log: RigLog, run: dict, p: Params, u0: float, sets: list[dict[str, float]],
+          st: Settings, n_max: int) -> dict:  # fmt: skip
+    """One log's verdict from its free-run result ``run`` (:func:`identify.freerun.check_log`:
+    ``free``, ``initial_spools``, ``rms_z_m``): the draws' distances from the fitted free run,
+    the ``QUANTILE`` of ``e / e_k`` and whether the free run is determined (module docstring)."""
+    d, e_k = spread(log, p, u0, sets, st, n_max, run["initial_spools"], run["free"]["z"])
+    ratio = float(np.quantile(run["rms_z_m"] / np.maximum(e_k, 1e-12), QUANTILE))
+    return {
+        "parameter_spread_z_m": {"median": float(np.median(d)), "max": float(np.max(d))},
+        "draws_rms_z_m": {"median": float(np.median(e_k)), "min": float(np.min(e_k))},
+        f"ratio_q{QUANTILE * 100:g}": ratio,
+        "draws": len(sets),
+        "determined": bool(ratio <= RATIO),
+    }
+
+
+def line(name: str, q: dict, e: float) -> str:
+    """The report's sentence for a held-out log whose free run is not determined."""
+    r = q[f"ratio_q{QUANTILE * 100:g}"]
+    return (
+        f"held-out log {name}: models within the fit's intervals replay it up to {r:.3g}x closer"
+        f" than the fit ({e * 1e6:.3g} um RMS; {1 - QUANTILE:.0%} of {q['draws']} draws beyond):"
+        f" these logs do not determine its free run well enough for it to validate the"
+        f" parameters ({RATIO:g}x)"
+    )

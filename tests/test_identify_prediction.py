@@ -1,0 +1,70 @@
+"""identify.prediction: whether a held-out log's free run is determined well enough by the fit's
+intervals to validate it, on a log of the model itself (an open-loop PRBS, recorded through an
+encoder count and pressure noise drawn here)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from data.logs import make_log
+from identify import coords, freerun, prediction
+from pneuleg_jax import Params, Settings, open_loop
+
+P = Params()
+FREE = ("Fc", "Bv", "u0_1", "u0_2")
+ST = Settings()
+
+
+@pytest.fixture(scope="module")
+def log():
+    """1 s of PRBS at 1 kHz, valves about 5 V +-0.3 V, from rest at mid-stroke."""
+    rng = np.random.default_rng(7)
+    n = 1000
+    s = np.repeat(rng.choice([-1.0, 1.0], n // 40 + 1), 40)[:n]
+    u1, u2 = 5.0 + 0.3 * s, 5.0 - 0.3 * s
+    p20 = 0.2e6 + P.m * P.g / P.A
+    tr = open_loop(P, u1, u2, 1e-3, 0.1, 0.2e6, p20, ST)
+    count = 10e-6
+    z = np.round(np.asarray(tr.z)[:n] / count) * count
+    p1 = np.asarray(tr.p1)[:n] + rng.normal(0.0, 1500.0, n)
+    p2 = np.asarray(tr.p2)[:n] + rng.normal(0.0, 1500.0, n)
+    return make_log(np.arange(n) * 1e-3, z, p1, p2, u1, u2)
+
+
+def _values():
+    return {"Fc": P.Fc, "Bv": P.Bv, "u0_1": P.u0, "u0_2": P.u0}
+
+
+def test_draws_follow_the_covariance_and_hold_what_is_not_determined():
+    """The draws' sample covariance in the fit's coordinates is the one given; a coordinate
+    with an infinite variance (not determined) stays at its value."""
+    cov = np.diag([0.02**2, 0.05**2, 1e-3**2, np.inf])
+    cov[0, 1] = cov[1, 0] = 0.6 * 0.02 * 0.05
+    sets = prediction.draws(_values(), cov, FREE, 4000, seed=3)
+    xi = np.array([coords.values_to_xi(s, FREE) for s in sets])
+    assert np.all(xi[:, 3] == coords.values_to_xi(_values(), FREE)[3])
+    c = np.cov(xi[:, :3].T)
+    np.testing.assert_allclose(np.sqrt(np.diag(c)), [0.02, 0.05, 1e-3], rtol=0.05)
+    assert abs(c[0, 1] / np.sqrt(c[0, 0] * c[1, 1]) - 0.6) < 0.05
+
+
+def test_a_free_run_is_undetermined_where_the_intervals_allow_far_better_replays(log):
+    """A fit 10 mV off in the first valve's null. With an interval of 1e-6 V about it, every
+    draw replays the log as badly as the fit: its free run is determined (and tests the fit:
+    the truth replays the log far closer). With +-30 mV (95 %) the draws reach the truth and
+    beat the fit by more than 1.5x: not determined, said so."""
+    sigma = {"z": 10e-6 / np.sqrt(12.0), "p1": 1500.0, "p2": 1500.0}
+    du1 = 0.010
+    fit = _values() | {"u0_1": P.u0 + du1}
+    run = freerun.check_log(log, P, du1, 0.0, ST, len(log), sigma)
+    true_run = freerun.check_log(log, P, 0.0, 0.0, ST, len(log), sigma)
+    assert run["rms_z_m"] > 3 * true_run["rms_z_m"]  # the 10 mV show in the free run
+    tight = prediction.draws(fit, np.eye(4) * 1e-12, FREE, 8)
+    q = prediction.judge(log, run, P, P.u0, tight, ST, len(log))
+    assert q["determined"] and abs(q["ratio_q90"] - 1.0) < 0.01
+    loose = prediction.draws(fit, np.diag([1e-12, 1e-12, 0.015**2, 1e-12]), FREE, 16)
+    q = prediction.judge(log, run, P, P.u0, loose, ST, len(log))
+    assert not q["determined"] and q["ratio_q90"] > prediction.RATIO
+    assert q["draws_rms_z_m"]["min"] < run["rms_z_m"] / prediction.RATIO
+    assert "do not determine" in prediction.line("held", q, run["rms_z_m"])
