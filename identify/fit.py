@@ -25,7 +25,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
-from . import core, freerun, noise, prediction, record, traces
+from . import core, freerun, noise, prediction, profile, record, traces
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import INTERVAL_SCOPE as INTERVAL_SCOPE
@@ -240,7 +240,13 @@ def identify(
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
     not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free
                                                    if n.startswith("u0_")})  # fmt: skip
-    pt = parameter_table(cv, values, free, base, p_fit, at_bound, not_determined)
+    # The friction terms' intervals from the cost's own rise (identify.profile).
+    t = time.perf_counter()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        effect = dict(zip(free, np.diag(cv.cov_xi) / np.diag(cv.cov_gn), strict=True))
+    prof = profile.intervals(fr, segs, base, cfg, cv.s2, effect, values)
+    timing["profile"] = time.perf_counter() - t
+    pt = parameter_table(cv, values, free, base, p_fit, at_bound, not_determined, prof)
     not_determined = pt.not_determined
 
     # Fit quality, the figures' traces, the free-run test on every log (identify.freerun); a
@@ -268,7 +274,8 @@ def identify(
     heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
     # Does each held-out free run test the fit, or do the intervals already move it as far
     # as it is from the log (identify.prediction)?
-    sets = prediction.draws(values, cv.cov_xi, free, prediction.ENSEMBLE)
+    cov = prediction.reported_covariance(cv.cov_xi, pt.table, free)
+    sets = prediction.draws(values, cov, free, prediction.ENSEMBLE)
     for n, log in zip(heldout_names, heldout, strict=True):
         q = prediction.judge(log, runs_[n], p_fit, base.u0, sets, st, n_max)
         heldout_quality[n]["free_run_determined"] = q

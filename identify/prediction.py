@@ -10,7 +10,8 @@ parameters drawn around the TRUTH within the fit's own 95 % intervals gave free 
 4.8 times for one), so the 1.5x criterion there says nothing about the fit.
 
 So each held-out log's free run is repeated for ``ENSEMBLE`` parameter sets drawn from the
-fit's covariance (normal in the coordinates ``xi``, :mod:`identify.coords`; parameters the logs
+fit's covariance (normal in the coordinates ``xi``, :mod:`identify.coords`, widened to the
+reported intervals where :mod:`identify.profile` widened them; parameters the logs
 do not determine held at their values, they are reported as such), from the same start and
 initial spools, and each draw's position error ``e_k`` against the log is set beside the fit's
 ``e``. Were the truth one of these draws, the 1.5x criterion would read ``e / e_k``: the log's
@@ -54,6 +55,21 @@ def draws(values: dict[str, float], cov_xi: np.ndarray, free: tuple[str, ...], n
         vals = coords.xi_to_values(xi, free)
         out.append(dict(zip(free, (float(v) for v in vals), strict=True)))
     return out
+
+
+def reported_covariance(cov_xi: np.ndarray, table: dict[str, dict],
+                        free: tuple[str, ...]) -> np.ndarray:  # fmt: skip
+    """``cov_xi`` with each parameter whose reported interval was widened beyond the
+    curvature's (:mod:`identify.profile`: ``ci95_curvature`` beside ``ci95``) scaled to the
+    reported width, its correlations kept: the draws are then models within the intervals the
+    report gives."""
+    f = np.ones(len(free))
+    for i, n in enumerate(free):
+        q = table[n]
+        if q.get("ci95") and q.get("ci95_curvature"):
+            (a, b), (c, d) = q["ci95"], q["ci95_curvature"]
+            f[i] = max(1.0, float(np.log(b / a) / np.log(d / c)))
+    return cov_xi * np.outer(f, f)
 
 
 def spread(log: RigLog, p: Params, u0: float, sets: list[dict[str, float]], st: Settings,

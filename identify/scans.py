@@ -52,6 +52,20 @@ def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, it
     that.
 
     Returns ``(shift, w (n,), deltas (S, 6), cost)`` of the lowest total cost."""
+    steps, ws, d, total = _scanned(fr, name, segs, base, cfg, iters)
+    k = int(np.argmin(np.where(np.isfinite(total), total, np.inf)))
+    return steps[k], ws[k], np.asarray(d[k]), float(total[k])
+
+
+def scan_costs(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config,
+               iters: int = 8) -> np.ndarray:  # fmt: skip
+    """The total cost (half chi-square) at each step of :data:`SCAN` of ``name`` (:func:`scan`'s
+    batch): the cost's profile across its steps (:mod:`identify.profile`)."""
+    return _scanned(fr, name, segs, base, cfg, iters)[3]
+
+
+def _scanned(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, iters: int):
+    """:func:`scan`'s batch: ``(steps, ws, deltas (B, S, 6), total cost (B,))``."""
     values = values_of(fr.w, cfg.free)
     log = BOUNDS[name].log
     steps = SCAN[name]
@@ -63,9 +77,7 @@ def scan(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config, it
     d0 = jnp.asarray(np.repeat(np.asarray(fr.deltas)[None], B, 0))
     m0 = jnp.asarray(np.repeat(np.asarray(fr.rest)[None], B, 0))
     d, c = fit_locals(np.stack(ws), d0, m0, segs, base, cfg, iters)
-    total = np.sum(c, axis=-1)
-    k = int(np.argmin(np.where(np.isfinite(total), total, np.inf)))
-    return steps[k], ws[k], np.asarray(d[k]), float(total[k])
+    return steps, ws, d, np.sum(c, axis=-1)
 
 
 def polish(

@@ -51,17 +51,21 @@ class ParameterTable(NamedTuple):
 
 def parameter_table(
     cv, values: dict, free: tuple[str, ...], base: Params, p_fit: Params, at_bound: list[str],
-    not_determined: dict[str, str],
+    not_determined: dict[str, str], profile: dict[str, dict] | None = None,
 ) -> ParameterTable:  # fmt: skip
     """The table from the curvature ``cv`` (``core.curvature``) at the fitted ``values``;
     ``not_determined`` (by the logs' content) is extended by what the curvature leaves
-    unconstrained."""
+    unconstrained. ``profile`` (:func:`identify.profile.intervals`): a parameter's 95 %
+    interval is the hull of the curvature's and its profile's (``ci95_curvature`` and
+    ``profile`` beside it), and "poorly determined" is judged on the hull."""
+    profile = profile or {}
     not_determined = dict(not_determined)
     std = np.sqrt(np.maximum(np.diag(cv.cov_xi), 0.0))
     std_gn = np.sqrt(np.maximum(np.diag(cv.cov_gn), 0.0))
     with np.errstate(invalid="ignore"):  # an unseen parameter's correlations are undefined
         corr = cv.cov_xi / np.outer(std, std)
     table = {}
+    rel_ci: dict[str, float] = {}  # the hull's relative half-width in sigmas (profiled ones)
     for i, n in enumerate(free):
         b = core.BOUNDS[n]
         xi = core.values_to_xi(values, (n,))[0]
@@ -71,6 +75,10 @@ def parameter_table(
         else:
             ci = [xi - Z95 * std[i], xi + Z95 * std[i]]
             rel = float(std[i] / abs(values[n]))
+        ci_curvature, prof = ci, profile.get(n)
+        if prof is not None and b.log:
+            ci = [min(ci[0], prof["ci95"][0]), max(ci[1], prof["ci95"][1])]
+            rel_ci[n] = max(rel, math.log(ci[1] / ci[0]) / (2 * Z95))
         table[n] = {
             "value": values[n],
             "unit": b.unit,
@@ -85,6 +93,8 @@ def parameter_table(
             ),
             "at_bound": n in at_bound,
         }
+        if prof is not None and b.log:
+            table[n].update(ci95_curvature=ci_curvature, profile=prof)
         if n not in not_determined and not rel <= REL_STD_FLAG:
             not_determined[n] = (
                 f"the logs hardly constrain it (relative standard deviation {rel:.3g} > "
@@ -94,7 +104,7 @@ def parameter_table(
         table[n].update(determined=False, reason=why, ci95=None)
     for i, n in enumerate(free):
         table[n].setdefault("determined", True)
-        poor = poorly_determined(n, table[n]["std_relative"], Z95 * std[i])
+        poor = poorly_determined(n, rel_ci.get(n, table[n]["std_relative"]), Z95 * std[i])
         table[n]["poorly_determined"] = bool(table[n]["determined"] and poor)
     poor_list = [n for n in free if table[n]["poorly_determined"]]
 

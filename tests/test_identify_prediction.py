@@ -68,3 +68,15 @@ def test_a_free_run_is_undetermined_where_the_intervals_allow_far_better_replays
     assert not q["determined"] and q["ratio_q90"] > prediction.RATIO
     assert q["draws_rms_z_m"]["min"] < run["rms_z_m"] / prediction.RATIO
     assert "do not determine" in prediction.line("held", q, run["rms_z_m"])
+
+
+def test_draws_come_from_the_reported_intervals_where_the_profile_widened_them():
+    """Fc's reported interval twice its curvature's width (in log): its standard deviation
+    doubles, its correlation with Bv stays; Bv, reported as the curvature gave it, stays."""
+    cov = np.array([[1e-4, 0.5e-4], [0.5e-4, 1e-4]])
+    table = {"Fc": {"ci95": [9.0, 11.0], "ci95_curvature": [np.sqrt(9.0 * 10), np.sqrt(11.0 * 10)]},
+             "Bv": {"ci95": [1.0, 2.0]}}  # fmt: skip
+    out = prediction.reported_covariance(cov, table, ("Fc", "Bv"))
+    f = np.log(11.0 / 9.0) / np.log(np.sqrt(11.0 / 9.0))
+    np.testing.assert_allclose(f, 2.0)
+    np.testing.assert_allclose(out, [[4e-4, 1e-4], [1e-4, 1e-4]])

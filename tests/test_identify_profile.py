@@ -1,0 +1,47 @@
+"""identify.profile: the friction terms' intervals from the cost's rise across the scan, on
+made-up scan costs (the scan itself is the fit's, tested with it)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from identify import profile
+from identify.scans import SCAN
+
+
+def _intervals(monkeypatch, rises: dict[str, list[float]], s2=1.0, effect=None):
+    monkeypatch.setattr(profile, "scan_costs",
+                        lambda fr, name, *a, **k: 100.0 + np.asarray(rises[name]))  # fmt: skip
+    cfg = SimpleNamespace(free=tuple(rises))
+    values = {n: 10.0 for n in rises}
+    return profile.intervals(None, None, None, cfg, s2, effect or {}, values)
+
+
+def test_the_interval_reaches_the_first_scanned_value_beyond_the_threshold(monkeypatch):
+    """Threshold chi2_1(0.95) s^2 / 2 times the design effect (1.92 at s^2 = 1): a cost flat
+    to 0.97 below and stepping up at 1.015 above gives [0.94, 1.015] of the value; a cost that
+    never rises gives the scan's ends, said so; non-finite costs count as beyond."""
+    assert SCAN["Fs"] == (0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1)
+    out = _intervals(monkeypatch, {
+        "Fs": [50, 9, 1.9, 0.5, 0, 30, 60, 90, 99],
+        "Fc": [0, 0, 0, 0, 0, 0, 0, 0, 0],
+        "Bv": [np.nan, 1, 1, 1, 0, 1, 1, 1, np.inf],
+    })  # fmt: skip
+    np.testing.assert_allclose(out["Fs"]["ci95"], [9.4, 10.15])
+    assert out["Fs"]["beyond_scan"] == {"low": False, "high": False}
+    np.testing.assert_allclose(out["Fc"]["ci95"], [9.0, 11.0])
+    assert out["Fc"]["beyond_scan"] == {"low": True, "high": True}
+    np.testing.assert_allclose(out["Bv"]["ci95"], [9.0, 11.0])
+    assert out["Bv"]["beyond_scan"] == {"low": False, "high": False}
+
+
+def test_the_threshold_scales_with_the_residual_variance_and_the_design_effect(monkeypatch):
+    rise = {"Fs": [50, 9, 3.0, 0.5, 0, 30, 60, 90, 99]}
+    assert _intervals(monkeypatch, rise)["Fs"]["ci95"][0] == 10.0 * 0.97
+    assert _intervals(monkeypatch, rise, s2=2.0)["Fs"]["ci95"][0] == 10.0 * 0.94
+    out = _intervals(monkeypatch, rise, effect={"Fs": 2.0})
+    assert out["Fs"]["ci95"][0] == 10.0 * 0.94
+    assert out["Fs"]["threshold"] == 0.5 * profile.CHI2_1_95 * 2.0
+    assert _intervals(monkeypatch, rise, effect={"Fs": 0.3})["Fs"]["ci95"][0] == 10.0 * 0.97
