@@ -76,7 +76,7 @@ def parameter_table(
             ci = [xi - Z95 * std[i], xi + Z95 * std[i]]
             rel = float(std[i] / abs(values[n]))
         ci_curvature, prof = ci, profile.get(n)
-        if prof is not None and b.log:
+        if prof is not None and b.log and 0.0 < ci[0] and math.isfinite(ci[1]):
             ci = [min(ci[0], prof["ci95"][0]), max(ci[1], prof["ci95"][1])]
             rel_ci[n] = max(rel, math.log(ci[1] / ci[0]) / (2 * Z95))
         table[n] = {
@@ -93,7 +93,7 @@ def parameter_table(
             ),
             "at_bound": n in at_bound,
         }
-        if prof is not None and b.log:
+        if n in rel_ci:  # widened by the profile (a seen, positive parameter)
             table[n].update(ci95_curvature=ci_curvature, profile=prof)
         if n not in not_determined and not rel <= REL_STD_FLAG:
             not_determined[n] = (

@@ -45,3 +45,29 @@ def test_the_threshold_scales_with_the_residual_variance_and_the_design_effect(m
     assert out["Fs"]["ci95"][0] == 10.0 * 0.94
     assert out["Fs"]["threshold"] == 0.5 * profile.CHI2_1_95 * 2.0
     assert _intervals(monkeypatch, rise, effect={"Fs": 0.3})["Fs"]["ci95"][0] == 10.0 * 0.97
+
+
+def _table(cov, prof):
+    from identify.curvature import Curvature
+    from identify.table import parameter_table
+    from pneuleg_jax import Params
+
+    free = ("Fs", "Fc")
+    values = {"Fs": 16.0, "Fc": 13.0}
+    cv = Curvature(cov, cov, 1.0, 1000, 1100)
+    return parameter_table(cv, values, free, Params(), Params(), [], {}, prof).table
+
+
+def test_the_reported_interval_is_the_hull_and_an_unseen_parameter_stays_undetermined():
+    """Fc: curvature +-1 % (95 %), profile [0.97, 1.015]: the hull, both kept beside it, and
+    poorly determined judged on the hull (not: +-2.3 % < +-10 %). Fs unseen (infinite
+    variance): not determined, no interval, whatever the profile says."""
+    prof = {n: {"ci95": [v * 0.97, v * 1.015]} for n, v in (("Fs", 16.0), ("Fc", 13.0))}
+    s = 0.01 / 1.959963984540054
+    t = _table(np.diag([np.inf, s**2]), prof)
+    assert t["Fs"]["determined"] is False and t["Fs"]["ci95"] is None
+    np.testing.assert_allclose(t["Fc"]["ci95"], [13.0 * 0.97, 13.0 * 1.015])
+    np.testing.assert_allclose(
+        t["Fc"]["ci95_curvature"], [13.0 * np.exp(-0.01), 13.0 * np.exp(0.01)]
+    )
+    assert t["Fc"]["profile"] is prof["Fc"] and not t["Fc"]["poorly_determined"]
