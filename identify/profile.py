@@ -13,9 +13,12 @@ as :mod:`identify.curvature` inflates the covariance for correlated residuals).
 Here the cost is :func:`identify.scans.scan`'s: the parameter moved by each factor of
 :data:`identify.scans.SCAN` (0.9 .. 1.1), every segment's locals refitted, the other globals
 held (a conditional profile: narrower than the full one, so the widening below is a floor).
-On each side the interval reaches the first scanned value whose rise exceeds the threshold
-(the grid's step, conservative), or the scan's end if none does (``beyond_scan``); the reported
-95 % interval is the hull of this and the curvature's.
+On each side the interval reaches past the last scanned value inside towards the first
+outside, to where a quadratic rise through the optimum and that point meets the threshold
+(the first try, the first value outside itself, floored every friction interval at the grid's
++-1.5 % and failed ``tests/test_e2e.py``'s 1 % on an exact model), or the scan's end if no
+value is outside (``beyond_scan``); the reported 95 % interval is the hull of this and the
+curvature's.
 """
 
 from __future__ import annotations
@@ -51,13 +54,24 @@ def intervals(fr: FitResult, segs: Segments, base: Params, cfg: Config, s2: floa
         outside = ~(np.isfinite(rise) & (rise <= threshold))
         below = [k for k in range(ref - 1, -1, -1) if outside[k]]
         above = [k for k in range(ref + 1, len(steps)) if outside[k]]
-        lo_k = below[0] if below else 0
-        hi_k = above[0] if above else len(steps) - 1
+        lo = _bound(steps, rise, threshold, below[0], +1) if below else float(steps[0])
+        hi = _bound(steps, rise, threshold, above[0], -1) if above else float(steps[-1])
         out[name] = {
             "factors": steps.tolist(),
             "cost_rise": rise.tolist(),
             "threshold": threshold,
-            "ci95": [values[name] * float(steps[lo_k]), values[name] * float(steps[hi_k])],
+            "ci95": [values[name] * lo, values[name] * hi],
             "beyond_scan": {"low": not below, "high": not above},
         }
     return out
+
+
+def _bound(steps: np.ndarray, rise: np.ndarray, threshold: float, k: int, inward: int) -> float:
+    """The interval's end between the last scanned factor inside (``k + inward``) and the
+    first outside (``k``): where a quadratic rise through the optimum and the outside point
+    reaches the threshold, but never short of the last factor inside (the cost is only
+    piecewise smooth: what was scanned inside stays inside)."""
+    f_out, f_in = float(steps[k]), float(steps[k + inward])
+    r = float(rise[k])
+    f_quad = 1.0 + (f_out - 1.0) * np.sqrt(threshold / r) if np.isfinite(r) else f_in
+    return min(f_in, f_quad) if inward > 0 else max(f_in, f_quad)

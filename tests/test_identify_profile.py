@@ -19,32 +19,41 @@ def _intervals(monkeypatch, rises: dict[str, list[float]], s2=1.0, effect=None):
     return profile.intervals(None, None, None, cfg, s2, effect or {}, values)
 
 
-def test_the_interval_reaches_the_first_scanned_value_beyond_the_threshold(monkeypatch):
-    """Threshold chi2_1(0.95) s^2 / 2 times the design effect (1.92 at s^2 = 1): a cost flat
-    to 0.97 below and stepping up at 1.015 above gives [0.94, 1.015] of the value; a cost that
-    never rises gives the scan's ends, said so; non-finite costs count as beyond."""
+def test_the_interval_reaches_past_the_last_value_inside_to_the_quadratic_crossing(monkeypatch):
+    """Threshold chi2_1(0.95) s^2 / 2 (1.92 at s^2 = 1). Fs: inside down to 0.97, outside at
+    0.94 (rise 9): the quadratic through the optimum and 0.94 crosses the threshold above 0.97,
+    so the end stays at 0.97; above, 1.015 is outside at once (rise 30): the end is the
+    quadratic crossing at 1 + 0.015 sqrt(1.92 / 30). A cost that never rises gives the scan's
+    ends, said so; a non-finite cost is outside, its end the last value inside."""
     assert SCAN["Fs"] == (0.9, 0.94, 0.97, 0.985, 1.0, 1.015, 1.03, 1.06, 1.1)
     out = _intervals(monkeypatch, {
         "Fs": [50, 9, 1.9, 0.5, 0, 30, 60, 90, 99],
         "Fc": [0, 0, 0, 0, 0, 0, 0, 0, 0],
         "Bv": [np.nan, 1, 1, 1, 0, 1, 1, 1, np.inf],
     })  # fmt: skip
-    np.testing.assert_allclose(out["Fs"]["ci95"], [9.4, 10.15])
+    t = 0.5 * profile.CHI2_1_95
+    np.testing.assert_allclose(out["Fs"]["ci95"], [9.7, 10.0 * (1 + 0.015 * np.sqrt(t / 30))])
     assert out["Fs"]["beyond_scan"] == {"low": False, "high": False}
     np.testing.assert_allclose(out["Fc"]["ci95"], [9.0, 11.0])
     assert out["Fc"]["beyond_scan"] == {"low": True, "high": True}
-    np.testing.assert_allclose(out["Bv"]["ci95"], [9.0, 11.0])
+    np.testing.assert_allclose(out["Bv"]["ci95"], [9.4, 10.6])
     assert out["Bv"]["beyond_scan"] == {"low": False, "high": False}
 
 
 def test_the_threshold_scales_with_the_residual_variance_and_the_design_effect(monkeypatch):
+    """0.97 (rise 3) is outside at s^2 = 1 (threshold 1.92) and inside at s^2 = 2 or a design
+    effect of 2 (3.84); a design effect below 1 does not narrow the interval."""
     rise = {"Fs": [50, 9, 3.0, 0.5, 0, 30, 60, 90, 99]}
-    assert _intervals(monkeypatch, rise)["Fs"]["ci95"][0] == 10.0 * 0.97
-    assert _intervals(monkeypatch, rise, s2=2.0)["Fs"]["ci95"][0] == 10.0 * 0.94
+    t = 0.5 * profile.CHI2_1_95
+    lo1 = 10.0 * (1 - 0.03 * np.sqrt(t / 3.0))
+    lo2 = 10.0 * (1 - 0.06 * np.sqrt(2 * t / 9.0))
+    np.testing.assert_allclose(_intervals(monkeypatch, rise)["Fs"]["ci95"][0], lo1)
+    np.testing.assert_allclose(_intervals(monkeypatch, rise, s2=2.0)["Fs"]["ci95"][0], lo2)
     out = _intervals(monkeypatch, rise, effect={"Fs": 2.0})
-    assert out["Fs"]["ci95"][0] == 10.0 * 0.94
-    assert out["Fs"]["threshold"] == 0.5 * profile.CHI2_1_95 * 2.0
-    assert _intervals(monkeypatch, rise, effect={"Fs": 0.3})["Fs"]["ci95"][0] == 10.0 * 0.97
+    np.testing.assert_allclose(out["Fs"]["ci95"][0], lo2)
+    assert out["Fs"]["threshold"] == 2 * t
+    out = _intervals(monkeypatch, rise, effect={"Fs": 0.3})
+    np.testing.assert_allclose(out["Fs"]["ci95"][0], lo1)
 
 
 def _table(cov, prof):
