@@ -272,8 +272,8 @@ def identify(
          for n, q in zip(names + heldout_names, noise_est + h_noise, strict=True)},
     )  # fmt: skip
     heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
-    # Does each held-out free run test the fit, or do the intervals already move it as far
-    # as it is from the log (identify.prediction)?
+    # Does each held-out free run test the fit, or do models within the reported intervals
+    # replay the log much closer than the fit (identify.prediction)?
     cov = prediction.reported_covariance(cv.cov_xi, pt.table, free)
     sets = prediction.draws(values, cov, free, prediction.ENSEMBLE)
     for n, log in zip(heldout_names, heldout, strict=True):
