@@ -13,9 +13,9 @@ determined nor as poorly determined (``identify.table.poorly_determined``: its 9
 wider than +-10 %, tau_v's and Cd's than +-5 %, a null's than +-0.02 V, re-derived here from the
 interval) misses its
 tolerance (10 % friction terms, 5 % tau_v and Cd, 0.02 V the nulls), or the held-out error ratio
-exceeds 1.5 while the report calls that free run determined (``identify.prediction``: the fit's
-intervals move it by less than a third of its error). The strict count (any miss in an ok
-plant, flagged or not) is reported beside it.
+exceeds 1.5 while the report calls that free run determined (``identify.prediction``: at most
+10 % of the draws within the reported intervals replay it 1.5x closer than the fit). The strict
+count (any miss in an ok plant, flagged or not) is reported beside it.
 ``--resummarize FILE`` recomputes the summary of a saved run.
 """
 
@@ -144,10 +144,14 @@ def _flag(records: list[dict]) -> None:
             n for n, q in r["params"].items() if not q["flagged"] and not q["within_tolerance"]
         ]
         ratio = r["heldout_rms_z_m"].get("ratio", 0.0)
-        held = r.get("heldout_free_run_determined", {"determined": True})  # older runs: no flag
-        unflagged += ["heldout"] if ratio > RATIO_OK and held["determined"] else []
+        unflagged += ["heldout"] if ratio > RATIO_OK and _heldout_determined(r) else []
         r["unflagged_misses"] = unflagged
         r["wrong_answer_reported_ok"] = r["status"] == "ok" and bool(r["unflagged_misses"])
+
+
+def _heldout_determined(r: dict) -> bool:
+    """The report's verdict on the plant's held-out free run (runs before it: determined)."""
+    return r.get("heldout_free_run_determined", {"determined": True})["determined"]
 
 
 def summarize(records: list[dict]) -> dict:
@@ -191,9 +195,7 @@ def summarize(records: list[dict]) -> dict:
         "heldout_ratio_ok_plants": sorted(r["heldout_rms_z_m"]["ratio"] for r in ok),
         "wrong_answers_reported_ok": sum(r["wrong_answer_reported_ok"] for r in records),
         "ok_plants_with_any_miss_flagged_or_not": sum(bool(r["misses"]) for r in ok),
-        "ok_plants_heldout_free_run_not_determined": sum(
-            not r.get("heldout_free_run_determined", {"determined": True})["determined"] for r in ok
-        ),
+        "ok_plants_heldout_free_run_not_determined": sum(not _heldout_determined(r) for r in ok),
         "ok_params_flagged_poorly_determined": sum(
             q["poorly"] for r in ok for q in r["params"].values()
         ),
