@@ -2,10 +2,12 @@
 count and float type, and the float32 path's accuracy cost.
 
     .venv/bin/python -m bench.montecarlo_bench [--chunks 64,256,1024,4096,8192] [--devices 1,2]
-        [--f32-chunks 1024,4096] [--repeats 3] [--accuracy 2048]
+        [--f32-chunks 1024,4096] [--widths 256,512] [--repeats 3] [--accuracy 2048]
 
-Each case (devices, dtype, chunk) runs in a fresh subprocess (the CPU device count must be set
-before JAX starts), which compiles once on one chunk and then times studies of two sample
+Each case (devices, dtype, chunk, vector width) runs in a fresh subprocess (the CPU device count
+and XLA's ``--xla_cpu_prefer_vector_width`` must be set before JAX starts; 512 is what the
+``pneuleg`` console script asks for on cores with AVX-512, ``pneuleg.runtime.use_wide_vectors``,
+256 XLA's own choice on x86), which compiles once on one chunk and then times studies of two sample
 counts N1 < N2 (each a whole number of chunks; 1 s, default settings, uniform +-20 % on Fc Fs Bv
 ps), interleaved, ``--repeats`` times each. The rate is the increment ``(N2 - N1) / (t2 - t1)``
 of the medians, so start-up, compilation and the first dispatch cancel. The parent also
@@ -172,16 +174,20 @@ def interleaved_main(args) -> int:
     return 0
 
 
-def _run_case(chunk: int, devices: int, repeats: int, dtype: str, what_if: bool = False) -> dict:
+def _run_case(
+    chunk: int, devices: int, repeats: int, dtype: str, width: int, what_if: bool = False
+) -> dict:
     env = dict(os.environ)
     env["JAX_NUM_CPU_DEVICES"] = str(devices)
     env["JAX_PLATFORMS"] = "cpu"
+    flags = " ".join(f for f in env.get("XLA_FLAGS", "").split() if "prefer_vector_width" not in f)
+    env["XLA_FLAGS"] = f"{flags} --xla_cpu_prefer_vector_width={width}".strip()
     cmd = [sys.executable, "-m", "bench.montecarlo_bench", "--worker", str(chunk)]
     cmd += ["--repeats", str(repeats), "--dtype", dtype] + (["--what-if"] if what_if else [])
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"worker chunk={chunk} devices={devices} failed:\n{proc.stderr}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return dict(json.loads(proc.stdout.strip().splitlines()[-1]), vector_width=width)
 
 
 METRICS_3 = ("final_error_mm", "final_p1_error_MPa", "final_p2_error_MPa", "overshoot_mm")
@@ -226,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunks", default="64,256,1024,4096,8192", help="float64 chunk sizes")
     ap.add_argument("--f32-chunks", default="1024,4096", help="float32 chunk sizes (max devices)")
     ap.add_argument("--devices", default="1,2", help="CPU device counts (1,2)")
+    ap.add_argument(
+        "--widths", default="512", help="XLA:CPU preferred vector widths in bits (512; 256,512)"
+    )
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per sample count (3)")
     ap.add_argument("--accuracy", type=int, default=2048, metavar="N", help="float32 check (0: no)")
     ap.add_argument("--out", default=str(RESULTS), help="results JSON")
@@ -257,15 +266,17 @@ def main(argv: list[str] | None = None) -> int:
     chunks = [int(c) for c in args.chunks.split(",") if c]
     f32_chunks = [int(c) for c in args.f32_chunks.split(",") if c]
     devices = [int(d) for d in args.devices.split(",")]
-    plan = [(d, "float64", c) for c in chunks for d in devices]
-    plan += [(max(devices), "float32", c) for c in f32_chunks]
-    plan += [(max(devices), "float64", 1024, True)] if args.what_if else []  # type: ignore[list-item]
+    widths = [int(w) for w in args.widths.split(",")]
+    plan = [(d, "float64", c, w) for w in widths for c in chunks for d in devices]
+    plan += [(max(devices), "float32", c, w) for w in widths for c in f32_chunks]
+    plan += [(max(devices), "float64", 1024, widths[-1], True)] if args.what_if else []  # type: ignore[list-item]
     cases = []
-    for d, dtype, c, *what in plan:
-        res = _run_case(c, d, args.repeats, dtype, bool(what))
+    for d, dtype, c, w, *what in plan:
+        res = _run_case(c, d, args.repeats, dtype, w, bool(what))
         cases.append(res)
         print(
-            f"devices {d} {dtype} chunk {res['chunk']:5d}: {res['rollouts_per_s']:7.0f} rollouts/s"
+            f"devices {d} {dtype} chunk {res['chunk']:5d} width {w}:"
+            f" {res['rollouts_per_s']:7.0f} rollouts/s"
             f" (N {res['N1']} -> {res['N2']}), peak RSS {res['peak_rss_MiB']:.0f} MiB",
             file=sys.stderr,
         )
@@ -280,14 +291,16 @@ def main(argv: list[str] | None = None) -> int:
         c["fraction_of_f64_peak"] = c["rollouts_per_s"] * pr["flops"] / peak
     print()
     print(
-        "| devices | dtype | chunk | N1 -> N2 | rollouts/s (increment) | rollouts/s (N2 whole)"
-        " | per CPU-s | fraction of f64 peak | first chunk incl. compile [s] | peak RSS [MiB] |"
+        "| devices | dtype | chunk | vector width | N1 -> N2 | rollouts/s (increment)"
+        " | rollouts/s (N2 whole) | per CPU-s | fraction of f64 peak"
+        " | first chunk incl. compile [s] | peak RSS [MiB] |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for c in cases:
         tag = " (what-if fast pow)" if c["what_if_fast_pow"] else ""
         print(
-            f"| {c['devices']} | {c['dtype']}{tag} | {c['chunk']} | {c['N1']} -> {c['N2']} |"
+            f"| {c['devices']} | {c['dtype']}{tag} | {c['chunk']} | {c['vector_width']} |"
+            f" {c['N1']} -> {c['N2']} |"
             f" {c['rollouts_per_s']:.0f} | {c['rollouts_per_s_whole_N2']:.0f} |"
             f" {c['rollouts_per_cpu_s']:.0f} | {c['fraction_of_f64_peak'] * 100:.1f} % |"
             f" {c['first_chunk_s_including_compile']:.1f} | {c['peak_rss_MiB']:.0f} |"
@@ -298,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = [c for c in plain if c["dtype"] == dtype]
         if rows:
             b = max(rows, key=lambda c: c["rollouts_per_s"])
-            best[dtype] = {k: b[k] for k in ("devices", "chunk", "rollouts_per_s")}
+            best[dtype] = {k: b[k] for k in ("devices", "chunk", "vector_width", "rollouts_per_s")}
             best[dtype]["fraction_of_f64_peak"] = b["fraction_of_f64_peak"]
     if "float64" in best and "float32" in best:
         best["float32_over_float64"] = (

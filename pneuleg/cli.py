@@ -33,6 +33,7 @@ from pneuleg.runtime import (  # noqa: F401  (the console script's own names, re
     add_cache_dir,
     use_compilation_cache,
     use_every_core,
+    use_wide_vectors,
 )
 
 # Command name -> module with ``add_arguments(parser)`` and ``run(args) -> int``.
@@ -96,8 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def entry() -> int:
-    """The console script: :func:`main` with one CPU device per core (:func:`use_every_core`;
-    ``main`` itself leaves the devices to its caller, as the tests that call it in-process)."""
+    """The console script: :func:`main` with one CPU device per core (:func:`use_every_core`)
+    and, on cores with AVX-512, 512-bit vector code (:func:`use_wide_vectors`); ``main``
+    itself leaves both to its caller, as the tests that call it in-process."""
+    use_wide_vectors()
     use_every_core()
     return main()
 

@@ -65,6 +65,40 @@ def use_every_core() -> None:
     jax.config.update("jax_num_cpu_devices", max(1, cores or 1))
 
 
+WIDE_VECTORS = "--xla_cpu_prefer_vector_width=512"
+"""XLA:CPU's choice of 512-bit vectors. XLA prefers 256 bits on x86 (where 512-bit code used to
+slow Intel cores' clocks); on a core with AVX-512 the wider code runs the batched rollouts
+faster with the same results bit for bit (elementwise code: the width changes no rounding).
+Measured: ``python -m bench.montecarlo_bench --widths 256,512``, docs/throughput.md."""
+
+
+def cpu_has_avx512(cpuinfo: str | None = None) -> bool:
+    """Whether this machine's cores have AVX-512 (``avx512f`` in /proc/cpuinfo's flags; False
+    where it cannot be read)."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "flags":
+            return "avx512f" in value.split()
+    return False
+
+
+def use_wide_vectors(cpuinfo: str | None = None) -> bool:
+    """Ask XLA:CPU for 512-bit vector code (:data:`WIDE_VECTORS`) where the cores have AVX-512,
+    through ``XLA_FLAGS`` (read when JAX starts its backends, and inherited by the worker
+    processes of a local multi-process run). A vector width the user chose in ``XLA_FLAGS``
+    wins. Returns whether it was set. Only at a command's edge, never in the library."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_prefer_vector_width" in flags or not cpu_has_avx512(cpuinfo):
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {WIDE_VECTORS}".strip()
+    return True
+
+
 # --------------------------------------------------------------------------------------------
 # Several processes (jax.distributed), set up at a command's edge
 

@@ -88,10 +88,13 @@ __all__ = [  # the study's whole API in one place: sampling and statistics are r
 DEFAULT_CHUNK = 1024
 """Samples per compiled batch; a chunk keeps ``(periods + 1)`` positions per sample."""
 
-LANES_PER_DEVICE = 1024
-"""Lanes each device runs per chunk by default. Measured (bench/montecarlo_bench.py, 2-core
-CPU, 1 s rollouts): rollouts per CPU-second within about 15 % of each other from 256 to 8192
-lanes per chunk, 64 clearly slower; 1024 sits inside that flat region with a few MB of state."""
+LANES_PER_DEVICE = 2048
+"""Lanes each device runs per chunk by default. Measured (``python -m bench.montecarlo_bench``,
+the 2-core EPYC, two devices, 512-bit vectors, 1 s rollouts, float64): 5872 / 6814 / 7189 /
+7374 rollouts/s at 512 / 1024 / 2048 / 4096 lanes a device; through ``pneuleg montecarlo``
+about 8100/s at 2048 against 7000/s at 1024. 2048 takes nearly all of it with a few MB of
+state a device (only the summaries' accumulators are kept per lane) and a chunk's progress
+about every half second."""
 
 
 def default_chunk(n_devices: int = 1) -> int:

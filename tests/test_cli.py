@@ -145,6 +145,31 @@ def test_console_script_makes_one_cpu_device_per_core_unless_told(chosen, expect
     assert int(proc.stdout) == (cores if expected is None else expected)
 
 
+_CPUINFO = "processor\t: 0\nvendor_id\t: AuthenticAMD\nflags\t\t: fpu sse2 avx2 fma {extra}\n\n"
+
+
+@pytest.mark.parametrize(
+    ("extra", "flags", "expected"),
+    [
+        ("avx512f avx512dq", "", "--xla_cpu_prefer_vector_width=512"),
+        ("avx512f", "--xla_force_host_platform_device_count=2",
+         "--xla_force_host_platform_device_count=2 --xla_cpu_prefer_vector_width=512"),
+        ("avx512f", "--xla_cpu_prefer_vector_width=256", "--xla_cpu_prefer_vector_width=256"),
+        ("avx512vl", "", ""),  # no avx512f: XLA's own width
+        ("", "", ""),
+    ],
+)  # fmt: skip
+def test_wide_vectors_only_on_avx512_cores_and_never_over_the_users_choice(
+    monkeypatch, extra, flags, expected
+):
+    from pneuleg.runtime import cpu_has_avx512, use_wide_vectors
+
+    monkeypatch.setenv("XLA_FLAGS", flags)
+    assert use_wide_vectors(_CPUINFO.format(extra=extra)) == (expected != flags)
+    assert os.environ["XLA_FLAGS"] == expected
+    assert cpu_has_avx512("") is False  # an unreadable cpuinfo: no claim
+
+
 def test_a_cache_folder_that_cannot_be_made_is_reported_and_skipped(tmp_path, capsys):
     import jax
 

@@ -244,6 +244,40 @@ def test_sharded_over_two_cpu_devices_equals_one_device(unchunked):
         )
 
 
+_WIDTH = """
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params
+from pneuleg_jax import montecarlo as mc
+values = mc.sample_values(jax.random.key(5), Params(), 16, 0.2)
+st = mc.run_values(Params(), PAPER_GAINS, PAPER_SCENARIO, values, {n}, mc.Settings(), chunk=8)
+json.dump({{k: v.tolist() for k, v in st.summaries.items()}}, sys.stdout)
+"""
+
+
+def test_512_bit_vectors_change_no_result():
+    """The console script asks XLA:CPU for 512-bit vectors on AVX-512 cores
+    (pneuleg.runtime.use_wide_vectors) for speed only: every summary bit for bit as with XLA's
+    own width (elementwise code: the width changes no rounding)."""
+    out = {}
+    for width in (256, 512):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        env.update(XLA_FLAGS=f"--xla_cpu_prefer_vector_width={width}", JAX_PLATFORMS="cpu")
+        proc = subprocess.run(
+            [sys.executable, "-c", _WIDTH.format(n=N_PERIODS)],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr
+        out[width] = json.loads(proc.stdout)
+    assert out[512] == out[256]
+    assert all(math.isfinite(x) for x in out[512]["final_error_mm"])
+
+
 # ------------------------------------------------------------------------------------------
 # The command
 
