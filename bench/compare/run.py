@@ -44,6 +44,7 @@ from bench.compare.shared import (
     scipy_rollout,
     theta_nominal,
 )
+from pneuleg.runtime import use_wide_vectors
 
 # ---------------------------------------------------------------------------------------------
 # The parent: fine reference, workers, tables
@@ -219,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
         }
         print(json.dumps(workers[args.worker]()))
         return 0
+    # JAX's workers get the vector width the console script chooses (512-bit code on AVX-512
+    # cores unless XLA_FLAGS names one), so its rows time the code a user's command runs.
+    use_wide_vectors()
     res = run(args.quick)
     Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
     md = markdown(res)
