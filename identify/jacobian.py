@@ -42,34 +42,58 @@ def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
     return r, jnp.moveaxis((res[1:] - r) / FD_STEP_LOCAL, 0, -1)
 
 
-def _over_devices(segs: Segments, deltas, rest):
-    """The segments (and the starts' locals (B, S, 6) and modes (B, S)) laid out
-    over every device JAX sees: given the globals the segments are independent rollouts, so
-    each device runs its share (XLA pads an uneven split). One device: unchanged. On 2 CPU
-    devices the local Jacobians of the bundled logs take about two thirds of one device's time."""
+def _over_devices(w, deltas, rest, segs: Segments, base: Params):
+    """The arguments laid out over every device JAX sees: the segments (and the starts' locals
+    (B, S, 6) and modes (B, S)) split along the segments, padded to a whole number per device
+    by repeating the last (the caller drops the padding's results), the rest replicated. Given
+    the globals the segments are independent rollouts, so each device runs its share. On 2 CPU
+    devices the local Jacobians of the bundled logs take about two thirds of one device's
+    time. Returns the arguments and the padded segment count."""
     devices = jax.devices()
-    if len(devices) == 1:
-        return segs, deltas, rest
     mesh = Mesh(np.asarray(devices), ("segments",))
+    n_seg = int(np.shape(deltas)[1])
+    keep = np.minimum(np.arange(-(-n_seg // len(devices)) * len(devices)), n_seg - 1)
 
     def put(x, axis):
-        spec = P(*([None] * axis), "segments")
-        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+        x = np.take(np.asarray(x), keep, axis=axis)
+        return jax.device_put(x, NamedSharding(mesh, P(*([None] * axis), "segments")))
 
-    segs = jax.tree.map(lambda a: put(a, 0) if a.ndim >= 1 else a, segs)
-    return segs, put(deltas, 1), put(rest, 1)
+    def whole(x):
+        return jax.device_put(np.asarray(x), NamedSharding(mesh, P()))
+
+    segs = jax.tree.map(lambda a: put(a, 0) if np.ndim(a) >= 1 else whole(a), segs)
+    return (whole(w), put(deltas, 1), put(rest, 1), segs, jax.tree.map(whole, base)), len(keep)
 
 
 def _batched(fn):
     """``fn(w, deltas, segs, base, cfg)`` for a batch of starts, each with its own friction
-    modes: ``(w (B, n), deltas (B, S, 6), rest (B, S), segs, base, cfg)``."""
+    modes: ``(w (B, n), deltas (B, S, 6), rest (B, S), segs, base, cfg)``, spread over the
+    devices (:func:`_over_devices`).
+
+    The results come back on the first device. Left sharded over the segments, every program
+    that reduces them (the normal equations, the costs, the search's gradient) was partitioned
+    by XLA with cross-device all-reduces, which XLA:CPU runs as in-process rendezvous of the
+    devices' threads: the suspect in a 1-minute log's identification that stopped using CPU
+    and never returned on a loaded machine (issue 13; not reproduced here). The transfer is a
+    copy; the rollouts, the expensive part, stay spread over the devices, and no compiled
+    program of an identification holds a collective (tests/test_identify_devices.py)."""
 
     def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
-        segs, deltas, rest = _over_devices(segs, deltas, rest)
         one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg)  # noqa: E731
         return jax.vmap(one)(w, deltas, rest)
 
-    return jax.jit(batch, static_argnames=("cfg",))
+    sharded = jax.jit(batch, static_argnames=("cfg",))
+
+    def on_first_device(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+        devices = jax.devices()
+        if len(devices) == 1:
+            return sharded(w, deltas, rest, segs, base, cfg)
+        args, _ = _over_devices(w, deltas, rest, segs, base)
+        n_seg = int(np.shape(deltas)[1])
+        out = jax.device_put(sharded(*args, cfg), devices[0])
+        return jax.tree.map(lambda a: a[:, :n_seg], out)  # the padding's results dropped
+
+    return on_first_device
 
 
 def _jacobian_ad(w, deltas, segs: Segments, base: Params, cfg: Config):

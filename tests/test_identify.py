@@ -11,12 +11,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 from data import generate_logs as gen
 from data import make_log, read_log, write_log
-from identify import core, fit, initial, verdict
+from identify import core, fit, initial, jacobian, verdict
 from identify.fit import parse_free
 from pneuleg.cli import main
 from pneuleg_jax import Params, Scenario
@@ -125,7 +126,12 @@ def _jacobian_on(path: str):
     deltas[1, :, 2] = 3.0 * np.arange(segs.z.shape[0])  # chamber 1 moved 0 to 12 kPa
     rest = np.repeat(np.asarray(segs.rest)[None], 3, 0)
     out = core.jacobian_b(ws, deltas, rest, core._arrays(segs), Params(), cfg)
-    return [np.asarray(a) for a in out], len(out[0].sharding.device_set)
+    assert all(len(a.sharding.device_set) == 1 for a in out)  # results on the first device
+    if len(jax.devices()) == 1:
+        return [np.asarray(a) for a in out], 1
+    (_, d, _, _, _), n_padded = jacobian._over_devices(ws, deltas, rest, segs, Params())
+    assert n_padded % len(jax.devices()) == 0 and n_padded >= segs.z.shape[0]
+    return [np.asarray(a) for a in out], len(d.sharding.device_set)  # the batch's layout
 
 
 _TWO_DEVICES = """
@@ -134,6 +140,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_num_cpu_devices", 2)
 sys.path.insert(0, {tests!r})
+import jax
 import numpy as np
 from test_identify import _jacobian_on
 arrays, n_devices = _jacobian_on({path!r})
