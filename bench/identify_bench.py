@@ -19,10 +19,11 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 def main(argv: list[str] | None = None) -> int:
     import jax
 
-    from pneuleg.cli import use_every_core
+    from pneuleg.cli import use_every_core, use_wide_vectors
 
     jax.config.update("jax_enable_x64", True)  # the application edge, as the CLI's main
-    use_every_core()  # as the console script
+    use_wide_vectors()  # as the console script
+    use_every_core()
     from data.logs import read_log
     from identify.fit import identify
     from identify.report import bundled_logs
