@@ -91,9 +91,9 @@ DEFAULT_CHUNK = 1024
 LANES_PER_DEVICE = 2048
 """Lanes each device runs per chunk by default. Measured (``python -m bench.montecarlo_bench``,
 the 2-core EPYC, two devices, 512-bit vectors, 1 s rollouts, float64): 5872 / 6814 / 7189 /
-7374 rollouts/s at 512 / 1024 / 2048 / 4096 lanes a device; through ``pneuleg montecarlo``
-about 8100/s at 2048 against 7000/s at 1024. 2048 takes nearly all of it with a few MB of
-state a device (only the summaries' accumulators are kept per lane) and a chunk's progress
+7374 rollouts/s at 512 / 1024 / 2048 / 4096 lanes a device (``pneuleg montecarlo`` itself at
+2048: 6730/s, ``python -m bench.montecarlo_cli``). 2048 takes nearly all of it with a few MB
+of state a device (only the summaries' accumulators are kept per lane) and a chunk's progress
 about every half second."""
 
 
