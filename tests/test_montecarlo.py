@@ -217,22 +217,19 @@ json.dump({{"n_devices": st.n_devices, "chunk": st.chunk,
 """
 
 
-def test_sharded_over_two_cpu_devices_equals_one_device(unchunked):
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (
-        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
-    ).strip()
-    env["JAX_PLATFORMS"] = "cpu"
+def _json_of(code: str, xla_flags: str) -> dict:
+    """The JSON a fresh CPU-only Python process running ``code`` prints, with ``xla_flags``."""
+    env = dict(os.environ, XLA_FLAGS=xla_flags, JAX_PLATFORMS="cpu")
     proc = subprocess.run(
-        [sys.executable, "-c", _SHARDED.format(n=N_PERIODS)],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=ROOT,
-        timeout=300,
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300
     )
     assert proc.returncode == 0, proc.stderr
-    res = json.loads(proc.stdout)
+    return json.loads(proc.stdout)
+
+
+def test_sharded_over_two_cpu_devices_equals_one_device(unchunked):
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    res = _json_of(_SHARDED.format(n=N_PERIODS), flags.strip())
     assert res["n_devices"] == 2 and res["out_devices"] == 2
     assert res["chunk"] == 4  # 3 rounded up to a multiple of the device count
     for m in mc.METRICS:
@@ -260,20 +257,10 @@ def test_512_bit_vectors_change_no_result():
     """The console script asks XLA:CPU for 512-bit vectors on AVX-512 cores
     (pneuleg.runtime.use_wide_vectors) for speed only: every summary bit for bit as with XLA's
     own width (elementwise code: the width changes no rounding)."""
-    out = {}
-    for width in (256, 512):
-        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-        env.update(XLA_FLAGS=f"--xla_cpu_prefer_vector_width={width}", JAX_PLATFORMS="cpu")
-        proc = subprocess.run(
-            [sys.executable, "-c", _WIDTH.format(n=N_PERIODS)],
-            capture_output=True,
-            text=True,
-            env=env,
-            cwd=ROOT,
-            timeout=300,
-        )
-        assert proc.returncode == 0, proc.stderr
-        out[width] = json.loads(proc.stdout)
+    out = {
+        w: _json_of(_WIDTH.format(n=N_PERIODS), f"--xla_cpu_prefer_vector_width={w}")
+        for w in (256, 512)
+    }
     assert out[512] == out[256]
     assert all(math.isfinite(x) for x in out[512]["final_error_mm"])
 
