@@ -46,9 +46,9 @@ def test_no_compiled_program_of_an_identification_on_two_devices_holds_a_collect
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=900)
     assert proc.returncode in (0, 3), proc.stderr  # 3: a fit cut short may be refused
     assert (tmp_path / "out" / "identification.json").exists()  # every stage ran
-    programs = sorted(dump.glob("*after_optimizations.txt"))
+    programs = {p.name: p.read_text() for p in sorted(dump.glob("*after_optimizations.txt"))}
     assert len(programs) > 20, "XLA wrote no programs: the dump flag was not honoured"
-    sharded = [p for p in programs if "sharding={devices=[2" in p.read_text()]
+    sharded = [name for name, text in programs.items() if "sharding={devices=[2" in text]
     assert sharded, "no program ran over both devices: the test would not see a collective"
-    found = [p.name for p in programs if COLLECTIVE.search(p.read_text())]
+    found = [name for name, text in programs.items() if COLLECTIVE.search(text)]
     assert not found, f"cross-device collectives in {found}"

@@ -9,6 +9,7 @@ import numpy as np
 
 from identify import profile
 from identify.scans import SCAN
+from identify.table import Z95
 
 
 def _intervals(monkeypatch, rises: dict[str, list[float]], s2=1.0, effect=None):
@@ -72,7 +73,7 @@ def test_the_reported_interval_is_the_hull_and_an_unseen_parameter_stays_undeter
     poorly determined judged on the hull (not: +-2.3 % < +-10 %). Fs unseen (infinite
     variance): not determined, no interval, whatever the profile says."""
     prof = {n: {"ci95": [v * 0.97, v * 1.015]} for n, v in (("Fs", 16.0), ("Fc", 13.0))}
-    s = 0.01 / 1.959963984540054
+    s = 0.01 / Z95
     t = _table(np.diag([np.inf, s**2]), prof)
     assert t["Fs"]["determined"] is False and t["Fs"]["ci95"] is None
     np.testing.assert_allclose(t["Fc"]["ci95"], [13.0 * 0.97, 13.0 * 1.015])
