@@ -26,12 +26,30 @@ class Curvature(NamedTuple):
     s2: float  # residual variance (chi-square per degree of freedom)
     dof: int
     n_data: int
+    r: np.ndarray | None = None  # (S, 3 L + 3) the weighted residuals at the optimum
+    Jg: np.ndarray | None = None  # (S, 3 L + 3, n) their Jacobian in the globals' xi
+    Jl: np.ndarray | None = None  # (S, 3 L + 3, 6) ... and in the segments' locals
 
 
 def _one(w, deltas, segs: Segments):
     """A batch of one start: ``(w (1, n), deltas (1, S, 4), rest (1, S))``, the modes those
     of ``segs``."""
     return jnp.asarray(w)[None], jnp.asarray(deltas)[None], jnp.asarray(segs.rest)[None]
+
+
+def schur(r, Jg, Jl, n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The globals' normal matrix with the locals eliminated, ``S`` (n, n) (the Schur
+    complement of ``J^T J``), their scores ``g`` (S, n) per segment with the locals eliminated
+    (``g_s = Jg_s^T r_s - Hgl_s Hll_s^-1 Jl_s^T r_s``), and the cluster-robust "meat"
+    ``sum_s g_s g_s^T`` (n, n) over the ``n_seg`` real segments, with its small-sample factor."""
+    Hgg, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
+    Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
+    S = Hgg - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
+    bl = jnp.einsum("sri,sr->si", Jl, r)
+    g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
+    n = Jg.shape[-1]
+    meat = np.asarray(jnp.einsum("si,sj->ij", g, g)) * n_seg / max(n_seg - n, 1)
+    return np.asarray(0.5 * (S + S.T)), np.asarray(g), meat
 
 
 def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
@@ -43,31 +61,25 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     cfg_ad = replace(cfg, st=replace(cfg.st, ad="native"))
     r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
     Jg = Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))  # chain rule to xi
-    Hgg, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
-    Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
-    S = Hgg - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
-    S = 0.5 * (S + S.T)
     # Data: the measured samples (the priors' residuals are counted with the locals they hold).
     n_data = int(np.sum(np.asarray(segs.mask))) * 3
     n_seg = n_real_segments(segs)
     dof = n_data - len(cfg.free) - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
     s2 = float(jnp.sum(r**2)) / dof
+    # Cluster-robust ("sandwich") covariance, one cluster per segment: the residuals of a
+    # segment are correlated (encoder quantisation of a slowly moving piston is nearly
+    # constant for many samples), those of different segments are not.
+    S, _, meat = schur(r, Jg, Jl, n_seg)
     # A direction the data do not see (a parameter without effect, as Fs pinned at Fs = Fc
     # where only max(Fs, Fc) matters) makes S singular: those directions are dropped from the
     # inverse and every parameter that loads on them gets an infinite variance.
-    ev, V = np.linalg.eigh(np.asarray(S))
+    ev, V = np.linalg.eigh(S)
     seen = ev > NULL_EIG * max(ev.max(), 1e-300)
     S_inv = (V[:, seen] / ev[seen]) @ V[:, seen].T
     blind = np.any(np.abs(V[:, ~seen]) > 1e-6, axis=1)
-    # Cluster-robust ("sandwich") covariance, one cluster per segment: the residuals of a
-    # segment are correlated (encoder quantisation of a slowly moving piston is nearly
-    # constant for many samples), those of different segments are not. Scores with the
-    # locals eliminated: g_s = Jg_s^T r_s - Hgl_s Hll_s^-1 Jl_s^T r_s.
-    bl = jnp.einsum("sri,sr->si", Jl, r)
-    g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
-    meat = np.asarray(jnp.einsum("si,sj->ij", g, g)) * n_seg / max(n_seg - len(cfg.free), 1)
     cov_robust, cov_gn = S_inv @ meat @ S_inv, s2 * S_inv
     for cov in (cov_robust, cov_gn):
         cov[blind, :] = cov[:, blind] = 0.0
         cov[blind, blind] = np.inf
-    return Curvature(cov_robust, cov_gn, s2, dof, n_data)
+    return Curvature(cov_robust, cov_gn, s2, dof, n_data, np.asarray(r), np.asarray(Jg),
+                     np.asarray(Jl))  # fmt: skip

@@ -25,7 +25,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
-from . import core, freerun, noise, prediction, profile, record, traces
+from . import core, freerun, lag, noise, prediction, profile, record, traces
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import INTERVAL_SCOPE as INTERVAL_SCOPE
@@ -235,6 +235,7 @@ def identify(
     values = core.values_of(fr.w, free)
     t = time.perf_counter()
     cv = core.curvature(fr.w, fr.deltas, segs, base, cfg)
+    lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
     timing["curvature"] = time.perf_counter() - t
     problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values)
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
@@ -282,7 +283,7 @@ def identify(
         if not q["determined"]:
             heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])
     traces_.update(h_traces)
-    adequate = adequacy(stats, cv.s2, runs_)
+    adequate = adequacy(stats, cv.s2, runs_, lag_q)
     verdicts = data_verdicts(adequate, not_determined, cv.s2)  # apart from the fit's problems
     timing["fit_quality"] = time.perf_counter() - t
     progress.finish("curvature and fit quality")

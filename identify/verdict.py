@@ -13,7 +13,7 @@ import numpy as np
 from data.logs import RigLog
 from pneuleg_jax import Params
 
-from . import core, freerun, noise
+from . import core, freerun, lag, noise
 from .lm import FitResult
 
 CHI2_ADEQUATE = 2.0
@@ -97,11 +97,14 @@ def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: in
     return out
 
 
-def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None) -> dict:
+def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
+             lag_test: dict | None = None) -> dict:  # fmt: skip
     """Whether the model explains the logs: chi^2/dof overall and per log and channel against
-    the noise, the pressure residuals' correlation in time (see the thresholds), and each log's
-    free run (``free_runs``: :func:`identify.freerun.check_logs`' results, the held-out logs'
-    included) against what noise and an uncertain start allow (``freerun.T_MAX``)."""
+    the noise, the pressure residuals' correlation in time (see the thresholds), the pressure
+    readings' lag against the model (``lag_test``: :func:`identify.lag.test`'s result), and
+    each log's free run (``free_runs``: :func:`identify.freerun.check_logs`' results, the
+    held-out logs' included) against what noise and an uncertain start allow
+    (``freerun.T_MAX``)."""
     free_runs = free_runs or {}
     reasons = []
     free_reasons = []
@@ -121,6 +124,9 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None) -
                 worst_channels.append(f"{name} {c}")
                 if name not in worst_logs:
                     worst_logs.append(name)
+    if lag_test is not None and lag_test["shown"]:
+        reasons.append(lag.line(lag_test))
+        worst_channels.append("p1 p2 (lag)")
     for name, q in free_runs.items():
         if q.get("tested") and not q["passed"]:
             c = max(q["T"], key=q["T"].get)
@@ -139,7 +145,8 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None) -
         "adequate": ok,
         "verdict": (
             "the model explains these logs: residuals at the noise level, pressure residuals"
-            " uncorrelated in time, free runs within what the noise and the start allow"
+            " uncorrelated in time and not lagging the model, free runs within what the noise"
+            " and the start allow"
             if ok
             else "the model does NOT explain these logs: " + "; ".join(reasons)
         ),
@@ -152,7 +159,10 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None) -
             "chi2_per_dof_log_or_channel": CHI2_ADEQUATE_LOG,
             "lag1_autocorrelation_pressure": LAG1_ADEQUATE,
             "free_run_T": freerun.T_MAX,
+            "pressure_lag_t": lag.T_LAG,
+            "pressure_lag_s": lag.LAG_MIN,
         },
+        "pressure_lag": lag_test,
         "free_run": freerun.report(free_runs),
         "free_run_reasons": free_reasons,
         "adequate_without_free_run": len(reasons) == len(free_reasons),

@@ -1,0 +1,103 @@
+"""The sensor-lag test of the adequacy verdict: do the pressure readings lag the model's?
+
+A pressure sensor, or the filter in front of its converter, with a time constant of a few ms
+delays every pressure reading against the encoder's. The model has no such lag, and the fit
+absorbs most of one into the valve's lag ``tau_v`` and the flow gain ``Cd``: on the randomized
+benchmark (plant 26 of ``bench/identify_random.json``) a 1.9 ms lag moved ``tau_v`` by +4.5 %
+and put the 95 % interval of ``Cd`` off the truth, with residuals at the noise (chi^2/dof 0.89)
+and a free run that passed its test. A regression of the residuals on the model's ``dp/dt``
+alone cannot tell such a lag from an exact model: the fit's other directions absorb part of
+``dp/dt``, and a segment's residuals are correlated in time.
+
+So the test adds the one parameter the alternative needs, a delay ``tau_p`` of both pressure
+readings: measured ``p(t - tau_p) ~ p(t) - tau_p dp/dt``, whose Jacobian column at the optimum
+is ``-w dp/dt`` of the model's pressures (``w`` the channel's weight; ``dp/dt`` by differences
+of the fitted segments' pressures). Beside the fitted globals and every segment's locals (all
+eliminated as in :mod:`identify.curvature`), one Gauss-Newton step from ``tau_p = 0`` estimates
+the lag with everything else refitted, and the cluster-robust variance over segments (at least
+the Gauss-Newton one) its standard error. The logs show a lag the model lacks when the estimate
+is both significant (``|t| > T_LAG``) and large enough to matter (``|tau_p| > LAG_MIN``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .curvature import Curvature, schur
+from .normal import _blocks
+from .segments import N_LOCAL, Segments, n_real_segments
+
+T_LAG = 4.0  # |estimate| / standard error above which the lag is significant
+LAG_MIN = 0.5e-3  # s: a smaller lag is not flagged, however significant
+
+
+def pressure_rate(p: np.ndarray, mask: np.ndarray, Tc: float) -> np.ndarray:
+    """``dp/dt`` (S, L) of the segments' pressures ``p`` (S, L) sampled every ``Tc``: central
+    differences inside, one-sided at a segment's ends, 0 on padded rows."""
+    m = np.asarray(mask) > 0
+    both = m[:, 1:] & m[:, :-1]
+    d = np.where(both, p[:, 1:] - p[:, :-1], 0.0)
+    fwd = np.zeros_like(p)
+    bwd = np.zeros_like(p)
+    nf = np.zeros(p.shape)
+    nb = np.zeros(p.shape)
+    fwd[:, :-1], nf[:, :-1] = d, both
+    bwd[:, 1:], nb[:, 1:] = d, both
+    n = nf + nb
+    return np.where(m & (n > 0), (fwd + bwd) / np.maximum(n, 1.0), 0.0) / Tc
+
+
+def after_step(r, Jg, Jl, step: np.ndarray) -> np.ndarray:
+    """The linearised residuals (S, R) after the globals' step ``step`` (n,), each segment's
+    locals refitted to it (their Gauss-Newton step, as :func:`identify.normal.lm_step`'s)."""
+    _, _, Hgl, Hll, bl = (np.asarray(x) for x in _blocks(r, Jg, Jl))
+    Hll = Hll + 1e-9 * np.eye(N_LOCAL)
+    dl = -np.linalg.solve(Hll, (bl + np.einsum("sji,j->si", Hgl, step))[..., None])[..., 0]
+    return r + np.einsum("sri,i->sr", Jg, step) + np.einsum("sri,si->sr", Jl, dl)
+
+
+def test(cv: Curvature, segs: Segments, Tc: float) -> dict:
+    """The pressure readings' lag against the model at the fit ``cv`` (its residuals and
+    Jacobians): estimate [s], standard error, ``t`` and whether the logs show it (module
+    docstring)."""
+    r, Jg, Jl = cv.r, cv.Jg, cv.Jl
+    assert r is not None and Jg is not None and Jl is not None
+    L = segs.z.shape[1]
+    mask = np.asarray(segs.mask)
+    weight = np.asarray(segs.weight)
+    col = np.zeros(r.shape)
+    for k, c in ((1, "p1"), (2, "p2")):
+        rows = slice(k * L, (k + 1) * L)
+        w = weight[:, k : k + 1]
+        model = np.asarray(getattr(segs, c)) + r[:, rows] / w  # the fitted pressures, Pa
+        col[:, rows] = -w * pressure_rate(model, mask, Tc) * mask
+    J = np.concatenate([Jg, col[..., None]], axis=-1)
+    n_seg = n_real_segments(segs)
+    S, g, _ = schur(r, J, Jl, n_seg)
+    S_inv = np.linalg.pinv(S)
+    step = -S_inv @ g.sum(axis=0)
+    # The robust variance from the scores after the step: at tau_p = 0 a real lag gives every
+    # segment's score a share of the signal, and the variance would grow with the lag itself.
+    _, _, meat = schur(after_step(r, J, Jl, step), J, Jl, n_seg)
+    var = max(float((S_inv @ meat @ S_inv)[-1, -1]), cv.s2 * float(S_inv[-1, -1]))
+    tau = float(step[-1])
+    se = float(np.sqrt(max(var, 0.0)))
+    t = tau / se if se > 0 else 0.0
+    shown = abs(t) > T_LAG and abs(tau) > LAG_MIN
+    return {
+        "lag_s": tau,
+        "standard_error_s": se,
+        "t": t,
+        "shown": bool(shown),
+        "thresholds": {"t": T_LAG, "lag_s": LAG_MIN},
+    }
+
+
+def line(q: dict) -> str:
+    """The verdict's sentence for a lag the logs show."""
+    how = "lag" if q["lag_s"] > 0 else "lead"
+    return (
+        f"the pressure readings {how} the model's by {abs(q['lag_s']) * 1e3:.2g} ms"
+        f" (+-{q['standard_error_s'] * 1e3:.2g} ms, t = {q['t']:.3g}): a sensor or filter lag"
+        " the model does not have"
+    )

@@ -1,0 +1,132 @@
+"""The pressure-lag test of the adequacy verdict (``identify.lag``) on problems built here.
+
+The fixture is not the identifier's model: each segment's pressures are random sums of
+sinusoids, read through a first-order sensor lag (the test's alternative is a pure delay),
+with white noise; the "fit" is a dense least-squares projection (numpy, not the Schur
+complement the module uses) onto per-segment offsets and a gain per channel.
+"""
+
+import numpy as np
+import pytest
+
+from identify import lag
+from identify.curvature import Curvature
+from identify.segments import N_LOCAL
+
+TC = 1e-3
+S, L = 40, 50
+SIGMA_P = 1e3  # Pa
+
+
+class _Segs:
+    """The fields of ``identify.segments.Segments`` that the test reads."""
+
+    def __init__(self, z, p1, p2, mask, weight):
+        self.z, self.p1, self.p2, self.mask, self.weight = z, p1, p2, mask, weight
+        self.log_index = np.zeros(len(z), int)
+
+
+def _signal(rng, t):
+    """A random smooth pressure [Pa]: four sinusoids of 2..40 Hz about 0.3 MPa."""
+    f = rng.uniform(2.0, 40.0, 4)
+    a = rng.uniform(2e3, 2e4, 4)
+    ph = rng.uniform(0, 2 * np.pi, 4)
+    return 3e5 + np.sum(a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]), 0)
+
+
+def _lagged(p_fine, dt, tau):
+    """``p_fine`` read through a first-order lag of time constant ``tau`` (exact per step)."""
+    if tau == 0:
+        return p_fine
+    a = np.exp(-dt / tau)
+    out = np.empty_like(p_fine)
+    out[0] = p_fine[0]
+    for k in range(1, len(p_fine)):
+        out[k] = a * out[k - 1] + (1 - a) * p_fine[k]
+    return out
+
+
+def _problem(seed: int, tau: float):
+    """Segments, residuals and Jacobians at the least-squares fit of the no-lag model."""
+    rng = np.random.default_rng(seed)
+    sub = 20  # the sensor's filter runs on a finer grid than the samples
+    model = np.zeros((2, S, L))
+    meas = np.zeros((2, S, L))
+    for c in range(2):
+        for s in range(S):
+            t_fine = np.arange(-200 * sub, L * sub) * TC / sub  # a settled filter at row 0
+            p = _signal(rng, t_fine)
+            model[c, s] = p[200 * sub :: sub]
+            meas[c, s] = _lagged(p, TC / sub, tau)[200 * sub :: sub]
+    meas += rng.normal(0.0, SIGMA_P, meas.shape)
+    mask = np.ones((S, L))
+    mask[-1, L // 2 :] = 0.0  # one padded tail
+    w = np.full((S, 3), 1.0 / SIGMA_P)
+    w[:, 0] = 1e5
+    R = 3 * L + 3
+    # Globals: a gain on each channel; locals: an offset of each channel per segment.
+    Jg = np.zeros((S, R, 2))
+    Jl = np.zeros((S, R, N_LOCAL))
+    r0 = np.zeros((S, R))
+    for c in range(2):
+        rows = slice((c + 1) * L, (c + 2) * L)
+        Jg[:, rows, c] = model[c] * w[:, c + 1 : c + 2] * mask * 1e-3
+        Jl[:, rows, 2 + c] = w[:, c + 1 : c + 2] * mask
+        r0[:, rows] = (model[c] - meas[c]) * w[:, c + 1 : c + 2] * mask
+    # The fit of the no-lag model: a dense least-squares projection.
+    A = np.zeros((S * R, 2 + S * N_LOCAL))
+    A[:, :2] = Jg.reshape(S * R, 2)
+    for s in range(S):
+        A[s * R : (s + 1) * R, 2 + s * N_LOCAL : 2 + (s + 1) * N_LOCAL] = Jl[s]
+    x, *_ = np.linalg.lstsq(A, -r0.ravel(), rcond=None)
+    r = (r0.ravel() + A @ x).reshape(S, R)
+    fitted = model.copy()  # the fitted model's pressures: measured + residual / weight
+    fitted[0] = meas[0] + r[:, L : 2 * L] / w[:, 1:2]
+    fitted[1] = meas[1] + r[:, 2 * L : 3 * L] / w[:, 2:3]
+    segs = _Segs(np.zeros((S, L)), meas[0], meas[1], mask, w)
+    dof = int(2 * mask.sum()) - 2 - 2 * S
+    cv = Curvature(np.eye(2), np.eye(2), float(np.sum(r**2)) / dof, dof, 0, r, Jg, Jl)
+    return cv, segs
+
+
+def test_pressure_rate_is_exact_for_a_ramp_and_zero_on_padding():
+    mask = np.ones((2, 6))
+    mask[1, 4:] = 0
+    p = np.tile(3.0 + 2.0 * np.arange(6) * TC, (2, 1))
+    d = lag.pressure_rate(p, mask, TC)
+    np.testing.assert_allclose(d[0], 2.0)
+    np.testing.assert_allclose(d[1, :4], 2.0)
+    assert np.all(d[1, 4:] == 0.0)
+
+
+def test_the_step_leaves_residuals_orthogonal_to_every_column():
+    cv, segs = _problem(0, 2e-3)
+    step = np.array([0.3, -0.2])
+    r1 = lag.after_step(cv.r, cv.Jg, cv.Jl, step)
+    # the locals refitted: each segment's residuals orthogonal to its locals' columns, to the
+    # 1e-9 ridge on their normal matrix (a relative 2e-5 of its diagonal here)
+    scale = np.linalg.norm(cv.Jl, axis=1) * np.linalg.norm(r1, axis=1)[:, None] + 1e-300
+    assert np.max(np.abs(np.einsum("sri,sr->si", cv.Jl, r1)) / scale) < 1e-5
+    # and the residuals no larger than those of a dense least-squares refit of the locals
+    for s in range(0, S, 7):
+        a = cv.Jl[s][:, 2:4]
+        b = cv.r[s] + cv.Jg[s] @ step
+        best = b - a @ np.linalg.lstsq(a, b, rcond=None)[0]
+        assert np.linalg.norm(r1[s]) <= np.linalg.norm(best) * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("tau", [1e-3, 2e-3, 3e-3])
+def test_a_first_order_sensor_lag_is_shown_and_estimated(tau):
+    cv, segs = _problem(1, tau)
+    q = lag.test(cv, segs, TC)
+    assert q["shown"], q
+    # a first-order lag reads as a delay of its time constant for signals slower than it
+    assert abs(q["lag_s"] - tau) < 0.15 * tau, q
+    assert q["standard_error_s"] < 0.1 * tau
+
+
+def test_no_lag_is_shown_where_there_is_none_and_the_errors_are_honest():
+    ts = [lag.test(*_problem(seed, 0.0), TC)["t"] for seed in range(40)]
+    assert not any(abs(t) > lag.T_LAG for t in ts), ts
+    # about 95 % within +-1.96 if the standard error is right (binomial: 34..40 of 40)
+    assert 34 <= sum(abs(t) <= 1.96 for t in ts) <= 40, ts
