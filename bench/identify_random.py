@@ -5,7 +5,9 @@ sensors; an unmodelled effect in every third plant) with a random experiment des
 from the MODEL.md defaults with ``Fs Fc Bv tau_v Cd u0_1 u0_2`` free. Per plant it records the
 status, each parameter's error against the truth and whether its 95 % interval holds it, and the
 held-out log's free-run position error with the fitted against the true parameters (the same
-model, the same rule for the held-out log's initial spools). Written after every plant, so an
+model; the fit's free run with the initial spools the identifier chose, the truth's with the
+rig's own, at null, not the better of the two for the log, which would give the truth a choice
+made after seeing the log). Written after every plant, so an
 interrupted run keeps what finished.
 
 A wrong answer reported ok: status ok while a parameter that the report neither flags as not
@@ -44,6 +46,7 @@ VERDICT_OUT = Path(__file__).with_name("identify_random_verdict.json")
 
 def judge(rig, res, held, st) -> dict:
     """One plant's record: status, errors, interval coverage, held-out error ratio."""
+    from bench import random_rig
     from identify import fit
     from identify.fit import FREE_RUN_PAD
 
@@ -74,8 +77,13 @@ def judge(rig, res, held, st) -> dict:
     def rms(f):
         return float(np.sqrt(np.mean((f["z"] - held.z) ** 2)))
 
-    true_runs = [fit.free_run(held, rig.p, du1, du2, st, n_max, k) for k in ("rest", "null")]
-    e_true = min(rms(f) for f in true_runs)
+    # The truth's free run starts as the rig did: spools at null (random_rig starts every run
+    # there; the held-out log's first row is its pre-trigger's). The better of rest and null
+    # for the truth, a choice made after seeing the log, is recorded beside it.
+    true_runs = {
+        k: rms(fit.free_run(held, rig.p, du1, du2, st, n_max, k)) for k in ("rest", "null")
+    }
+    e_true = true_runs[random_rig.INITIAL_SPOOLS]
     e_fit = rms(fitted)
     ratio = e_fit / max(e_true, 1e-9)
     wrong = [n for n, q in params.items() if q["determined"] and not q["within_tolerance"]] + (
@@ -93,9 +101,15 @@ def judge(rig, res, held, st) -> dict:
         ),
         "params": params,
         "free_run": rep["adequacy"]["free_run"],
+        "pressure_lag": rep["adequacy"]["pressure_lag"],
         "status_without_free_run": _without_free_run(rep),
         "adequate_without_free_run": rep["adequacy"]["adequate_without_free_run"],
-        "heldout_rms_z_m": {"fitted": e_fit, "true": e_true, "ratio": ratio},
+        "heldout_rms_z_m": {
+            "fitted": e_fit,
+            "true": e_true,
+            "ratio": ratio,
+            "true_best_spools": min(true_runs.values()),
+        },
         # the report's own verdict: is the held-out free run determined well enough to test
         # the fit (identify.prediction)? A ratio miss where it says not is a flagged miss.
         "heldout_free_run_determined": rep["heldout_fit"][name]["free_run_determined"],
@@ -200,8 +214,20 @@ def summarize(records: list[dict]) -> dict:
             q["poorly"] for r in ok for q in r["params"].values()
         ),
         "seconds_per_plant_median": float(np.median([r["seconds"] for r in records])),
+        "pressure_lag_shown": {
+            "with_sensor_lag": _lag_shown(records, True),
+            "without_sensor_lag": _lag_shown(records, False),
+        },
         "free_run_test": {f"T_MAX={t:g}": _at(records, t) for t in (3.0, 5.0, 12.0)},
     }
+
+
+def _lag_shown(records: list[dict], lagged: bool) -> str:
+    """``"k of n"``: of the plants with (or without) a pressure sensor lag, those whose report
+    shows one (``identify.lag``; runs before the test: none)."""
+    mine = [r for r in records if (r["effect"] == "sensor_lag") == lagged and "params" in r]
+    shown = sum(bool((r.get("pressure_lag") or {}).get("shown")) for r in mine)
+    return f"{shown} of {len(mine)}"
 
 
 def _at(records: list[dict], t_max: float) -> dict:
@@ -334,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
         records.append(rec)
         print(
             f"plant {i}: {rec['status']} effect={effect} misses={rec['misses']}"
+            f" lag={(rec.get('pressure_lag') or {}).get('lag_s', float('nan')) * 1e3:.3g} ms"
+            f" t={(rec.get('pressure_lag') or {}).get('t', float('nan')):.3g}"
             f" ratio={rec['heldout_rms_z_m'].get('ratio', float('nan')):.3g}"
             f" {rec['seconds']:.0f} s",
             file=sys.stderr,

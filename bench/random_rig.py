@@ -33,6 +33,7 @@ TC = 1e-3  # s
 N_SUB = 6  # substeps per period of the truth's integration (the identifier: Settings().n_sub)
 SETTINGS = Settings(n_sub=N_SUB)
 DEFAULT = Params()
+INITIAL_SPOOLS = "null"  # every run starts with both spools at null (``_scan``'s y0)
 EFFECTS = ("leak", "dead_band", "sensor_lag")
 KINDS = ("step_first_row", "step_pretrigger", "cut", "prbs", "chirp", "stop")
 
@@ -189,7 +190,7 @@ def _scan(rig_p, nulls, sensors, effect, sc, noise, u_open, pre, closed: bool):
     voltages, :func:`data.generate_logs.experiment`), the valves (own null, dead band), the
     plant, the leak (:func:`data.generate_logs.leak_period`)."""
     p = rig_p
-    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, 0.0, 0.0, p)  # spools at null
+    y0 = plant.initial_state(sc.z0, sc.p10, sc.p20, 0.0, 0.0, p)  # INITIAL_SPOOLS: at null
     leak, width, lag = effect[0], effect[1], effect[2]
     rig = plant.clamped_rig(y0, TC, p, SETTINGS)
     rig = leaky_rig(rig._replace(period=_valves(rig.period, p, nulls, width)), p, leak, TC)
