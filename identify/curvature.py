@@ -21,7 +21,7 @@ NULL_EIG = 1e-13
 
 
 class Curvature(NamedTuple):
-    cov_xi: np.ndarray  # (n, n) covariance of xi (log of positive parameters), robust
+    cov_xi: np.ndarray  # (n, n) covariance of xi (log of positive parameters): jackknife
     cov_gn: np.ndarray  # (n, n) the plain Gauss-Newton covariance s^2 S^-1
     s2: float  # residual variance (chi-square per degree of freedom)
     dof: int
@@ -42,20 +42,42 @@ def schur(r, Jg, Jl, n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     complement of ``J^T J``), their scores ``g`` (S, n) per segment with the locals eliminated
     (``g_s = Jg_s^T r_s - Hgl_s Hll_s^-1 Jl_s^T r_s``), and the cluster-robust "meat"
     ``sum_s g_s g_s^T`` (n, n) over the ``n_seg`` real segments, with its small-sample factor."""
-    Hgg, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
+    S, g = schur_parts(r, Jg, Jl)
+    S = S.sum(axis=0)
+    n = Jg.shape[-1]
+    meat = np.einsum("si,sj->ij", g, g) * n_seg / max(n_seg - n, 1)
+    return 0.5 * (S + S.T), g, meat
+
+
+def schur_parts(r, Jg, Jl) -> tuple[np.ndarray, np.ndarray]:
+    """Each segment's share of :func:`schur`'s ``S`` (S, n, n) (they sum to it) and its score
+    ``g_s`` (S, n), the locals eliminated."""
+    Hgg_s = jnp.einsum("sri,srj->sij", Jg, Jg)
+    _, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
     Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
-    S = Hgg - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
+    S_s = Hgg_s - jnp.einsum("sij,sjk,slk->sil", Hgl, Hll_inv, Hgl)
     bl = jnp.einsum("sri,sr->si", Jl, r)
     g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
-    n = Jg.shape[-1]
-    meat = np.asarray(jnp.einsum("si,sj->ij", g, g)) * n_seg / max(n_seg - n, 1)
-    return np.asarray(0.5 * (S + S.T)), np.asarray(g), meat
+    return np.asarray(S_s), np.asarray(g)
+
+
+def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """The delete-one-segment jackknife covariance (n, n) of the globals: the fit without
+    segment ``s`` moves them by about ``(S - S_s)^-1 g_s`` (one Newton step), and the spread
+    of those moves over the ``real`` segments is the covariance (CR3: unlike the sandwich, it
+    does not shrink where a few segments hold most of a parameter's information)."""
+    S_s, g = S_s[real], g[real]
+    S = S_s.sum(axis=0)
+    d = np.stack([np.linalg.pinv(S - S_s[k]) @ g[k] for k in range(len(g))])
+    d = d - d.mean(axis=0)
+    G = len(g)
+    return (G - 1) / G * d.T @ d
 
 
 def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
     """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
-    dof``) and the cluster-robust one ``S^-1 (sum_s g_s g_s^T) S^-1`` over segments."""
+    dof``) and the cluster-robust one, the delete-one-segment jackknife (:func:`jackknife`)."""
     # Forward mode through the plain period (ad="native": the same values; the default
     # "jacobian" rule is built for reverse mode and compiles far slower under jacfwd).
     cfg_ad = replace(cfg, st=replace(cfg.st, ad="native"))
@@ -66,10 +88,17 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     n_seg = n_real_segments(segs)
     dof = n_data - len(cfg.free) - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
     s2 = float(jnp.sum(r**2)) / dof
-    # Cluster-robust ("sandwich") covariance, one cluster per segment: the residuals of a
-    # segment are correlated (encoder quantisation of a slowly moving piston is nearly
-    # constant for many samples), those of different segments are not.
-    S, _, meat = schur(r, Jg, Jl, n_seg)
+    # Cluster-robust covariance, one cluster per segment: the residuals of a segment are
+    # correlated (encoder quantisation of a slowly moving piston is nearly constant for many
+    # samples), those of different segments are not. The delete-one-segment jackknife, not
+    # the sandwich S^-1 (sum_s g_s g_s^T) S^-1: where a few segments hold most of what the logs
+    # say about a parameter (a valve transient, a break-away), the sandwich shrinks with their
+    # residuals. On 11 ok plants of bench.identify_random (63 parameter-plant pairs) the
+    # curvature's 95 % intervals held the truth in 71 % with the sandwich, 78 % with
+    # Gauss-Newton's, 92 % with the jackknife.
+    S_s, g = schur_parts(r, Jg, Jl)
+    S = S_s.sum(axis=0)
+    S = 0.5 * (S + S.T)
     # A direction the data do not see (a parameter without effect, as Fs pinned at Fs = Fc
     # where only max(Fs, Fc) matters) makes S singular: those directions are dropped from the
     # inverse and every parameter that loads on them gets an infinite variance.
@@ -77,7 +106,8 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
     seen = ev > NULL_EIG * max(ev.max(), 1e-300)
     S_inv = (V[:, seen] / ev[seen]) @ V[:, seen].T
     blind = np.any(np.abs(V[:, ~seen]) > 1e-6, axis=1)
-    cov_robust, cov_gn = S_inv @ meat @ S_inv, s2 * S_inv
+    cov_robust = jackknife(S_s, g, np.asarray(segs.log_index) >= 0)
+    cov_gn = s2 * S_inv
     for cov in (cov_robust, cov_gn):
         cov[blind, :] = cov[:, blind] = 0.0
         cov[blind, blind] = np.inf

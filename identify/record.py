@@ -120,10 +120,12 @@ def noise_model(names: list[str], noise_est: list[dict], sigmas: np.ndarray, sta
         "n_data": cv.n_data,
         "interval_method": (
             "curvature at the optimum: the Gauss-Newton J^T J of the weighted residuals with"
-            " the segment locals eliminated (Schur complement S); covariance S^-1 M S^-1"
-            " with M the sum over segments of the score outer products (cluster-robust:"
-            " residuals within a segment may be correlated); 95 % = +-1.96 sigma, in log"
-            " space for positive parameters. std_relative_gauss_newton: s^2 S^-1 with"
+            " the segment locals eliminated (Schur complement S); covariance by the"
+            " delete-one-segment jackknife, each segment's removal taken as the Newton step"
+            " (S - S_s)^-1 g_s (cluster-robust: residuals within a segment may be correlated,"
+            " and a few segments may hold most of a parameter's information); 95 % ="
+            " +-1.96 sigma, in log space for positive parameters. std_relative_gauss_newton:"
+            " s^2 S^-1 with"
             " s^2 = chi^2/dof, for comparison"
         ),
         "interval_scope": INTERVAL_SCOPE,

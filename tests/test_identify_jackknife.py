@@ -1,0 +1,69 @@
+"""The intervals' covariance (``identify.curvature.jackknife``) on clustered regressions built
+here: correlated errors within a cluster (a segment), a local offset per cluster eliminated as
+the fit eliminates a segment's locals, and one parameter whose information sits in six of 40
+clusters (as a valve transient or a break-away in a few segments of a log)."""
+
+import numpy as np
+
+from identify.curvature import jackknife, schur, schur_parts
+from identify.segments import N_LOCAL
+
+G, M = 40, 30  # clusters, rows per cluster
+TRUE = np.array([1.0, -0.5, 2.0])
+Z95 = 1.959963984540054
+
+
+def _draw(rng):
+    """Residuals and Jacobians at the least-squares fit of one clustered data set."""
+    x = rng.normal(size=(G, M, 3))
+    x[6:, :, 2] = 0.0  # the third parameter is seen in six clusters only
+    e = np.empty((G, M))
+    for g in range(G):  # AR(1) errors within a cluster, a scale per cluster
+        a = rng.normal(size=M)
+        for k in range(1, M):
+            a[k] = 0.8 * a[k - 1] + 0.6 * a[k]
+        e[g] = a * rng.uniform(0.5, 2.0)
+    offset = rng.normal(size=(G, 1))
+    y = np.einsum("gmi,i->gm", x, TRUE) + offset + e
+    A = np.zeros((G * M, 3 + G))
+    A[:, :3] = x.reshape(G * M, 3)
+    for g in range(G):
+        A[g * M : (g + 1) * M, 3 + g] = 1.0
+    beta = np.linalg.lstsq(A, y.ravel(), rcond=None)[0]
+    r = (A @ beta - y.ravel()).reshape(G, M)
+    Jl = np.zeros((G, M, N_LOCAL))
+    Jl[:, :, 0] = 1.0
+    return beta[:3], r, x, Jl
+
+
+def test_the_jackknife_covers_where_the_sandwich_shrinks():
+    rng = np.random.default_rng(7)
+    hits = {"jackknife": np.zeros(3), "sandwich": np.zeros(3)}
+    n = 200
+    for _ in range(n):
+        beta, r, Jg, Jl = _draw(rng)
+        S_s, g = schur_parts(r, Jg, Jl)
+        S, _, meat = schur(r, Jg, Jl, G)
+        S_inv = np.linalg.inv(S)
+        covs = {"jackknife": jackknife(S_s, g, np.ones(G, bool)),
+                "sandwich": S_inv @ meat @ S_inv}  # fmt: skip
+        for k, cov in covs.items():
+            hits[k] += np.abs(beta - TRUE) <= Z95 * np.sqrt(np.diag(cov))
+    cover = {k: v / n for k, v in hits.items()}
+    # every parameter near 95 % with the jackknife (binomial 2 sigma at 200 draws: +-3 %);
+    # measured 93.5 %, 93.5 %, 91 %
+    assert np.all(cover["jackknife"] >= 0.90), cover
+    # the parameter held by six clusters: the sandwich's interval too narrow (86 %, the same
+    # draws; with three clusters 80 % against the jackknife's 86 %)
+    assert cover["sandwich"][2] <= cover["jackknife"][2] - 0.04, cover
+
+
+def test_padding_segments_do_not_count():
+    rng = np.random.default_rng(1)
+    _, r, Jg, Jl = _draw(rng)
+    S_s, g = schur_parts(r, Jg, Jl)
+    pad = lambda a: np.concatenate([a, np.zeros((5, *a.shape[1:]))])  # noqa: E731
+    real = np.r_[np.ones(G, bool), np.zeros(5, bool)]
+    np.testing.assert_allclose(
+        jackknife(pad(S_s), pad(g), real), jackknife(S_s, g, np.ones(G, bool)), rtol=1e-12
+    )
