@@ -62,14 +62,20 @@ def reported_covariance(cov_xi: np.ndarray, table: dict[str, dict],
     """``cov_xi`` with each parameter whose reported interval was widened beyond the
     curvature's (:mod:`identify.profile`: ``ci95_curvature`` beside ``ci95``) scaled to the
     reported width, its correlations kept: the draws are then models within the intervals the
-    report gives."""
+    report gives. A parameter reported not determined gets an infinite variance (held at its
+    value by :func:`draws`), however large its finite one."""
     f = np.ones(len(free))
     for i, n in enumerate(free):
         q = table[n]
         if q.get("ci95") and q.get("ci95_curvature"):
             (a, b), (c, d) = q["ci95"], q["ci95_curvature"]
             f[i] = max(1.0, float(np.log(b / a) / np.log(d / c)))
-    return cov_xi * np.outer(f, f)
+    cov = cov_xi * np.outer(f, f)
+    out = [i for i, n in enumerate(free) if table[n].get("determined") is False]
+    cov[out, :] = 0.0
+    cov[:, out] = 0.0
+    cov[out, out] = np.inf
+    return cov
 
 
 def spread(log: RigLog, p: Params, u0: float, sets: list[dict[str, float]], st: Settings,

@@ -69,8 +69,9 @@ def parameter_table(
     for i, n in enumerate(free):
         b = core.BOUNDS[n]
         xi = core.values_to_xi(values, (n,))[0]
-        if b.log:
-            ci = [math.exp(xi - Z95 * std[i]), math.exp(xi + Z95 * std[i])]
+        if b.log:  # an interval beyond float range (a jackknife blown up by one segment): 0, inf
+            with np.errstate(over="ignore", under="ignore"):
+                ci = [float(np.exp(xi - Z95 * std[i])), float(np.exp(xi + Z95 * std[i]))]
             rel = float(std[i])
         else:
             ci = [xi - Z95 * std[i], xi + Z95 * std[i]]

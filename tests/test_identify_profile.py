@@ -81,3 +81,13 @@ def test_the_reported_interval_is_the_hull_and_an_unseen_parameter_stays_undeter
         t["Fc"]["ci95_curvature"], [13.0 * np.exp(-0.01), 13.0 * np.exp(0.01)]
     )
     assert t["Fc"]["profile"] is prof["Fc"] and not t["Fc"]["poorly_determined"]
+
+
+def test_a_variance_beyond_float_range_is_not_determined_not_a_crash():
+    """A finite variance whose interval overflows ``exp`` (the jackknife blown up by the one
+    segment that holds a parameter): not determined, no interval; the other kept."""
+    s = 0.01 / Z95
+    t = _table(np.diag([1e6, s**2]), {})
+    assert t["Fs"]["determined"] is False and t["Fs"]["ci95"] is None
+    assert "relative standard deviation" in t["Fs"]["reason"]
+    np.testing.assert_allclose(t["Fc"]["ci95"], [13.0 * np.exp(-0.01), 13.0 * np.exp(0.01)])
