@@ -67,8 +67,7 @@ def judge(rig, res, held, st) -> dict:
             "reason": r.get("reason"),
             "ci95": ci,
             "covered": None if not ci else bool(ci[0] <= truth[n] <= ci[1]),
-            "std": {k: r.get(k) for k in ("std_relative", "std_relative_gauss_newton",
-                                          "std_relative_jackknife")},  # fmt: skip
+            "std": {k: r.get(k) for k in ("std_relative", "std_relative_gauss_newton")},
         }
     # Held-out: the fitted free run's z error against the true parameters' (same model).
     name = "heldout"
