@@ -27,7 +27,15 @@ from .curvature import Curvature, schur
 from .normal import _blocks
 from .segments import N_LOCAL, Segments, n_real_segments
 
-T_LAG = 4.0  # |estimate| / standard error above which the lag is significant
+T_LAG = 4.0
+"""|estimate| / standard error above which the lag is significant. Without a lag the ratio is
+about standard normal (``tests/test_identify_lag.py``: 95 % within +-1.96 on problems built
+there); 4 leaves room for the heavier tail of a fitted stick-slip model. On the 30 plants of
+``bench/identify_random.json``: the three with a 1.2 to 1.9 ms lag at t = 14.5, 5.0, 8.8
+(estimates 0.76, 1.58, 1.51 ms); the 16 adequate ones within |t| <= 2.75; three effect-free
+plants at |t| 12 to 35, each a fit refused on other grounds too (wrong parameters). On 20
+fresh plants (``bench/identify_random_seed2013.json``): both lags (2.4, 2.7 ms) at t = 40 and
+18.5 (estimates 1.9, 2.1 ms), one dead band read as a lead (t = -4.2), no effect-free plant."""
 LAG_MIN = 0.5e-3  # s: a smaller lag is not flagged, however significant
 
 
