@@ -226,7 +226,9 @@ def summarize(records: list[dict]) -> dict:
 def _lag_shown(records: list[dict], lagged: bool) -> str:
     """``"k of n"``: of the plants with (or without) a pressure sensor lag, those whose report
     shows one (``identify.lag``; runs before the test: none)."""
-    mine = [r for r in records if (r["effect"] == "sensor_lag") == lagged and "params" in r]
+    mine = [
+        r for r in records if (r["effect"] == "sensor_lag") == lagged and r["status"] != "crashed"
+    ]
     shown = sum(bool((r.get("pressure_lag") or {}).get("shown")) for r in mine)
     return f"{shown} of {len(mine)}"
 
