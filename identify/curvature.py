@@ -67,8 +67,7 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
     of those moves over the ``real`` segments is the covariance (CR3: unlike the sandwich, it
     does not shrink where a few segments hold most of a parameter's information)."""
     S_s, g = S_s[real], g[real]
-    S = S_s.sum(axis=0)
-    d = np.stack([np.linalg.pinv(S - S_s[k]) @ g[k] for k in range(len(g))])
+    d = np.einsum("sij,sj->si", np.linalg.pinv(S_s.sum(axis=0)[None] - S_s), g)
     d = d - d.mean(axis=0)
     G = len(g)
     return (G - 1) / G * d.T @ d

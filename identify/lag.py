@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 from .curvature import Curvature, schur
-from .normal import _blocks
-from .segments import N_LOCAL, Segments, n_real_segments
+from .normal import local_gn_step
+from .segments import Segments, n_real_segments
 
 T_LAG = 4.0
 """|estimate| / standard error above which the lag is significant. Without a lag the ratio is
@@ -57,11 +57,9 @@ def pressure_rate(p: np.ndarray, mask: np.ndarray, Tc: float) -> np.ndarray:
 
 def after_step(r, Jg, Jl, step: np.ndarray) -> np.ndarray:
     """The linearised residuals (S, R) after the globals' step ``step`` (n,), each segment's
-    locals refitted to it (their Gauss-Newton step, as :func:`identify.normal.lm_step`'s)."""
-    _, _, Hgl, Hll, bl = (np.asarray(x) for x in _blocks(r, Jg, Jl))
-    Hll = Hll + 1e-9 * np.eye(N_LOCAL)
-    dl = -np.linalg.solve(Hll, (bl + np.einsum("sji,j->si", Hgl, step))[..., None])[..., 0]
-    return r + np.einsum("sri,i->sr", Jg, step) + np.einsum("sri,si->sr", Jl, dl)
+    locals refitted to it (:func:`identify.normal.local_gn_step` with the globals held)."""
+    r1 = r + np.einsum("sri,i->sr", Jg, step)
+    return r1 + np.einsum("sri,si->sr", Jl, np.asarray(local_gn_step(r1, Jl)))
 
 
 def test(cv: Curvature, segs: Segments, Tc: float) -> dict:
