@@ -13,13 +13,27 @@ So each held-out log's free run is repeated for ``ENSEMBLE`` parameter sets draw
 fit's covariance (normal in the coordinates ``xi``, :mod:`identify.coords`, widened to the
 reported intervals where :mod:`identify.profile` widened them; parameters the logs
 do not determine held at their values, they are reported as such), from the same start and
-initial spools, and each draw's position error ``e_k`` against the log is set beside the fit's
-``e``. Were the truth one of these draws, the 1.5x criterion would read ``e / e_k``: the log's
-free run is reported *determined* (a test of the fit) when at most ``1 - QUANTILE`` of the draws
-beat the fit by more than :data:`RATIO` (the ``QUANTILE`` of ``e / e_k`` at most ``RATIO``);
-otherwise the report says that models within the fit's intervals differ by more than that on
+initial spools, and each draw's free run is set beside the fit's: its RMS distance ``d_k`` from
+the fitted free run and its position error ``e_k`` against the log, beside the fit's ``e``. The
+log's free run is reported *determined* (a test of the fit) when both hold:
+
+- **No draw replays the log much closer.** Were the truth one of these draws, the 1.5x criterion
+  would read ``e / e_k``: at most ``1 - QUANTILE`` of the draws may beat the fit by more than
+  :data:`RATIO` (the ``QUANTILE`` of ``e / e_k`` at most ``RATIO``).
+- **The draws stay near the fitted run.** Were the fit right, the truth's free run would lie
+  about a draw's distance ``d`` from the fit's, and the log at the truth's own error ``e_t`` from
+  the truth's, the two independent: ``e**2 ~ d**2 + e_t**2``. A correct fit then meets
+  ``e <= RATIO e_t`` only where ``d <= e sqrt(1 - 1/RATIO**2)`` (:data:`SPREAD`, 0.745 at 1.5x), so
+  the ``QUANTILE`` of ``d_k`` may not exceed ``SPREAD e``. The first condition alone misses this:
+  on the randomized benchmark (seed 2013, plant 18) every parameter was within 3.8 % of the truth
+  and inside its interval, the draws' median distance from the fitted run was 877 um against the
+  fit's error of 96 um (the truth's: 9.6 um), one null moved by 1.1 mV (its interval +-3.6 mV)
+  took the truth's run to 144 um, and as most draws replayed the log worse than the fit, the
+  first rule called that free run determined.
+
+Otherwise the report says that models within the fit's intervals differ by more than that on
 this log, so its free run cannot validate the parameters (the log may hold what the fitted
-logs lack: fit it too). The draws' RMS distance from the fitted free run is reported beside.
+logs lack: fit it too).
 """
 
 from __future__ import annotations
@@ -36,6 +50,7 @@ ENSEMBLE = 16  # parameter draws per log
 QUANTILE = 0.9  # of the ratios e / e_k, compared with RATIO
 SEED = 1  # the draws' seed: the verdict is repeatable
 RATIO = 1.5  # the held-out criterion: a correct model's free run within 1.5x of the truth's
+SPREAD = float(np.sqrt(1.0 - 1.0 / RATIO**2))  # the draws' distance allowed, over e (docstring)
 
 
 def draws(values: dict[str, float], cov_xi: np.ndarray, free: tuple[str, ...], n: int,
@@ -98,25 +113,41 @@ def spread(log: RigLog, p: Params, u0: float, sets: list[dict[str, float]], st: 
 def judge(log: RigLog, run: dict, p: Params, u0: float, sets: list[dict[str, float]],
           st: Settings, n_max: int) -> dict:  # fmt: skip
     """One log's verdict from its free-run result ``run`` (:func:`identify.freerun.check_log`:
-    ``free``, ``initial_spools``, ``rms_z_m``): the draws' distances from the fitted free run,
-    the ``QUANTILE`` of ``e / e_k`` and whether the free run is determined (module docstring)."""
+    ``free``, ``initial_spools``, ``rms_z_m``): the draws' distances from the fitted free run and
+    their ``QUANTILE`` over the fit's error, the ``QUANTILE`` of ``e / e_k``, and whether the free
+    run is determined (both conditions of the module docstring)."""
     d, e_k = spread(log, p, u0, sets, st, n_max, run["initial_spools"], run["free"]["z"])
-    ratio = float(np.quantile(run["rms_z_m"] / np.maximum(e_k, 1e-12), QUANTILE))
+    e = run["rms_z_m"]
+    ratio = float(np.quantile(e / np.maximum(e_k, 1e-12), QUANTILE))
+    reach = float(np.quantile(d, QUANTILE) / max(e, 1e-12))
     return {
         "parameter_spread_z_m": {"median": float(np.median(d)), "max": float(np.max(d))},
         "draws_rms_z_m": {"median": float(np.median(e_k)), "min": float(np.min(e_k))},
         f"ratio_q{QUANTILE * 100:g}": ratio,
+        f"spread_q{QUANTILE * 100:g}_over_fit_error": reach,
         "draws": len(sets),
-        "determined": bool(ratio <= RATIO),
+        "determined": bool(ratio <= RATIO and reach <= SPREAD),
     }
 
 
 def line(name: str, q: dict, e: float) -> str:
-    """The report's sentence for a held-out log whose free run is not determined."""
-    r = q[f"ratio_q{QUANTILE * 100:g}"]
+    """The report's sentence for a held-out log whose free run is not determined, naming the
+    condition (or both) that failed."""
+    k = f"q{QUANTILE * 100:g}"
+    r, reach = q[f"ratio_{k}"], q[f"spread_{k}_over_fit_error"]
+    why = []
+    if r > RATIO:
+        why.append(
+            f"models within the fit's intervals replay it up to {r:.3g}x closer than the fit"
+            f" ({1 - QUANTILE:.0%} of {q['draws']} draws beyond)"
+        )
+    if reach > SPREAD:
+        why.append(
+            f"the free runs of models within the intervals lie {reach:.3g}x the fit's error from"
+            f" the fit's (the {QUANTILE:.0%} quantile of {q['draws']} draws; a correct fit meets"
+            f" {RATIO:g}x only below {SPREAD:.2f}x)"
+        )
     return (
-        f"held-out log {name}: models within the fit's intervals replay it up to {r:.3g}x closer"
-        f" than the fit ({e * 1e6:.3g} um RMS; {1 - QUANTILE:.0%} of {q['draws']} draws beyond):"
-        f" these logs do not determine its free run well enough for it to validate the"
-        f" parameters ({RATIO:g}x)"
+        f"held-out log {name} ({e * 1e6:.3g} um RMS): {'; '.join(why)}: these logs do not"
+        f" determine its free run well enough for it to validate the parameters"
     )

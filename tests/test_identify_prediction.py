@@ -70,6 +70,26 @@ def test_a_free_run_is_undetermined_where_the_intervals_allow_far_better_replays
     assert "do not determine" in prediction.line("held", q, run["rms_z_m"])
 
 
+def test_a_free_run_is_undetermined_where_the_draws_spread_beyond_the_fits_error(log):
+    """The fit at the truth, its intervals +-30 mV (95 %) in the first valve's null: almost
+    every draw replays the log worse than the fit (the first condition holds), but their free
+    runs lie far beyond the fit's error from the fit's, so a fit one such draw away from the
+    truth would have failed 1.5x: not determined, the spread named. With an interval of 1 mV
+    the draws stay within the fit's error of it: determined."""
+    sigma = {"z": 10e-6 / np.sqrt(12.0), "p1": 1500.0, "p2": 1500.0}
+    run = freerun.check_log(log, P, 0.0, 0.0, ST, len(log), sigma)
+    loose = prediction.draws(_values(), np.diag([1e-12, 1e-12, 0.015**2, 1e-12]), FREE, 16)
+    q = prediction.judge(log, run, P, P.u0, loose, ST, len(log))
+    assert q["ratio_q90"] <= prediction.RATIO  # no draw beats the fit by 1.5x
+    assert q["spread_q90_over_fit_error"] > 3.0 * prediction.SPREAD
+    assert not q["determined"]
+    text = prediction.line("held", q, run["rms_z_m"])
+    assert "the fit's error from the fit's" in text and "closer than the fit" not in text
+    narrow = prediction.draws(_values(), np.diag([1e-12, 1e-12, 0.0005**2, 1e-12]), FREE, 16)
+    q = prediction.judge(log, run, P, P.u0, narrow, ST, len(log))
+    assert q["determined"], q
+
+
 def test_draws_come_from_the_reported_intervals_where_the_profile_widened_them():
     """Fc's reported interval twice its curvature's width (in log): its standard deviation
     doubles, its correlation with Bv stays; Bv, reported as the curvature gave it, stays."""
