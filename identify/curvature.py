@@ -73,13 +73,17 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
     return (G - 1) / G * d.T @ d
 
 
+def native_ad(cfg: Config) -> Config:
+    """``cfg`` for forward mode through the plain period (ad="native": the same values; the
+    default "jacobian" rule is built for reverse mode and compiles far slower under jacfwd)."""
+    return replace(cfg, st=replace(cfg.st, ad="native"))
+
+
 def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
     """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
     dof``) and the cluster-robust one, the delete-one-segment jackknife (:func:`jackknife`)."""
-    # Forward mode through the plain period (ad="native": the same values; the default
-    # "jacobian" rule is built for reverse mode and compiles far slower under jacfwd).
-    cfg_ad = replace(cfg, st=replace(cfg.st, ad="native"))
+    cfg_ad = native_ad(cfg)
     r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
     Jg = Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))  # chain rule to xi
     # Data: the measured samples (the priors' residuals are counted with the locals they hold).

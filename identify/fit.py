@@ -25,7 +25,8 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
-from . import core, freerun, lag, noise, prediction, profile, record, traces
+from . import core, freerun, lag, noise, prediction, profile, record, stretches, traces
+from .curvature import schur_parts
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import INTERVAL_SCOPE as INTERVAL_SCOPE
@@ -148,6 +149,7 @@ def identify(
     stream: TextIO | None = sys.stderr,
     names: list[str] | None = None,
     heldout_names: list[str] | None = None,
+    max_fit_s: float | None = stretches.MAX_FIT_S,
 ) -> Identification:
     """Fit the ``free`` parameters of ``base`` to ``logs`` (see ``identify.core``).
 
@@ -172,6 +174,9 @@ def identify(
             same optimum on the bundled logs).
         stream: where the progress (one line per stage, :class:`Progress`) goes; None for
             silence.
+        max_fit_s: logs longer than this in all [s] are fitted on their most informative
+            stretches, and what the rest would change is checked (:mod:`identify.stretches`);
+            None fits every row.
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
     iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees
@@ -186,6 +191,8 @@ def identify(
         raise ValueError(f"search_iters = {search_iters}: must be >= 0")
     if iters < 1:
         raise ValueError(f"iters = {iters}: must be >= 1")
+    if max_fit_s is not None and not max_fit_s > 0:
+        raise ValueError(f"max_fit_s = {max_fit_s}: must be > 0 (or None: fit every row)")
     Tc = _check_logs(logs + list(heldout or []), base)
     check_params(base)
     _check_start(base, free)
@@ -200,10 +207,20 @@ def identify(
     assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
     noise_est = [noise.estimate(log, assumed) for log in logs]
     sigmas = np.array([[q[c]["sigma"] for c in noise.CHANNELS] for q in noise_est])
+    # Long logs: the fit on their most informative stretches, each one's noise its log's
+    # (identify.stretches); the rest is checked after the curvature.
+    whole = (logs, names, sigmas)
+    chosen = stretches.choose(logs, base.u0, max_fit_s) if max_fit_s is not None else None
+    if chosen is not None:
+        logs = [stretches.cut(logs[s.log], s) for s in chosen]
+        names = [stretches.name(names[s.log], whole[0][s.log], s) for s in chosen]
+        noise_est = [noise_est[s.log] for s in chosen]
+        sigmas = sigmas[[s.log for s in chosen]]
     segs = core.make_segments(logs, segment, sigmas, pad_to=segment_pad)
 
     # The starts, the search, Levenberg-Marquardt from the best (identify.starts).
-    progress = Progress(stream, () if second_opinion else ("second opinion",))
+    skip = () if second_opinion else ("second opinion",)
+    progress = Progress(stream, skip + (() if chosen is not None else ("rest of the logs",)))
     ms = multistart(logs, segs, base, cfg, st, starts=starts, search_iters=search_iters,
                     iters=iters, refine_starts=refine_starts, seed=seed, progress=progress,
                     timing=timing)  # fmt: skip
@@ -228,6 +245,19 @@ def identify(
         timing["second_opinion"] = time.perf_counter() - t
         progress.finish("second opinion")
 
+    # Long logs: the rows left out of the fit, their locals fitted at the fitted globals
+    # (identify.stretches); their step is taken beside the curvature.
+    part = None
+    if chosen is not None:
+        progress.start("rest of the logs")
+        t = time.perf_counter()
+        left = stretches.complement(chosen, whole[0], segment)
+        rest_logs = [stretches.cut(whole[0][s.log], s) for s in left]
+        rest_sigmas = whole[2][[s.log for s in left]]
+        part = stretches.check_rest(fr.w, segs, rest_logs, rest_sigmas, segment, base, cfg)
+        timing["rest_of_the_logs"] = time.perf_counter() - t
+        progress.finish("rest of the logs")
+
     # The curvature, the fit's problems and the parameter table (identify.verdict, .table).
     progress.start("curvature and fit quality")
     p_fit, du1, du2 = core.model_of(jnp.asarray(fr.w), base, free)
@@ -237,6 +267,12 @@ def identify(
     cv = core.curvature(fr.w, fr.deltas, segs, base, cfg)
     lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
     timing["curvature"] = time.perf_counter() - t
+
+    rest_q = None  # what the rows left out of the fit would change (identify.stretches)
+    if part is not None:
+        real = np.asarray(segs.log_index) >= 0
+        S_fit = schur_parts(cv.r, cv.Jg, cv.Jl)[0][real].sum(axis=0)
+        rest_q = stretches.rest_step(S_fit, part, cv.cov_xi, cv.s2, free, Z95)
     problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values)
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
     not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free
@@ -283,10 +319,14 @@ def identify(
         if not q["determined"]:
             heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])
     traces_.update(h_traces)
-    adequate = adequacy(stats, cv.s2, runs_, lag_q)
+    adequate = adequacy(stats, cv.s2, runs_, lag_q, rest_q)
     verdicts = data_verdicts(adequate, not_determined, cv.s2)  # apart from the fit's problems
     timing["fit_quality"] = time.perf_counter() - t
     progress.finish("curvature and fit quality")
+
+    stretch_q = stretches.summary(chosen, whole[0], whole[1], max_fit_s, rest_q)
+    if rest_q is not None and not rest_q["passed"]:
+        problems.append(stretches.line(rest_q, stretch_q["fitted_s"], stretch_q["logs_s"]))
 
     second: dict = {"solver": "none (disabled)"}
     if second_opinion:
@@ -301,6 +341,7 @@ def identify(
         "free": list(free),
         "logs": names,
         "heldout_logs": heldout_names,
+        "stretches": stretch_q,
         "parameters": pt.table,
         "valve_nulls": {n: values[n] for n in free if n.startswith("u0_")},
         "flow_gain": pt.flow_gain,

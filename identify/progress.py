@@ -11,10 +11,12 @@ STAGES = (
     ("Levenberg-Marquardt", 0.34),
     ("scans", 0.6),
     ("second opinion", 0.1),
+    ("rest of the logs", 0.1),
     ("curvature and fit quality", 0.05),
 )
 """The stages and their typical shares of the time after compilation (the bundled logs; the
-stages' seconds are in ``bench/identify_results.json``, ``stages_last_run_s``)."""
+stages' seconds are in ``bench/identify_results.json``, ``stages_last_run_s``). The "rest of the
+logs" runs only for logs fitted on stretches (:mod:`identify.stretches`); its share is a guess."""
 
 
 class Progress:

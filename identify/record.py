@@ -35,6 +35,7 @@ class IdentificationReport(Mapping[str, Any]):
     free: list[str]  # the fitted parameters
     logs: list[str]  # names of the fitted logs
     heldout_logs: list[str]
+    stretches: dict[str, Any]  # long logs: the stretches fitted and what the rest would change
     parameters: dict[str, dict[str, Any]]  # per free parameter: value, unit, ci95, ...
     valve_nulls: dict[str, float]
     flow_gain: dict[str, Any]  # the product Cd Kv Kva, with its interval

@@ -98,13 +98,14 @@ def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: in
 
 
 def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
-             lag_test: dict | None = None) -> dict:  # fmt: skip
+             lag_test: dict | None = None, rest: dict | None = None) -> dict:  # fmt: skip
     """Whether the model explains the logs: chi^2/dof overall and per log and channel against
     the noise, the pressure residuals' correlation in time (see the thresholds), the pressure
     readings' lag against the model (``lag_test``: :func:`identify.lag.test`'s result), and
     each log's free run (``free_runs``: :func:`identify.freerun.check_logs`' results, the
     held-out logs' included) against what noise and an uncertain start allow
-    (``freerun.T_MAX``)."""
+    (``freerun.T_MAX``), and for logs fitted on stretches the rows left out (``rest``:
+    :func:`identify.stretches.rest_step`'s result) at the fitted parameters."""
     free_runs = free_runs or {}
     reasons = []
     free_reasons = []
@@ -124,6 +125,12 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
                 worst_channels.append(f"{name} {c}")
                 if name not in worst_logs:
                     worst_logs.append(name)
+    if rest is not None and rest["chi2_per_dof_rest"] > CHI2_ADEQUATE_LOG:
+        reasons.append(
+            f"the rows left out of the fit: chi^2/dof {rest['chi2_per_dof_rest']:.3g} at the"
+            f" fitted parameters (> {CHI2_ADEQUATE_LOG:g})"
+        )
+        worst_logs.append("the rows left out of the fit")
     if lag_test is not None and lag_test["shown"]:
         reasons.append(lag.line(lag_test))
         worst_channels.append("p1 p2 (lag)")

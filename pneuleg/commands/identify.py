@@ -19,6 +19,7 @@ from pathlib import Path
 from data.logs import read_log
 from identify import core, report
 from identify.fit import identify, parse_free
+from identify.stretches import MAX_FIT_S
 from pneuleg.commands.common import add_params, flag_names, load_plant, prepare_out, seed
 from pneuleg.runtime import CommandError, add_cache_dir, use_compilation_cache
 from pneuleg_jax import Settings
@@ -48,6 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-second-opinion", action="store_true", help="skip scipy.optimize.least_squares"
     )
+    parser.add_argument(
+        "--max-fit-s",
+        type=float,
+        default=MAX_FIT_S,
+        metavar="S",
+        help=f"logs longer in all are fitted on their most informative stretches, the rest"
+        f" checked ({MAX_FIT_S:g} s; 0: every row)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--flow", choices=FLOW_FORMS, default="iso6358", help="valve flow form")
     parser.add_argument("--n-sub", type=int, default=Settings().n_sub, metavar="N")
@@ -65,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
         free = parse_free(args.free)
     if args.n_sub < 1:
         raise ValueError(f"--n-sub {args.n_sub}: must be >= 1")
+    if not args.max_fit_s >= 0:
+        raise ValueError(f"--max-fit-s {args.max_fit_s:g}: must be >= 0 (0: every row)")
     logs = [read_log(f, stroke=base.s) for f in args.logs]
     held = [read_log(f, stroke=base.s) for f in args.heldout]
     Tc = logs[0].Tc
@@ -99,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         stream=None if args.quiet else sys.stderr,
         names=names,
         heldout_names=hnames,
+        max_fit_s=args.max_fit_s or None,
     )
     report.write_results(out, result)
     if not result.ok:
