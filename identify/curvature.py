@@ -18,6 +18,11 @@ from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, n_real_segment
 
 NULL_EIG = 1e-13
 """Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
+KEEP_MIN = 1e-9
+"""A direction in which the fit without one segment keeps less than this fraction of the whole
+fit's information is that segment's alone (:func:`jackknife`)."""
+LOAD_MIN = 0.1
+"""A parameter lies along such a direction when it is at least this much of its unit vector."""
 
 
 class Curvature(NamedTuple):
@@ -65,12 +70,36 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
     """The delete-one-segment jackknife covariance (n, n) of the globals: the fit without
     segment ``s`` moves them by about ``(S - S_s)^-1 g_s`` (one Newton step), and the spread
     of those moves over the ``real`` segments is the covariance (CR3: unlike the sandwich, it
-    does not shrink where a few segments hold most of a parameter's information)."""
+    does not shrink where a few segments hold most of a parameter's information).
+
+    Where one segment holds all that the logs say in some direction (a single break-away for
+    ``F_s``), ``S - S_s`` is singular there and the fit without it is not defined: the
+    parameters along that direction get an infinite variance. That is decided in ``S``'s own
+    metric, by the fraction of information ``S - S_s`` keeps (:data:`KEEP_MIN`), not by a
+    pseudo-inverse's cutoff (``pinv`` drops singular values below 1e-15 of the largest: such a
+    direction either vanished from the moves, the parameter then reported determined, or
+    survived as rounding noise blown up, depending on the last bits)."""
     S_s, g = S_s[real], g[real]
-    d = np.einsum("sij,sj->si", np.linalg.pinv(S_s.sum(axis=0)[None] - S_s), g)
+    S = S_s.sum(axis=0)
+    S = 0.5 * (S + S.T)
+    ev, V = np.linalg.eigh(S)
+    seen = ev > NULL_EIG * max(ev.max(), 1e-300)
+    W = V[:, seen] / np.sqrt(ev[seen])  # W^T S W = I: the directions S sees, whitened
+    A = np.einsum("ia,sij,jb->sab", W, S[None] - S_s, W)
+    f, U = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))  # fractions kept without s
+    lost = f < KEEP_MIN
+    y = np.einsum("sac,sa->sc", U, g @ W) / np.where(lost, np.inf, f)
+    d = np.einsum("sac,sc->sa", U, y) @ W.T
     d = d - d.mean(axis=0)
     G = len(g)
-    return (G - 1) / G * d.T @ d
+    cov = (G - 1) / G * d.T @ d
+    dirs = np.einsum("ia,sac->sci", W, U)[lost]  # the lost directions in xi
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    held = np.any(np.abs(dirs) > LOAD_MIN, axis=0)
+    cov[held, :] = 0.0
+    cov[:, held] = 0.0
+    cov[held, held] = np.inf
+    return cov
 
 
 def native_ad(cfg: Config) -> Config:

@@ -67,3 +67,23 @@ def test_padding_segments_do_not_count():
     np.testing.assert_allclose(
         jackknife(pad(S_s), pad(g), real), jackknife(S_s, g, np.ones(G, bool)), rtol=1e-12
     )
+
+
+def test_a_parameter_one_cluster_holds_is_not_determined_however_the_inverse_rounds():
+    """The third parameter seen in one cluster only: without it the fit is not defined, so the
+    jackknife gives that parameter an infinite variance and keeps the others finite; with
+    rounding-sized noise on the segments' matrices, the same. Seen in two clusters, it is
+    finite."""
+    rng = np.random.default_rng(3)
+    _, r, Jg, Jl = _draw(rng)
+    Jg[1:, :, 2] = 0.0
+    S_s, g = schur_parts(r, Jg, Jl)
+    real = np.ones(G, bool)
+    for eps in (0.0, 1e-15, 1e-12):
+        cov = jackknife(S_s * (1.0 + eps * rng.normal(size=S_s.shape)), g, real)
+        assert np.isinf(cov[2, 2]) and np.all(np.isfinite(cov[:2, :2])), (eps, cov)
+        assert np.all(cov[:2, 2] == 0.0)
+    Jg2 = Jg.copy()
+    Jg2[1, :, 2] = rng.normal(size=M)
+    S2, g2 = schur_parts(r, Jg2, Jl)
+    assert np.all(np.isfinite(jackknife(S2, g2, real)))
