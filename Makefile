@@ -21,7 +21,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy pneuleg_jax pneuleg
+	$(BIN)/mypy pneuleg_jax pneuleg identify
 
 # Slow tests (marked @pytest.mark.slow) do not fit CI's budget with the rest; `make test-slow`.
 test: $(STAMP) lint

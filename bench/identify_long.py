@@ -1,12 +1,18 @@
-"""Long logs: ``pneuleg identify`` on the bundled PRBS log repeated to a given length.
+"""Long logs: ``pneuleg identify`` on a log of a given length.
 
     .venv/bin/python -m bench.identify_long [--minutes 1] [--devices 2] [--timeout-s 1800]
+        [--rig SEED] [--max-fit-s S] [--out F]
 
-Writes a log of ``--minutes`` at the bundled log's 1 kHz (the 3 s open-loop PRBS log repeated,
-time running on), runs the console script on it in a subprocess (``--devices`` CPU devices,
-the console script's other defaults) under a wall-clock limit, samples the child's CPU time
-every 10 s (a run that stops using CPU without finishing is the hang of issue 13), and writes
-``bench/identify_long_results.json``: wall time, exit status, peak memory, the CPU samples.
+Writes a log of ``--minutes`` at 1 kHz, runs the console script on it in a subprocess
+(``--devices`` CPU devices, the console script's other defaults, ``--max-fit-s`` passed on when
+given) under a wall-clock limit, samples the child's CPU time every 10 s (a run that stops using
+CPU without finishing is the hang of issue 13), and writes ``bench/identify_long_results.json``:
+wall time, exit status, peak memory, the CPU samples, the stretches fitted.
+
+The log is the bundled open-loop PRBS log repeated (time running on; the piston jumps where the
+copies meet, which no model explains), or with ``--rig SEED`` an open-loop PRBS of that length
+recorded on a random rig of :mod:`bench.random_rig` (its truth in the results; the valve nulls
+then fitted too).
 """
 
 from __future__ import annotations
@@ -43,6 +49,23 @@ def long_log(minutes: float, path: Path) -> int:
     return n
 
 
+def rig_log(minutes: float, seed: int, path: Path) -> tuple[int, dict]:
+    """An open-loop PRBS of ``minutes`` on the random rig ``seed`` (:mod:`bench.random_rig`),
+    written to ``path``; its row count and the rig's truth."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from bench import random_rig
+    from data import write_log
+
+    rng = np.random.default_rng(seed)
+    rig = random_rig.draw_rig(rng, None)
+    log = random_rig.simulate(rig, random_rig.draw_run(rng, rig.p, minutes * 60.0, "prbs"), rng)
+    write_log(path, log)
+    truth = {k: float(getattr(rig.p, k)) for k in ("Fs", "Fc", "Bv", "tau_v", "Cd")}
+    return len(log.t), truth | {"u0_1": float(rig.u0_1), "u0_2": float(rig.u0_2)}
+
+
 def _cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of process ``pid`` so far (Linux /proc), None if gone."""
     try:
@@ -57,13 +80,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--devices", type=int, default=2)
     ap.add_argument("--timeout-s", type=float, default=1800.0)
+    ap.add_argument("--rig", type=int, default=None, metavar="SEED")
+    ap.add_argument("--max-fit-s", type=float, default=None, metavar="S")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "long.csv"
-        rows = long_log(args.minutes, log)
+        truth = None
+        if args.rig is None:
+            rows = long_log(args.minutes, log)
+        else:
+            rows, truth = rig_log(args.minutes, args.rig, log)
         env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_NUM_CPU_DEVICES=str(args.devices))
         cmd = [str(PNEULEG), "identify", str(log), "--out", str(Path(tmp) / "out")]
+        if truth is not None:
+            cmd += ["--free", " ".join(truth)]
+        if args.max_fit_s is not None:
+            cmd += ["--max-fit-s", f"{args.max_fit_s:g}"]
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         samples = []
@@ -89,6 +122,13 @@ def main(argv: list[str] | None = None) -> int:
         "peak_rss_MiB": rss,
         "cpu_s_samples": samples,
         "status": result.get("status"),
+        "problems": result.get("problems"),
+        "truth": truth,
+        "parameters": {
+            n: {k: q.get(k) for k in ("value", "ci95", "determined")}
+            for n, q in result.get("parameters", {}).items()
+        },
+        "stretches": result.get("stretches"),
         "timing_s": result.get("timing_s"),
         "stderr_tail": err[-1500:],
         "load_average_end": os.getloadavg(),

@@ -103,7 +103,7 @@ def _static(logs: list[RigLog], forces: list[np.ndarray], p: Params, est: Estima
         F = np.convolve(F_raw, np.ones(5) / 5, mode="same")  # +-2 samples: PSE520 noise
         moved = np.flatnonzero(np.diff(z) != 0.0) + 1  # first sample of each new count
         start = 0  # first sample of the current count
-        for k in moved:
+        for k in moved.tolist():
             rest_len, start = k - start, k  # samples at the same count before k
             if rest_len < REST_MIN or not STOP_MARGIN < z[k - 1] < p.s - STOP_MARGIN:
                 continue

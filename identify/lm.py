@@ -113,7 +113,7 @@ def search(
 def levenberg_marquardt(
     w0: np.ndarray,
     deltas0: np.ndarray,
-    rest: np.ndarray,
+    rest: np.ndarray | jnp.ndarray,
     segs: Segments,
     base: Params,
     cfg: Config,

@@ -110,7 +110,7 @@ def parameter_table(
     poor_list = [n for n in free if table[n]["poorly_determined"]]
 
     # Identifiability verdict.
-    pairs = []
+    pairs: list[dict[str, Any]] = []
     for i in range(len(free)):
         for j in range(i + 1, len(free)):
             if abs(corr[i, j]) > CORRELATION_FLAG:

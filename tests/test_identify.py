@@ -244,6 +244,8 @@ def test_cli_refuses_bad_options(tmp_path, capsys, tiny_log):
     assert identify_cli([tiny_log, "--starts", "0", "--out", str(out)]) == 2
     assert "--starts" in capsys.readouterr().err
     assert identify_cli([tiny_log, "--segment-ms", "1", "--out", str(out)]) == 2
+    assert identify_cli([tiny_log, "--max-fit-s", "-1", "--out", str(out)]) == 2
+    assert "--max-fit-s -1: must be >= 0" in capsys.readouterr().err
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"Fc": 70.0}))  # a start outside Fc's bounds
     assert identify_cli([tiny_log, "--params", str(params), "--out", str(out)]) == 2
