@@ -83,6 +83,15 @@ def value_lines(report: Mapping[str, Any]) -> list[str]:
         )
         out.append(f"  {n} = {r['value']:.5g} {r['unit']}  {tail}")
     out += [f"  note: {q['note']}" for q in report.get("heldout_fit", {}).values() if "note" in q]
+    st = report.get("stretches") or {}
+    if st.get("used"):
+        q = st["rest"]
+        out.append(
+            f"  fitted on {len(st['stretches'])} stretches, {st['fitted_s']:.0f} s of"
+            f" {st['logs_s']:.0f} s; the rest would move the parameters by at most"
+            f" {q['largest']:.2g} of their 95 % half-widths (T = {q['T']:.3g} <="
+            f" {q['T_limit']:.3g})"
+        )
     return out
 
 

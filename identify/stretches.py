@@ -47,7 +47,7 @@ from .localfit import reseat_locals
 from .model import _arrays
 from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, _slope, make_segments
 
-MAX_FIT_S = 30.0
+MAX_FIT_S = 15.0
 """Seconds of log fitted at most (all logs together); longer logs are fitted on stretches."""
 WINDOW_S = 1.0
 """Length [s] of the windows the stretches are made of."""

@@ -151,3 +151,16 @@ def test_the_rest_check_steps_back_towards_the_truth(prbs):
             i = [free.index("Fc"), free.index("Bv")]
             left = np.abs(xi + step - xi_true)[i]
             assert np.all(left < tol * np.abs(xi - xi_true)[i]), (left, xi - xi_true)
+
+
+def test_the_closing_lines_say_how_much_of_the_logs_was_fitted():
+    from identify.report import value_lines
+
+    rest = {"largest": 0.41, "T": 5.2, "T_limit": 18.5}
+    rep = {"parameters": {"Fc": {"value": 13.0, "unit": "N", "ci95": [12.9, 13.1]}},
+           "stretches": {"used": True, "stretches": [{}, {}], "fitted_s": 15.0, "logs_s": 600.0,
+                         "rest": rest}}  # fmt: skip
+    lines = value_lines(rep)
+    assert lines[0].startswith("  Fc = 13 N  [12.9, 13.1]")
+    assert "fitted on 2 stretches, 15 s of 600 s" in lines[-1] and "at most 0.41" in lines[-1]
+    assert len(value_lines({**rep, "stretches": {"used": False}})) == 1
