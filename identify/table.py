@@ -96,7 +96,14 @@ def parameter_table(
         }
         if n in rel_ci:  # widened by the profile (a seen, positive parameter)
             table[n].update(ci95_curvature=ci_curvature, profile=prof)
-        if n not in not_determined and not rel <= REL_STD_FLAG:
+        if n not in not_determined and math.isinf(rel) and math.isfinite(std_gn[i]):
+            not_determined[n] = (
+                "one segment of the logs alone holds what they say about it (a single"
+                " break-away or valve transient), so its spread cannot be told from them"
+                f" (Gauss-Newton's relative standard deviation"
+                f" {table[n]['std_relative_gauss_newton']:.3g} assumes the model exact)"
+            )
+        elif n not in not_determined and not rel <= REL_STD_FLAG:
             not_determined[n] = (
                 f"the logs hardly constrain it (relative standard deviation {rel:.3g} > "
                 f"{REL_STD_FLAG:g})"

@@ -57,14 +57,14 @@ def test_the_threshold_scales_with_the_residual_variance_and_the_design_effect(m
     np.testing.assert_allclose(out["Fs"]["ci95"][0], lo1)
 
 
-def _table(cov, prof):
+def _table(cov, prof, cov_gn=None):
     from identify.curvature import Curvature
     from identify.table import parameter_table
     from pneuleg_jax import Params
 
     free = ("Fs", "Fc")
     values = {"Fs": 16.0, "Fc": 13.0}
-    cv = Curvature(cov, cov, 1.0, 1000, 1100)
+    cv = Curvature(cov, cov if cov_gn is None else cov_gn, 1.0, 1000, 1100)
     return parameter_table(cv, values, free, Params(), Params(), [], {}, prof).table
 
 
@@ -91,3 +91,13 @@ def test_a_variance_beyond_float_range_is_not_determined_not_a_crash():
     assert t["Fs"]["determined"] is False and t["Fs"]["ci95"] is None
     assert "relative standard deviation" in t["Fs"]["reason"]
     np.testing.assert_allclose(t["Fc"]["ci95"], [13.0 * np.exp(-0.01), 13.0 * np.exp(0.01)])
+
+
+def test_a_parameter_one_segment_holds_is_not_determined_and_says_so():
+    """Fs with an infinite jackknife variance (one segment holds it) but a finite
+    Gauss-Newton one: not determined, the reason naming the single segment."""
+    s = 0.01 / Z95
+    t = _table(np.diag([np.inf, s**2]), {}, cov_gn=np.diag([0.02**2, s**2]))
+    assert t["Fs"]["determined"] is False and t["Fs"]["ci95"] is None
+    assert "one segment of the logs alone holds" in t["Fs"]["reason"]
+    assert t["Fc"]["determined"] is True
