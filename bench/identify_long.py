@@ -1,7 +1,7 @@
 """Long logs: ``pneuleg identify`` on a log of a given length.
 
     .venv/bin/python -m bench.identify_long [--minutes 1] [--devices 2] [--timeout-s 1800]
-        [--rig SEED] [--max-fit-s S] [--out F]
+        [--rig SEED | --model] [--max-fit-s S] [--out F]
 
 Writes a log of ``--minutes`` at 1 kHz, runs the console script on it in a subprocess
 (``--devices`` CPU devices, the console script's other defaults, ``--max-fit-s`` passed on when
@@ -12,7 +12,8 @@ wall time, exit status, peak memory, the CPU samples, the stretches fitted.
 The log is the bundled open-loop PRBS log repeated (time running on; the piston jumps where the
 copies meet, which no model explains), or with ``--rig SEED`` an open-loop PRBS of that length
 recorded on a random rig of :mod:`bench.random_rig` (its truth in the results; the valve nulls
-then fitted too).
+then fitted too), or with ``--model`` an open-loop PRBS of the bundled logs' plant without its
+leak (:mod:`data.generate_logs`, integrated as the identified model is: the model exact).
 """
 
 from __future__ import annotations
@@ -66,6 +67,21 @@ def rig_log(minutes: float, seed: int, path: Path) -> tuple[int, dict]:
     return len(log.t), truth | {"u0_1": float(rig.u0_1), "u0_2": float(rig.u0_2)}
 
 
+def model_log(minutes: float, path: Path) -> tuple[int, dict]:
+    """An open-loop PRBS of ``minutes`` of the bundled plant without its leak
+    (:mod:`data.generate_logs`), written to ``path``; its row count and the truth."""
+    from data import generate_logs as gen
+    from data import read_log
+    from pneuleg_jax import Scenario
+
+    exp = gen.Experiment("long", "open", minutes * 60.0, Scenario(z0=0.12, p10=0.28e6,
+                         p20=0.29366e6), "long PRBS", prbs_amplitude=0.25)  # fmt: skip
+    src = gen.generate(path.parent / "model", leak=False, experiments=(exp,))[0]
+    path.write_bytes(src.read_bytes())
+    truth = {k: float(getattr(gen.TRUTH, k)) for k in ("Fs", "Fc", "Bv", "tau_v", "Cd")}
+    return len(read_log(str(path)).t), truth
+
+
 def _cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of process ``pid`` so far (Linux /proc), None if gone."""
     try:
@@ -80,21 +96,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--devices", type=int, default=2)
     ap.add_argument("--timeout-s", type=float, default=1800.0)
-    ap.add_argument("--rig", type=int, default=None, metavar="SEED")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--rig", type=int, default=None, metavar="SEED")
+    src.add_argument("--model", action="store_true")
     ap.add_argument("--max-fit-s", type=float, default=None, metavar="S")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "long.csv"
         truth = None
-        if args.rig is None:
-            rows = long_log(args.minutes, log)
-        else:
+        if args.rig is not None:
             rows, truth = rig_log(args.minutes, args.rig, log)
+        elif args.model:
+            rows, truth = model_log(args.minutes, log)
+        else:
+            rows = long_log(args.minutes, log)
         env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_NUM_CPU_DEVICES=str(args.devices))
         cmd = [str(PNEULEG), "identify", str(log), "--out", str(Path(tmp) / "out")]
-        if truth is not None:
-            cmd += ["--free", " ".join(truth)]
+        if args.rig is not None:
+            cmd += ["--free", " ".join(truth or {})]
         if args.max_fit_s is not None:
             cmd += ["--max-fit-s", f"{args.max_fit_s:g}"]
         t0 = time.perf_counter()

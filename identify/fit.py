@@ -208,7 +208,7 @@ def identify(
     noise_est = [noise.estimate(log, assumed) for log in logs]
     sigmas = np.array([[q[c]["sigma"] for c in noise.CHANNELS] for q in noise_est])
     # Long logs: the fit on their most informative stretches, each one's noise its log's
-    # (identify.stretches); the rest is checked after the curvature.
+    # (identify.stretches); the rest is checked after the second opinion.
     whole = (logs, names, sigmas)
     chosen = stretches.choose(logs, base.u0, max_fit_s) if max_fit_s is not None else None
     if chosen is not None:
