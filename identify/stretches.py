@@ -107,8 +107,9 @@ def choose(logs: list[RigLog], u0: float, max_fit_s: float = MAX_FIT_S,
     taken = np.zeros(len(x), bool)
     have = np.zeros(x.shape[1])
     used = 0
+    short = rows < window // 2  # a log's last few rows: too short to fit on their own
     while True:
-        left = ~taken & (used + rows <= budget)
+        left = ~taken & ~short & (used + rows <= budget)
         if not left.any():
             break
         gain = np.sum(np.sqrt(have + share), axis=1) - np.sum(np.sqrt(have))

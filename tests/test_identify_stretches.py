@@ -40,7 +40,8 @@ def test_short_logs_are_fitted_whole():
 def test_the_stretches_hold_the_budget_and_with_the_rest_every_row_once(seed):
     """Random logs (1 to 4, of 0.5 to 20 s, events anywhere) and budgets: the stretches lie
     inside their logs, hold at most the budget, do not overlap, are not adjacent (adjacent
-    windows are one stretch), and with :func:`complement` cover every row exactly once."""
+    windows are one stretch), none is a log's last few rows alone, and with :func:`complement`
+    they cover every row exactly once."""
     rng = np.random.default_rng(seed)
     logs = []
     for i in range(int(rng.integers(1, 5))):
@@ -55,6 +56,7 @@ def test_the_stretches_hold_the_budget_and_with_the_rest_every_row_once(seed):
         assert chosen is None
         return
     assert chosen is not None and sum(s.b - s.a for s in chosen) <= budget / TC + 1e-9
+    assert all(s.b - s.a >= 500 for s in chosen)  # no log's last few rows alone
     rest = stretches.complement(chosen, logs, min_rows=1)
     for i, log in enumerate(logs):
         count = np.zeros(len(log), int)
