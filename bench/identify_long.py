@@ -74,10 +74,9 @@ def model_log(minutes: float, path: Path) -> tuple[int, dict]:
     from data import read_log
     from pneuleg_jax import Scenario
 
-    exp = gen.Experiment("long", "open", minutes * 60.0, Scenario(z0=0.12, p10=0.28e6,
+    exp = gen.Experiment(path.stem, "open", minutes * 60.0, Scenario(z0=0.12, p10=0.28e6,
                          p20=0.29366e6), "long PRBS", prbs_amplitude=0.25)  # fmt: skip
-    src = gen.generate(path.parent / "model", leak=False, experiments=(exp,))[0]
-    path.write_bytes(src.read_bytes())
+    gen.generate(path.parent, leak=False, experiments=(exp,))  # writes path (and truth.json)
     truth = {k: float(getattr(gen.TRUTH, k)) for k in ("Fs", "Fc", "Bv", "tau_v", "Cd")}
     return len(read_log(str(path)).t), truth
 

@@ -34,6 +34,7 @@ class Curvature(NamedTuple):
     r: np.ndarray | None = None  # (S, 3 L + 3) the weighted residuals at the optimum
     Jg: np.ndarray | None = None  # (S, 3 L + 3, n) their Jacobian in the globals' xi
     Jl: np.ndarray | None = None  # (S, 3 L + 3, 6) ... and in the segments' locals
+    S: np.ndarray | None = None  # (n, n) the globals' Schur complement of J^T J (in xi)
 
 
 def _one(w, deltas, segs: Segments):
@@ -108,17 +109,30 @@ def native_ad(cfg: Config) -> Config:
     return replace(cfg, st=replace(cfg.st, ad="native"))
 
 
+def jacobians_xi(w, deltas, segs: Segments, base: Params, cfg: Config):
+    """``(r, Jg, Jl)`` of every segment at the globals ``w`` and locals ``deltas`` (S, 6), by
+    forward-mode AD through the plain period (:func:`native_ad`), ``Jg`` in the globals'
+    coordinates ``xi`` (the chain rule through ``dxi/dw``)."""
+    cfg_ad = native_ad(cfg)
+    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
+    return r, Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free))), Jl
+
+
+def data_and_dof(segs: Segments, n_free: int) -> tuple[int, int]:
+    """The measured samples of ``segs`` (three a row) and their degrees of freedom after
+    ``n_free`` globals and the real segments' locals (the priors' residuals are counted with
+    the locals they hold; a log's first segment has two more, its initial spools)."""
+    n_data = int(np.sum(np.asarray(segs.mask))) * 3
+    n_seg = n_real_segments(segs)
+    return n_data, n_data - n_free - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
+
+
 def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
     """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
     dof``) and the cluster-robust one, the delete-one-segment jackknife (:func:`jackknife`)."""
-    cfg_ad = native_ad(cfg)
-    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
-    Jg = Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))  # chain rule to xi
-    # Data: the measured samples (the priors' residuals are counted with the locals they hold).
-    n_data = int(np.sum(np.asarray(segs.mask))) * 3
-    n_seg = n_real_segments(segs)
-    dof = n_data - len(cfg.free) - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
+    r, Jg, Jl = jacobians_xi(w, deltas, segs, base, cfg)
+    n_data, dof = data_and_dof(segs, len(cfg.free))
     s2 = float(jnp.sum(r**2)) / dof
     # Cluster-robust covariance, one cluster per segment: the residuals of a segment are
     # correlated (encoder quantisation of a slowly moving piston is nearly constant for many
@@ -144,4 +158,4 @@ def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature
         cov[blind, :] = cov[:, blind] = 0.0
         cov[blind, blind] = np.inf
     return Curvature(cov_robust, cov_gn, s2, dof, n_data, np.asarray(r), np.asarray(Jg),
-                     np.asarray(Jl))  # fmt: skip
+                     np.asarray(Jl), S)  # fmt: skip

@@ -26,7 +26,6 @@ from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
 from . import core, freerun, lag, noise, prediction, profile, record, stretches, traces
-from .curvature import schur_parts
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import INTERVAL_SCOPE as INTERVAL_SCOPE
@@ -270,9 +269,7 @@ def identify(
 
     rest_q = None  # what the rows left out of the fit would change (identify.stretches)
     if part is not None:
-        real = np.asarray(segs.log_index) >= 0
-        S_fit = schur_parts(cv.r, cv.Jg, cv.Jl)[0][real].sum(axis=0)
-        rest_q = stretches.rest_step(S_fit, part, cv.cov_xi, cv.s2, free, Z95)
+        rest_q = stretches.rest_step(cv.S, part, cv.cov_xi, cv.s2, free, Z95)
     problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values)
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
     not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free

@@ -39,13 +39,10 @@ from scipy.stats import chi2
 from data.logs import RigLog, make_log
 from pneuleg_jax import Params
 
-from .coords import dxi_dw
-from .curvature import _one, native_ad, schur_parts
+from .curvature import data_and_dof, jacobians_xi, schur_parts
 from .initial import REST_MIN, V_SLIDE
-from .jacobian import jacobian_ad_b
 from .localfit import reseat_locals
-from .model import _arrays
-from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, _slope, make_segments
+from .segments import N_LOCAL, Config, Segments, _slope, make_segments
 
 MAX_FIT_S = 15.0
 """Seconds of log fitted at most (all logs together); longer logs are fitted on stretches."""
@@ -172,11 +169,9 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
     :func:`rest_step` takes (module docstring)."""
     n_fit = int(np.shape(fit_segs.u1)[0])
     segs = make_segments(rest_logs, segment, sigmas, pad_to=n_fit)
-    cfg_ad = native_ad(cfg)
-    J_xi = jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free)))
     n = len(cfg.free)
     S_rest, g_rest = np.zeros((n, n)), np.zeros(n)
-    chi2, n_data, n_seg, n_first = 0.0, 0, 0, 0
+    chi2, n_data, dof, n_seg = 0.0, 0, 0, 0
     for k in range(0, int(np.shape(segs.u1)[0]), n_fit):
         chunk = jax.tree.map(lambda a: a[k : k + n_fit] if np.ndim(a) else a, segs)  # noqa: B023
         real = np.asarray(chunk.log_index) >= 0
@@ -185,18 +180,15 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
         rest, deltas, _ = reseat_locals(jnp.asarray(w)[None], d0, rest0, chunk, base, cfg,
                                         RESEAT_ITERS)  # fmt: skip
         chunk = chunk._replace(rest=rest[0])
-        r, Jg, Jl = (
-            x[0] for x in jacobian_ad_b(*_one(w, deltas[0], chunk), _arrays(chunk), base, cfg_ad)
-        )
-        S_s, g = schur_parts(r, Jg @ J_xi, Jl)
+        r, Jg, Jl = jacobians_xi(w, deltas[0], chunk, base, cfg)
+        S_s, g = schur_parts(r, Jg, Jl)
         S_rest += S_s[real].sum(axis=0)
         g_rest += g[real].sum(axis=0)
-        chi2 += float(jnp.sum(jnp.asarray(r)[real] ** 2))
-        n_data += int(np.sum(np.asarray(chunk.mask)[real])) * 3
-        n_seg += int(real.sum())
-        n_first += int(np.sum(np.asarray(chunk.first)[real]))
+        chi2 += float(jnp.sum(r[real] ** 2))
+        rows, left = data_and_dof(chunk, 0)
+        n_data, dof, n_seg = n_data + rows, dof + left, n_seg + int(real.sum())
     return {"S": S_rest, "g": g_rest, "chi2": chi2, "n_data": n_data, "segments": n_seg,
-            "dof": n_data - N_SEGMENT_LOCAL * n_seg - 2 * n_first}  # fmt: skip
+            "dof": dof}  # fmt: skip
 
 
 def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,
