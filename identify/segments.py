@@ -116,13 +116,35 @@ def n_real_segments(segs: Segments) -> int:
 def _slope(z: np.ndarray, Tc: float, half: int = 5) -> np.ndarray:
     """Velocity [m/s] from the encoder: the least-squares slope over +-``half`` samples (the
     window shrinks at the ends). A 1 ms difference of a 10 um encoder jumps by 5 mm/s at
-    every count; the slope over 11 samples is ten times finer."""
+    every count; the slope over 11 samples is ten times finer.
+
+    The full windows at once, as shifted products summed in the order ``np.sum`` takes for a
+    short array (eight partial sums, then the rest in turn), so the result is the per-row
+    sum's to the bit (12.8 s a 10-minute log row by row, 0.1 s so); the shrunken end
+    windows row by row."""
+    z = np.asarray(z, float)
     n = len(z)
     v = np.zeros(n)
-    for k in range(n):
+    width = 2 * half + 1
+    if n >= width:
+        j = np.arange(width) - half
+        jc = j - j.mean()
+        terms = [jc[i] * z[i : n - width + 1 + i] for i in range(width)]
+        if width >= 8:
+            r = terms[:8]
+            for i in range(8, width - width % 8, 8):
+                r = [r[q] + terms[i + q] for q in range(8)]
+            acc = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+            rest = range(width - width % 8, width)
+        else:
+            acc, rest = terms[0], range(1, width)
+        for i in rest:
+            acc = acc + terms[i]
+        v[half : n - half] = acc / np.sum(jc**2) / Tc
+    for k in (*range(min(half, n)), *range(max(half, n - half), n)):
         lo, hi = max(0, k - half), min(n, k + half + 1)
         if hi - lo >= 2:
-            j = np.arange(lo, hi) - k
-            jc = j - j.mean()
+            jk = np.arange(lo, hi) - k
+            jc = jk - jk.mean()
             v[k] = float(np.sum(jc * z[lo:hi]) / np.sum(jc**2)) / Tc
     return v

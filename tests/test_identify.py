@@ -421,3 +421,17 @@ def test_the_report_record_is_the_json_it_replaces():
     assert rec["free"] == ["free"] and "params_note" not in rec
     rec.params_note = "note"
     assert list(rec.to_json())[-1] == "params_note" and rec["params_note"] == "note"
+
+
+@pytest.mark.parametrize("n", [1, 2, 6, 11, 12, 300])
+@pytest.mark.parametrize("half", [1, 3, 5, 8])
+def test_slope_is_each_windows_least_squares_slope(n, half):
+    """The vectorised slope against each row's own least-squares line (np.polyfit over the
+    window, shrunk at the ends), on a random encoder trace."""
+    rng = np.random.default_rng(n * 10 + half)
+    z = np.round(np.cumsum(rng.normal(0.0, 3.0, n))) * 1e-5
+    v = core._slope(z, 1e-3, half)
+    for k in range(n):
+        lo, hi = max(0, k - half), min(n, k + half + 1)
+        want = np.polyfit(np.arange(lo, hi) * 1e-3, z[lo:hi], 1)[0] if hi - lo >= 2 else 0.0
+        assert v[k] == pytest.approx(want, rel=1e-9, abs=1e-12), k
