@@ -2,6 +2,7 @@
 
 import csv
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -101,30 +102,12 @@ def read_log(path: str | os.PathLike, *, stroke: float = sensors.STROKE_M) -> Ri
     last = len(lines)
     while last > header_no and not lines[last - 1].strip():
         last -= 1
-    rows: list[list[str]] = []
-    row_line: list[int] = []
-    for i in range(header_no, last):
-        lineno = i + 1
-        line = lines[i]
-        if not line.strip():
-            raise LogError(f"{src}: line {lineno}: blank line among the data rows")
-        if line.lstrip().startswith("#"):
-            raise LogError(
-                f"{src}: line {lineno}: '#' line among the data rows (metadata goes before the"
-                " header)"
-            )
-        cells = _split_row(line, src, lineno)
-        if len(cells) != ncols:
-            raise LogError(
-                f"{src}: line {lineno}: {len(cells)} cells, the header (line {header_no}) has"
-                f" {ncols}"
-            )
-        rows.append(cells)
-        row_line.append(lineno)
-    if len(rows) < 2:
+    cols, row_line = _table(lines, header_no, last, ncols, src)
+    n_rows = len(row_line)
+    if n_rows < 2:
         at_line = row_line[-1] if row_line else header_no
         raise LogError(
-            f"{src}: line {at_line}: {len(rows)} data row{'s' * (len(rows) != 1)}; a log needs at"
+            f"{src}: line {at_line}: {n_rows} data row{'s' * (n_rows != 1)}; a log needs at"
             " least 2 (the sample period is their spacing)"
         )
 
@@ -134,13 +117,17 @@ def read_log(path: str | os.PathLike, *, stroke: float = sensors.STROKE_M) -> Ri
     for q, j in columns.items():
         name = header[j]
         exp = UNITS[q][_unit_of(name)]
-        out = np.empty(len(rows), dtype=np.float64)
-        for r, cells in enumerate(rows):
-            try:
-                out[r] = _to_float(cells[j], exp)
-            except _BadCell as e:
-                raise LogError(f"{src}: line {row_line[r]}, column {j + 1} {name!r}: {e}") from None
-        values[q] = _frozen(out)
+        fast = _column_floats(cols[j], exp)
+        if fast is None:  # a cell to report, or exponents to shift: cell by cell
+            fast = np.empty(n_rows, dtype=np.float64)
+            for r, cell in enumerate(cols[j]):
+                try:
+                    fast[r] = _to_float(cell, exp)
+                except _BadCell as e:
+                    raise LogError(
+                        f"{src}: line {row_line[r]}, column {j + 1} {name!r}: {e}"
+                    ) from None
+        values[q] = _frozen(fast)
         exps[q] = exp
 
     # Other columns: as read.
@@ -148,7 +135,7 @@ def read_log(path: str | os.PathLike, *, stroke: float = sensors.STROKE_M) -> Ri
     extra: dict[str, np.ndarray] = {}
     for j, name in enumerate(header):
         if j not in known_idx:
-            extra[name] = _frozen(_extra_column([cells[j] for cells in rows]))
+            extra[name] = _frozen(_extra_column(cols[j]))
 
     log = RigLog(
         t=values["t"],
@@ -174,7 +161,74 @@ def read_log(path: str | os.PathLike, *, stroke: float = sensors.STROKE_M) -> Ri
     return log
 
 
+_CSV_SPECIAL = re.compile('["\r\x00]')
+_SPACE = re.compile(r"\s")  # what str.strip() removes
+_BODY_SPECIAL = re.compile(r'["\x00#\s]')  # CR and spaces are \s
+
+
+def _table(lines: list[str], header_no: int, last: int, ncols: int, src: str):
+    """The data rows ``lines[header_no:last]`` as ``(columns, line numbers)``: each column a
+    list of its cells (stripped), each row's line number as an editor counts. Refuses a blank
+    or ``#`` line among them, a line that is not a CSV row, a row of other than ``ncols`` cells.
+
+    A body with no quoting, spaces, ``#``, CR, NUL or blank line is split all at once (a
+    10-minute log at 1 kHz in a fraction of a second, not seconds): its rows are then the
+    per-line reader's, and none of its refusals can apply but a row's cell count, checked by
+    its commas first."""
+    body = lines[header_no:last]
+    first = header_no + 1
+    if body and not any(_BODY_SPECIAL.search(line) or not line for line in body):
+        if all(line.count(",") == ncols - 1 for line in body):
+            flat = ",".join(body).split(",")
+            return [flat[j::ncols] for j in range(ncols)], list(range(first, first + len(body)))
+    rows: list[list[str]] = []
+    for lineno, line in enumerate(body, first):
+        if not line.strip():
+            raise LogError(f"{src}: line {lineno}: blank line among the data rows")
+        if line.lstrip().startswith("#"):
+            raise LogError(
+                f"{src}: line {lineno}: '#' line among the data rows (metadata goes before the"
+                " header)"
+            )
+        cells = _split_row(line, src, lineno)
+        if len(cells) != ncols:
+            raise LogError(
+                f"{src}: line {lineno}: {len(cells)} cells, the header (line {header_no}) has"
+                f" {ncols}"
+            )
+        rows.append(cells)
+    cols = [list(c) for c in zip(*rows, strict=True)] if rows else [[] for _ in range(ncols)]
+    return cols, list(range(first, first + len(rows)))
+
+
+def _column_floats(cells: list[str], exp: int) -> np.ndarray | None:
+    """A column's cells as :func:`_to_float` reads them, converted at once (a 10-minute log at
+    1 kHz in about a second instead of ten); None when a cell is not a plain decimal number or
+    overflows (the caller reads cell by cell for the message) or, with ``exp``, a cell has its
+    own exponent.
+
+    Python's ``float`` accepts what ``_NUMBER`` does and besides only underscores between
+    digits, ``inf`` and ``nan`` (and spaces, which cells have not): refused here. Without an
+    exponent of its own, ``_to_float``'s shifted text is the cell with ``e{exp}`` appended,
+    so the numbers are the same to the bit."""
+    joined = "".join(cells)
+    if "_" in joined or (exp and ("e" in joined or "E" in joined)):
+        return None
+    try:
+        if exp:
+            suffix = f"e{exp}"
+            out = np.array([float(c + suffix) for c in cells], dtype=np.float64)
+        else:
+            out = np.array(list(map(float, cells)), dtype=np.float64)
+    except ValueError:
+        return None
+    return out if np.all(np.isfinite(out)) else None
+
+
 def _split_row(line: str, src: str, lineno: int) -> list[str]:
+    if not _CSV_SPECIAL.search(line):  # no quoting, no stray CR or NUL: the reader's split
+        cells = line.split(",")
+        return [c.strip() for c in cells] if _SPACE.search(line) else cells
     try:
         cells = next(csv.reader([line], strict=True))
     except csv.Error as e:

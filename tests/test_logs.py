@@ -617,3 +617,63 @@ def test_error_messages_are_one_line(tmp_path):
         read_log(path)
     assert "\n" not in str(info.value)
     assert isinstance(info.value, ValueError)
+
+
+_CELL_NOISE = ["", " ", "0_5", "nan", "inf", "1e999", "1.2.3", "+", "e5", '"0.5"', "1e-3", "٣"]
+
+
+def test_the_fast_reader_reads_as_the_row_by_row_reader(tmp_path, monkeypatch):
+    """Random logs written in random ways (units with and without exponents, spaces, quoted
+    cells, CRLF, comments and blank lines among the rows, ragged rows, bad cells): the reader
+    gives the same arrays to the bit, or the same message, as with its whole-body and
+    whole-column paths switched off (``data.log_read``'s row-by-row, cell-by-cell reader)."""
+    import data.log_read as lr
+
+    rng = np.random.default_rng(20261222)
+    units = {"z": ["m", "mm"], "p1": ["MPa", "kPa", "bar", "Pa"], "p2": ["MPa", "bar"]}
+    outcomes = {"same arrays": 0, "same message": 0}
+    for case in range(120):
+        n = int(rng.integers(2, 40))
+        header = ["t_s", f"z_{rng.choice(units['z'])}", f"p1_{rng.choice(units['p1'])}",
+                  f"p2_{rng.choice(units['p2'])}", "u1_V", "u2_V"]  # fmt: skip
+        scale = {"m": 1, "mm": 1e3, "MPa": 1e-6, "kPa": 1e-3, "bar": 1e-5, "Pa": 1}
+        body, faulty = [], rng.random() < 0.6  # the other logs are clean
+        for k in range(n):
+            z, p1, p2 = 0.1 + 0.01 * rng.random(), 3e5 * (1 + rng.random()), 2e5 + rng.random()
+            cells = [f"{k * 1e-3:.6g}", f"{z * scale[header[1][2:]]:.7g}",
+                     f"{p1 * scale[header[2][3:]]:.7g}", f"{p2 * scale[header[3][3:]]:.7g}",
+                     f"{10 * rng.random():.4f}", f"{10 * rng.random():.4e}"]  # fmt: skip
+            if faulty and rng.random() < 0.03:
+                cells[int(rng.integers(1, 6))] = str(rng.choice(_CELL_NOISE))
+            if faulty and rng.random() < 0.02:
+                cells = cells[:-1]
+            if rng.random() < 0.05:
+                cells[int(rng.integers(0, 6))] = f' "{cells[1]}" '
+            body.append(",".join(cells))
+            if faulty and rng.random() < 0.01:
+                body.append(str(rng.choice(["", "# note", "  "])))
+        end = "\r\n" if case % 4 == 0 else "\n"
+        text = end.join([f"# case: {case}", ",".join(header), *body]) + end
+        path = tmp_path / f"log{case}.csv"
+        path.write_bytes(text.encode())
+
+        def read(path=path):
+            try:
+                log = read_log(path)
+            except LogError as e:
+                return str(e)
+            return [np.asarray(getattr(log, f)) for f in ("t", "z", "p1", "p2", "u1", "u2")]
+
+        fast = read()
+        with monkeypatch.context() as m:
+            m.setattr(lr, "_column_floats", lambda cells, exp: None)
+            m.setattr(lr, "_BODY_SPECIAL", re.compile(r"(?s).*"))  # every body row by row
+            slow = read()
+        if isinstance(slow, str):
+            assert fast == slow, case
+            outcomes["same message"] += 1
+        else:
+            assert not isinstance(fast, str), (case, fast)
+            assert all(np.array_equal(a, b) for a, b in zip(fast, slow, strict=True)), case
+            outcomes["same arrays"] += 1
+    assert min(outcomes.values()) >= 20, outcomes  # both kinds well represented
