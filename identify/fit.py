@@ -253,7 +253,8 @@ def identify(
         left = stretches.complement(chosen, whole[0], segment)
         rest_logs = [stretches.cut(whole[0][s.log], s) for s in left]
         rest_sigmas = whole[2][[s.log for s in left]]
-        part = stretches.check_rest(fr.w, segs, rest_logs, rest_sigmas, segment, base, cfg)
+        part = stretches.check_rest(fr.w, segs, rest_logs, rest_sigmas, segment, base, cfg,
+                                    [whole[1][s.log] for s in left])  # fmt: skip
         timing["rest_of_the_logs"] = time.perf_counter() - t
         progress.finish("rest of the logs")
 

@@ -94,7 +94,8 @@ def spool_starts(w, deltas, rest, segs: Segments, base: Params, cfg: Config) -> 
     return jnp.asarray(deltas)
 
 
-def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters: int = 8):
+def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters: int = 8,
+                  from_current: bool = True):  # fmt: skip
     """Each segment's locals and starting friction mode re-chosen at the globals ``w`` (B, n).
 
     Whether a piston that the encoder shows still is stuck (static friction holds it) or
@@ -107,6 +108,10 @@ def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, it
     ``SWITCH_GAIN`` over the current one (so that equivalent fits, as a fast piston started
     either way, do not flip back and forth).
 
+    ``from_current`` False: ``deltas`` are the measurements themselves (zero, fresh
+    segments), so the fit from the current locals in the other mode is the fresh one; it is
+    not run twice.
+
     Returns ``(rest (B, S), deltas (B, S, 6), changed count)``."""
     arrs = _arrays(segs)
     rest, deltas = jnp.asarray(rest), jnp.asarray(deltas)
@@ -116,7 +121,10 @@ def reseat_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, it
     zero = spool_starts(w, jnp.zeros_like(deltas).at[..., 4:].set(deltas[..., 4:]), rest,
                         segs, base, cfg)  # fmt: skip
     changed = np.zeros(best_c.shape, bool)
-    for mode, d_start in ((rest, zero), (~rest, zero), (~rest, deltas.at[..., 1].set(0.0))):
+    trials = [(rest, zero), (~rest, zero)]
+    if from_current:
+        trials.append((~rest, deltas.at[..., 1].set(0.0)))
+    for mode, d_start in trials:
         d, c = fit_locals(w, d_start, mode, segs, base, cfg, iters)
         better = (c < limit) & (c < best_c)
         rest = jnp.where(jnp.asarray(better), mode, rest)

@@ -42,7 +42,7 @@ from pneuleg_jax import Params
 from .curvature import data_and_dof, jacobians_xi, schur_parts
 from .initial import REST_MIN, V_SLIDE
 from .localfit import reseat_locals
-from .segments import N_LOCAL, Config, Segments, _slope, make_segments
+from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, _slope, make_segments
 
 MAX_FIT_S = 15.0
 """Seconds of log fitted at most (all logs together); longer logs are fitted on stretches."""
@@ -53,8 +53,14 @@ NEAR_NULL_V = 0.2
 JUMP_V = 0.02
 """A voltage change between two samples above this [V] counts as a valve transient."""
 MEASURES = ("sliding", "speed", "break_aways", "valve_transients", "flow", "near_null")
-RESEAT_ITERS = 4
-"""Levenberg-Marquardt iterations of the rest's locals at the fitted globals."""
+RESEAT_ITERS = 6
+"""Levenberg-Marquardt iterations of the rest's locals at the fitted globals. The step hardly
+depends on them (its score has the locals eliminated to first order: on 105 s of a random
+rig's rest T was 241.5, 242.1, 242.1 after 1, 4, 8), the rest's chi-square does: 1.75, 1.51,
+1.30, 1.30 per degree of freedom after 1, 4, 6, 8 (a stick-slip segment's locals converge
+slowly)."""
+N_WORST = 5
+"""Segments of the rest named in the report, those the fitted model explains worst."""
 ALPHA = 0.01
 """The rest's joint test's false-alarm rate (:func:`rest_step`)."""
 
@@ -161,34 +167,50 @@ def name(base: str, log: RigLog, s: Stretch) -> str:
 
 
 def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarray, segment: int,
-               base: Params, cfg: Config) -> dict:  # fmt: skip
-    """What the rows left out (``rest_logs``, their noise ``sigmas`` (n, 3)) would change: the
+               base: Params, cfg: Config, names: list[str] | None = None) -> dict:  # fmt: skip
+    """What the rows left out (``rest_logs``, their noise ``sigmas`` (n, 3), their logs'
+    names in the report ``names``) would change: the
     rest cut into segments of ``segment`` rows in chunks of the fit's segment count (so that
     the fit's compiled programs serve), each chunk's locals and modes fitted at the globals
     ``w``, the Schur complements and scores summed over the chunks, and the step
-    :func:`rest_step` takes (module docstring)."""
+    :func:`rest_step` takes (module docstring), and the :data:`N_WORST` segments of highest
+    chi-square per degree of freedom (``worst``: log, times, chi^2/dof)."""
     n_fit = int(np.shape(fit_segs.u1)[0])
     segs = make_segments(rest_logs, segment, sigmas, pad_to=n_fit)
     n = len(cfg.free)
     S_rest, g_rest = np.zeros((n, n)), np.zeros(n)
     chi2, n_data, dof, n_seg = 0.0, 0, 0, 0
+    seg_chi2, seg_log, seg_start, seg_rows = [], [], [], []
     for k in range(0, int(np.shape(segs.u1)[0]), n_fit):
         chunk = jax.tree.map(lambda a: a[k : k + n_fit] if np.ndim(a) else a, segs)  # noqa: B023
         real = np.asarray(chunk.log_index) >= 0
         rest0 = jnp.asarray(chunk.rest, bool)[None]
         d0 = jnp.zeros((1, n_fit, N_LOCAL))
         rest, deltas, _ = reseat_locals(jnp.asarray(w)[None], d0, rest0, chunk, base, cfg,
-                                        RESEAT_ITERS)  # fmt: skip
+                                        RESEAT_ITERS, from_current=False)  # fmt: skip
         chunk = chunk._replace(rest=rest[0])
         r, Jg, Jl = jacobians_xi(w, deltas[0], chunk, base, cfg)
         S_s, g = schur_parts(r, Jg, Jl)
         S_rest += S_s[real].sum(axis=0)
         g_rest += g[real].sum(axis=0)
         chi2 += float(jnp.sum(r[real] ** 2))
+        seg_chi2.append(np.asarray(jnp.sum(r**2, axis=1))[real])
+        seg_log.append(np.asarray(chunk.log_index)[real])
+        seg_start.append(np.asarray(chunk.start)[real])
+        seg_rows.append(np.asarray(jnp.sum(chunk.mask, axis=1))[real])
         rows, left = data_and_dof(chunk, 0)
         n_data, dof, n_seg = n_data + rows, dof + left, n_seg + int(real.sum())
+    names = names or [log.source for log in rest_logs]
+    c, li, a, length = (np.concatenate(x) for x in (seg_chi2, seg_log, seg_start, seg_rows))
+    per_dof = c / np.maximum(3 * length - N_SEGMENT_LOCAL, 1)
+    worst = []
+    for k in np.argsort(-per_dof)[:N_WORST]:
+        t = np.asarray(rest_logs[li[k]].t)
+        to_s = float(t[a[k] + int(length[k]) - 1])
+        worst.append({"log": names[li[k]], "from_s": float(t[a[k]]), "to_s": to_s,
+                      "chi2_per_dof": float(per_dof[k])})  # fmt: skip
     return {"S": S_rest, "g": g_rest, "chi2": chi2, "n_data": n_data, "segments": n_seg,
-            "dof": dof}  # fmt: skip
+            "dof": dof, "worst": worst}  # fmt: skip
 
 
 def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,
@@ -221,6 +243,7 @@ def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,
         "chi2_per_dof_rest": part["chi2"] / max(part["dof"], 1),
         "chi2_per_dof_fit": s2_fit,
         "segments": part["segments"],
+        "worst": part["worst"],
         "passed": bool(T <= limit),
     }
 
@@ -252,11 +275,16 @@ def summary(chosen: list[Stretch] | None, logs: list[RigLog], names: list[str],
 
 
 def line(q: dict, fitted_s: float, total_s: float) -> str:
-    """The problem's sentence when the rest is at odds with the stretches."""
+    """The problem's sentence when the rest is at odds with the stretches: what it would
+    change, and the two explanations (the stretches miss what the rest holds, or the model's
+    own error, not the noise, limits what these logs say; a longer fit tells which)."""
     worst = max(q["step_over_half_width"], key=q["step_over_half_width"].__getitem__)
     return (
         f"the {total_s - fitted_s:.0f} s of log left out of the fit (its {fitted_s:.0f} s of"
         f" stretches) would move the parameters beyond their intervals (T = {q['T']:.3g} >"
-        f" {q['T_limit']:.3g}; {worst} by {q['largest']:.2g} times its 95 % half-width): the"
-        f" stretches do not represent the logs (fit more of them: --max-fit-s)"
+        f" {q['T_limit']:.3g}; {worst} by {q['largest']:.2g} times its 95 % half-width; the"
+        f" rest's chi^2/dof {q['chi2_per_dof_rest']:.3g} against the fit's"
+        f" {q['chi2_per_dof_fit']:.3g}): the stretches miss something the rest holds, or the"
+        f" model's own error, not the noise, limits what these logs determine (fit more of"
+        f" them, --max-fit-s, to tell which)"
     )

@@ -128,7 +128,7 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
     if rest is not None and rest["chi2_per_dof_rest"] > CHI2_ADEQUATE_LOG:
         reasons.append(
             f"the rows left out of the fit: chi^2/dof {rest['chi2_per_dof_rest']:.3g} at the"
-            f" fitted parameters (> {CHI2_ADEQUATE_LOG:g})"
+            f" fitted parameters (> {CHI2_ADEQUATE_LOG:g}; worst {_where(rest['worst'][0])})"
         )
         worst_logs.append("the rows left out of the fit")
     if lag_test is not None and lag_test["shown"]:
@@ -229,3 +229,8 @@ def status_of(fit_problems: list[str], adequate: bool, determined: bool) -> str:
     if not adequate:
         return "inadequate"
     return "ok" if determined else "not_determined"
+
+
+def _where(seg: dict) -> str:
+    """A stretch of a log as ``LOG FROM-TO s``."""
+    return f"{seg['log']} {seg['from_s']:.3f}-{seg['to_s']:.3f} s"

@@ -388,6 +388,12 @@ def test_adequacy_names_the_worst_log_and_channel():
     assert not v["adequate"] and v["worst_logs"] == ["b"] and v["worst_channels"] == ["b p2"]
     assert "does NOT explain" in v["verdict"]
     assert not verdict.adequacy({"a": good}, 2.5)["adequate"]
+    worst = {"log": "long", "from_s": 33.65, "to_s": 33.699, "chi2_per_dof": 40.0}
+    rest = {"chi2_per_dof_rest": 3.5, "worst": [worst]}
+    v = verdict.adequacy({"a": good}, 1.05, rest=rest)
+    assert not v["adequate"] and "the rows left out of the fit" in v["worst_logs"]
+    assert "worst long 33.650-33.699 s" in v["verdict"], v
+    assert verdict.adequacy({"a": good}, 1.05, rest=rest | {"chi2_per_dof_rest": 2.9})["adequate"]
 
 
 def test_first_segments_carry_the_initial_spools_and_padding_is_empty(tiny_log):

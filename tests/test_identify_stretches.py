@@ -93,7 +93,8 @@ def test_the_rest_step_is_what_fitting_everything_would_give_on_a_linear_problem
     yb = B @ x_true + 0.3 + rng.normal(0.0, 0.1, 900)  # the rest holds an offset the fit lacks
     xa = np.linalg.lstsq(A, ya, rcond=None)[0]
     x_all = np.linalg.lstsq(np.vstack([A, B]), np.r_[ya, yb], rcond=None)[0]
-    part = {"S": B.T @ B, "g": B.T @ (B @ xa - yb), "chi2": 1.0, "dof": 1, "segments": 1}
+    part = {"S": B.T @ B, "g": B.T @ (B @ xa - yb), "chi2": 1.0, "dof": 1, "segments": 1,
+            "worst": []}  # fmt: skip
     cov = np.diag(np.full(n, 0.01**2))
     free = ("a", "b", "c", "d")
     q = stretches.rest_step(A.T @ A, part, cov, 1.0, free, 1.96)
@@ -141,8 +142,14 @@ def test_the_rest_check_steps_back_towards_the_truth(prbs):
     for shift, tol in ((1.0, None), (1.25, 0.3)):
         values = true | {"Fc": shift * true["Fc"], "Bv": shift * true["Bv"]}
         w = coords.w_of(values, free)
-        part = stretches.check_rest(w, fit_segs, [log], sigmas, 50, Params(), cfg)
+        part = stretches.check_rest(w, fit_segs, [log], sigmas, 50, Params(), cfg, ["prbs"])
         assert part["segments"] == -(-len(log) // 50) and part["dof"] > 0
+        worst = part["worst"]  # the segments the model explains worst, worst first
+        assert len(worst) == stretches.N_WORST and all(q["log"] == "prbs" for q in worst)
+        per_dof = [q["chi2_per_dof"] for q in worst]
+        assert per_dof == sorted(per_dof, reverse=True)
+        assert per_dof[0] >= part["chi2"] / part["dof"]  # the worst above the average
+        assert all(0.0 <= q["from_s"] < q["to_s"] <= log.t[-1] for q in worst)
         step = -np.linalg.pinv(part["S"]) @ part["g"]
         xi = coords.values_to_xi(values, free)
         if tol is None:
