@@ -4,7 +4,8 @@
         [--rig SEED | --model] [--max-fit-s S] [--out F]
 
 Writes a log of ``--minutes`` at 1 kHz, runs the console script on it in a subprocess
-(``--devices`` CPU devices, the console script's other defaults, ``--max-fit-s`` passed on when
+(``--devices`` CPU devices, the console script's other defaults but no compilation cache, so
+that every run pays its compilations as a first run does; ``--max-fit-s`` passed on when
 given) under a wall-clock limit, samples the child's CPU time every 10 s (a run that stops using
 CPU without finishing is the hang of issue 13), and writes ``bench/identify_long_results.json``:
 wall time, exit status, peak memory, the CPU samples, the stretches fitted.
@@ -111,7 +112,16 @@ def main(argv: list[str] | None = None) -> int:
         else:
             rows = long_log(args.minutes, log)
         env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_NUM_CPU_DEVICES=str(args.devices))
-        cmd = [str(PNEULEG), "identify", str(log), "--out", str(Path(tmp) / "out")]
+        # No compilation cache: every run pays its compilations, as a first run does.
+        cmd = [
+            str(PNEULEG),
+            "identify",
+            str(log),
+            "--out",
+            str(Path(tmp) / "out"),
+            "--cache-dir",
+            "",
+        ]
         if args.rig is not None:
             cmd += ["--free", " ".join(truth or {})]
         if args.max_fit_s is not None:

@@ -219,7 +219,12 @@ def identify(
 
     # The starts, the search, Levenberg-Marquardt from the best (identify.starts).
     skip = () if second_opinion else ("second opinion",)
-    progress = Progress(stream, skip + (() if chosen is not None else ("rest of the logs",)))
+    rest_chunks = None  # the rest's length over the fit's (the progress estimate's)
+    if chosen is not None:
+        fitted = sum(s.b - s.a for s in chosen)
+        rest_chunks = (sum(len(log) for log in whole[0]) - fitted) / fitted
+    progress = Progress(stream, skip + (() if chosen is not None else ("rest of the logs",)),
+                        rest_chunks)  # fmt: skip
     ms = multistart(logs, segs, base, cfg, st, starts=starts, search_iters=search_iters,
                     iters=iters, refine_starts=refine_starts, seed=seed, progress=progress,
                     timing=timing)  # fmt: skip

@@ -6,28 +6,53 @@ import time
 from typing import TextIO
 
 STAGES = (
-    ("equation-error start", 0.005),
-    ("search", 0.06),
+    ("equation-error start", 0.02),
+    ("search", 0.14),
     ("Levenberg-Marquardt", 0.34),
     ("scans", 0.6),
-    ("second opinion", 0.1),
-    ("rest of the logs", 0.1),
-    ("curvature and fit quality", 0.05),
+    ("second opinion", 0.15),
+    ("rest of the logs", 0.0),  # set by its size: :func:`shares`
+    ("curvature and fit quality", 0.44),
 )
-"""The stages and their typical shares of the time after compilation (the bundled logs; the
-stages' seconds are in ``bench/identify_results.json``, ``stages_last_run_s``). The "rest of the
-logs" runs only for logs fitted on stretches (:mod:`identify.stretches`); its share is a guess."""
+"""The stages and their typical shares of a first run's time, compilation included (a user's
+first run is the one that waits longest): the bundled logs' ``stages_first_run_s`` in
+``bench/identify_results.json`` (Levenberg-Marquardt 23.6 s, scans 39.5 s, second opinion
+6.3 s, curvature, profile and fit quality 30.4 s, most of it the forward-mode Jacobian's
+compilation), the long logs' in ``bench/identify_long_*results.json`` (second opinion 0.4 to
+0.6 of Levenberg-Marquardt's time)."""
+REST_FIXED = 0.3
+"""The share of the rest of a long log (:mod:`identify.stretches`) for its compilations, the
+forward-mode Jacobian's among them (then no longer the curvature's) ..."""
+REST_PER_FIT = 0.004
+"""... and per length of the fit it checks (a chunk of the fit's segment count). Measured on a
+random rig's open-loop PRBS fitted on 15 s (``bench.identify_long --rig 5``): the rest took
+0.99 times Levenberg-Marquardt's time for 105 s of rest (7 chunks), 1.31 times for 585 s (39)."""
+CURVATURE_AFTER_REST = 0.12
+"""The curvature stage's share once the rest has compiled its Jacobian (the same long logs:
+22 s against Levenberg-Marquardt's 61 s)."""
+
+
+def shares(rest_chunks: float | None) -> dict[str, float]:
+    """Each stage's share: :data:`STAGES`', with ``rest_chunks`` (the rest's length over the
+    fit's, None: no stretches) the rest's and the curvature's set as they then are."""
+    out = dict(STAGES)
+    if rest_chunks is not None:
+        out["rest of the logs"] = REST_FIXED + REST_PER_FIT * rest_chunks
+        out["curvature and fit quality"] = CURVATURE_AFTER_REST
+    return out
 
 
 class Progress:
     """One line per stage on ``stream``: its name, the time elapsed and an estimate of what is
     left, not one line per iteration. The estimate scales the time of the stages since the
-    search (which holds most of the compilation) by the typical shares of the rest
-    (:data:`STAGES`); before that there is none."""
+    search by the typical shares of the rest (:func:`shares`; ``rest_chunks``: the rest of a
+    long log over the fit's length, None when the logs are fitted whole); before that there
+    is none."""
 
-    def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = ()):
+    def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = (),
+                 rest_chunks: float | None = None):  # fmt: skip
         self.stream = stream
-        self.stages = [(n, w) for n, w in STAGES if n not in skip]
+        self.stages = [(n, w) for n, w in shares(rest_chunks).items() if n not in skip]
         self.total = sum(w for _, w in self.stages)
         self.done = 0.0
         self.t0 = time.perf_counter()
