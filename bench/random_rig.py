@@ -1,14 +1,15 @@
 """Random rigs and experiments for the identification benchmark (a test fixture).
 
 Not the bundled-log script (``data.generate_logs``) and not the identifier's assumptions: its
-own integration (``N_SUB`` substeps a period, the identifier uses 2), its own start conventions
-(a closed-loop step from its first row with the spools at null, a step with a pre-trigger that
-starts with them at null too, a log cut from a longer run, open-loop PRBS and chirps from null,
-moves into a stop), its own sensors (pressure noise, converter resolution and encoder count drawn
-per rig), per-valve nulls realised in the valve itself, and in a third of the rigs an effect the
-identified model does not have (a chamber leak, a valve dead band of 0.1..0.3 V, or a pressure
-sensor lag of 1..3 ms). The physics of the plant itself (chambers, flow, friction) is the model's:
-``pneuleg_jax.plant.period``, driven with the valve's effective command.
+own integration (``N_SUB`` substeps a period; the identifier's default is 1), its own start
+conventions (a closed-loop step from its first row with the spools at null, a step with a
+pre-trigger that starts with them at null too, a log cut from a longer run, open-loop PRBS and
+chirps from null, moves into a stop), its own sensors (pressure noise, converter resolution and
+encoder count drawn per rig), per-valve nulls realised in the valve itself, and in a third of
+the rigs an effect the identified model does not have (a chamber leak, a valve dead band of
+0.1..0.3 V, or a pressure sensor lag of 1..3 ms). The physics of the plant itself (chambers,
+flow, friction) is the model's: ``pneuleg_jax.plant.period``, driven with the valve's
+effective command.
 
 Truth ranges (issue 13): Fc 3..25 N, Fs/Fc 1..2, Bv 40..300 N s/m, tau_v 2..10 ms, flow gain
 (Cd) +-30 % about the default, valve nulls 5 V +-0.15 V.

@@ -310,6 +310,7 @@ def identify(
         float(du2), st, n_max,
         {n: {c: q[c]["sigma"] for c in noise.CHANNELS}
          for n, q in zip(names + heldout_names, noise_est + h_noise, strict=True)},
+        dict(zip(names, spool_eq, strict=True)),
     )  # fmt: skip
     heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
     # Does each held-out free run test the fit, or do models within the reported intervals

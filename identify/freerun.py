@@ -21,8 +21,13 @@ calibrated on the true model of fresh random rigs of ``bench.random_rig``
 
 A log whose piston moves at its first row (a log cut from a longer run) has no known start: a
 free run from rest says nothing about the model there, and the log is not tested (reported).
-The initial spools: of at rest for the first voltages and at null, the one whose free run is
-closer to the log (as for a held-out log).
+The initial spools: of at rest for the first voltages, at null and, for a fitted log, as the
+fit estimated them, the one whose free run is closer to the log (a held-out log has the first
+two). The third is what a log cut from a longer run needs, a long log's stretch above all: its
+spools at the first row are wherever the voltages before it left them. Measured on a random
+rig's PRBS stretch that starts at rest (``bench.random_rig``, the rig integrated as the
+identifier is, the fit's intervals all holding the truth): from rest p2's T was 29.6, from the
+fitted spools about 1.
 """
 
 from __future__ import annotations
@@ -32,10 +37,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from data.logs import RigLog
-from pneuleg_jax import Params, Settings, open_loop, valve
+from pneuleg_jax import Params, Settings, open_loop
 
 from . import noise
-from .traces import _fit_quality, free_run
+from .traces import _fit_quality, _initial_spools, free_run
 
 ENSEMBLE = 8  # perturbed starts per log
 T_MAX = 12.0
@@ -68,31 +73,31 @@ def _commands(log: RigLog, du1: float, du2: float, n_max: int):
 
 
 def replay(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
-           sigma: dict[str, float]):  # fmt: skip
-    """The free run with the initial spools (rest or null) closer to the log: (run, choice)."""
-    runs = {k: free_run(log, p, du1, du2, st, n_max, k) for k in ("rest", "null")}
+           sigma: dict[str, float], fitted=None):  # fmt: skip
+    """The free run with the initial spools (rest, null or, given, ``fitted``: two voltage
+    equivalents, :func:`identify.traces.free_run`) closer to the log: (run, choice)."""
+    options = {"rest": "rest", "null": "null"} | ({} if fitted is None else {"fitted": fitted})
+    runs = {k: free_run(log, p, du1, du2, st, n_max, v) for k, v in options.items()}
     err = {
         k: sum(float(np.mean((f[c] - getattr(log, c)) ** 2)) / sigma[c] ** 2 for c in sigma)
         for k, f in runs.items()
     }
     pick = min(err, key=err.get)
-    return runs[pick], pick
+    return runs[pick], pick, options[pick]
 
 
 def spread(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
-           sigma: dict[str, float], spools: str, centre: dict) -> dict[str, float]:  # fmt: skip
+           sigma: dict[str, float], spools, centre: dict) -> dict[str, float]:  # fmt: skip
     """Per channel: the mean square distance of ``ENSEMBLE`` free runs from perturbed starts to
-    the free run ``centre`` (see the module)."""
+    the free run ``centre`` (see the module), the initial spools ``spools`` as
+    :func:`identify.traces.free_run` takes them."""
     rng = np.random.default_rng(SEED)
     q = sigma["z"] * np.sqrt(12.0)  # one count
     z0 = log.z[0] + rng.uniform(-q / 2, q / 2, ENSEMBLE)
     p10 = log.p1[0] + rng.normal(0.0, sigma["p1"], ENSEMBLE)
     p20 = log.p2[0] + rng.normal(0.0, sigma["p2"], ENSEMBLE)
     u1, u2 = _commands(log, du1, du2, n_max)
-    if spools == "null":
-        xv = (0.0, 0.0)
-    else:
-        xv = (float(valve.spool_rest(u1[0], p)), float(valve.spool_rest(u2[0], p)))
+    xv = _initial_spools(log, p, du1, du2, spools)
     run = jax.vmap(
         lambda a, b, c: open_loop(
             p, u1, u2, log.Tc, a, b, c, st, jnp.asarray(xv[0]), jnp.asarray(xv[1])
@@ -116,16 +121,16 @@ def statistic(free: dict, log: RigLog, sigma: dict[str, float], spread_: dict[st
 
 
 def check_log(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
-              sigma: dict[str, float]) -> dict:  # fmt: skip
-    """One log's free run (``free``, with the ``initial_spools`` chosen) and its test: ``T`` per
-    channel, the position RMS [m], ``passed``; ``tested: False`` with the reason where the
-    log's start is unknown."""
-    free, pick = replay(log, p, du1, du2, st, n_max, sigma)
-    out = {"free": free, "initial_spools": pick,
+              sigma: dict[str, float], fitted=None) -> dict:  # fmt: skip
+    """One log's free run (``free``, with the ``initial_spools`` chosen; ``fitted``: the fit's
+    estimate of them, for a fitted log) and its test: ``T`` per channel, the position RMS [m],
+    ``passed``; ``tested: False`` with the reason where the log's start is unknown."""
+    free, pick, spools = replay(log, p, du1, du2, st, n_max, sigma, fitted)
+    out = {"free": free, "initial_spools": pick, "spools": spools,
            "rms_z_m": float(np.sqrt(np.mean((free["z"] - log.z) ** 2)))}  # fmt: skip
     if not starts_at_rest(log):
         return out | {"tested": False, "reason": "the piston moves at its first row"}
-    s = spread(log, p, du1, du2, st, n_max, sigma, pick, free)
+    s = spread(log, p, du1, du2, st, n_max, sigma, spools, free)
     t = statistic(free, log, sigma, s)
     return out | {
         "tested": True,
@@ -136,14 +141,19 @@ def check_log(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_ma
 
 
 def check_logs(logs: dict[str, RigLog], p: Params, du1: float, du2: float, st: Settings,
-               n_max: int, sigmas: dict[str, dict[str, float]]) -> dict[str, dict]:  # fmt: skip
-    """:func:`check_log` for each named log (``sigmas``: each log's noise per channel)."""
-    return {n: check_log(log, p, du1, du2, st, n_max, sigmas[n]) for n, log in logs.items()}
+               n_max: int, sigmas: dict[str, dict[str, float]],
+               fitted: dict | None = None) -> dict[str, dict]:  # fmt: skip
+    """:func:`check_log` for each named log (``sigmas``: each log's noise per channel;
+    ``fitted``: the fitted logs' initial spools by name, as the fit estimated them)."""
+    fitted = fitted or {}
+    return {n: check_log(log, p, du1, du2, st, n_max, sigmas[n], fitted.get(n))
+            for n, log in logs.items()}  # fmt: skip
 
 
 def report(results: dict[str, dict]) -> dict:
-    """The JSON-ready part of :func:`check_logs`' results (no traces)."""
-    return {n: {k: v for k, v in q.items() if k != "free"} for n, q in results.items()}
+    """The JSON-ready part of :func:`check_logs`' results (no traces, the spools by name)."""
+    return {n: {k: v for k, v in q.items() if k not in ("free", "spools")}
+            for n, q in results.items()}  # fmt: skip
 
 
 def heldout(results: dict[str, dict], names: list[str], logs: list[RigLog]) -> tuple[dict, dict]:

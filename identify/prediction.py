@@ -113,10 +113,10 @@ def spread(log: RigLog, p: Params, u0: float, sets: list[dict[str, float]], st: 
 def judge(log: RigLog, run: dict, p: Params, u0: float, sets: list[dict[str, float]],
           st: Settings, n_max: int) -> dict:  # fmt: skip
     """One log's verdict from its free-run result ``run`` (:func:`identify.freerun.check_log`:
-    ``free``, ``initial_spools``, ``rms_z_m``): the draws' distances from the fitted free run and
+    ``free``, ``spools``, ``rms_z_m``): the draws' distances from the fitted free run and
     their ``QUANTILE`` over the fit's error, the ``QUANTILE`` of ``e / e_k``, and whether the free
     run is determined (both conditions of the module docstring)."""
-    d, e_k = spread(log, p, u0, sets, st, n_max, run["initial_spools"], run["free"]["z"])
+    d, e_k = spread(log, p, u0, sets, st, n_max, run["spools"], run["free"]["z"])
     e = run["rms_z_m"]
     ratio = float(np.quantile(e / np.maximum(e_k, 1e-12), QUANTILE))
     reach = float(np.quantile(d, QUANTILE) / max(e, 1e-12))

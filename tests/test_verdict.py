@@ -83,3 +83,35 @@ def test_a_log_that_starts_moving_is_not_tested():
     still = SimpleNamespace(z=np.r_[np.full(20, 0.1), np.linspace(0.1, 0.2, 50)])
     moving = SimpleNamespace(z=np.linspace(0.1, 0.2, 70))
     assert freerun.starts_at_rest(still) and not freerun.starts_at_rest(moving)
+
+
+def test_a_fitted_log_cut_mid_transient_is_replayed_from_its_fitted_spools():
+    """A log that starts at rest with its spools off rest and null (a stretch cut from a longer
+    run), made by the model itself with the spools 0.4 V off: from rest or null its free run
+    leaves it (T above T_MAX: 21 for z); with the fit's spools among the starts it is chosen and the
+    true model passes."""
+    import jax.numpy as jnp
+
+    from data.logs import make_log
+    from pneuleg_jax import Params, Settings, open_loop, valve
+
+    p, st, n, Tc = Params(), Settings(), 600, 1e-3
+    rng = np.random.default_rng(4)
+    u1 = np.r_[np.full(60, 5.0), np.repeat(5.0 + rng.choice([-0.3, 0.3], n // 30 - 2), 30)]
+    u2 = 10.0 - u1
+    e = (0.4, -0.4)  # the spools' offsets from rest for the first voltages [V equivalent]
+    xv = [float(valve.spool_rest(u[0], p)) + p.Kv * d for u, d in ((u1, e[0]), (u2, e[1]))]
+    tr = open_loop(p, jnp.asarray(u1), jnp.asarray(u2), Tc, 0.1, 2.3e5, 2.4366e5, st,
+                   jnp.asarray(xv[0]), jnp.asarray(xv[1]))  # fmt: skip
+    z = np.round(np.asarray(tr.z)[:n] / 1e-5) * 1e-5
+    p1 = np.asarray(tr.p1)[:n] + rng.normal(0.0, 2e3, n)
+    p2 = np.asarray(tr.p2)[:n] + rng.normal(0.0, 2e3, n)
+    log = make_log(np.arange(n) * Tc, z, p1, p2, u1, u2)
+    assert freerun.starts_at_rest(log) and np.ptp(z) > 1e-3  # at rest, then it moves
+    sigma = {"z": 1e-5 / np.sqrt(12.0), "p1": 2e3, "p2": 2e3}
+    alone = freerun.check_log(log, p, 0.0, 0.0, st, n, sigma)
+    assert alone["initial_spools"] in ("rest", "null") and not alone["passed"], alone["T"]
+    with_fit = freerun.check_log(log, p, 0.0, 0.0, st, n, sigma, fitted=e)
+    assert with_fit["initial_spools"] == "fitted" and with_fit["passed"], with_fit["T"]
+    assert max(with_fit["T"].values()) < 3.0
+    assert "spools" not in freerun.report({"a": with_fit})["a"]
