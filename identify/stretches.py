@@ -277,7 +277,10 @@ def summary(chosen: list[Stretch] | None, logs: list[RigLog], names: list[str],
 def line(q: dict, fitted_s: float, total_s: float) -> str:
     """The problem's sentence when the rest is at odds with the stretches: what it would
     change, and the two explanations (the stretches miss what the rest holds, or the model's
-    own error, not the noise, limits what these logs say; a longer fit tells which)."""
+    own error, not the noise, limits what these logs say; a longer fit tells which). The
+    integration is named: a random rig integrated at 6 substeps a period failed so on 10 and on
+    2 minutes of PRBS (T = 88 and 242 against 18.5), the same rig integrated at the
+    identifier's 1 passed (T = 4.9 on 2 minutes, every interval holding the truth)."""
     worst = max(q["step_over_half_width"], key=q["step_over_half_width"].__getitem__)
     return (
         f"the {total_s - fitted_s:.0f} s of log left out of the fit (its {fitted_s:.0f} s of"
@@ -285,6 +288,6 @@ def line(q: dict, fitted_s: float, total_s: float) -> str:
         f" {q['T_limit']:.3g}; {worst} by {q['largest']:.2g} times its 95 % half-width; the"
         f" rest's chi^2/dof {q['chi2_per_dof_rest']:.3g} against the fit's"
         f" {q['chi2_per_dof_fit']:.3g}): the stretches miss something the rest holds, or the"
-        f" model's own error, not the noise, limits what these logs determine (fit more of"
-        f" them, --max-fit-s, to tell which)"
+        f" model's own error, not the noise, limits what these logs determine (its integration"
+        f" among the suspects: --n-sub; fit more of the logs, --max-fit-s, to tell which)"
     )

@@ -103,6 +103,10 @@ def parameter_table(
                 f" (Gauss-Newton's relative standard deviation"
                 f" {table[n]['std_relative_gauss_newton']:.3g} assumes the model exact)"
             )
+        elif n not in not_determined and math.isinf(rel):
+            not_determined[n] = (
+                "the logs hold nothing about it (the cost is flat along it: no finite variance)"
+            )
         elif n not in not_determined and not rel <= REL_STD_FLAG:
             not_determined[n] = (
                 f"the logs hardly constrain it (relative standard deviation {rel:.3g} > "

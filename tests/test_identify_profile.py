@@ -76,6 +76,7 @@ def test_the_reported_interval_is_the_hull_and_an_unseen_parameter_stays_undeter
     s = 0.01 / Z95
     t = _table(np.diag([np.inf, s**2]), prof)
     assert t["Fs"]["determined"] is False and t["Fs"]["ci95"] is None
+    assert "the logs hold nothing about it" in t["Fs"]["reason"], t["Fs"]["reason"]
     np.testing.assert_allclose(t["Fc"]["ci95"], [13.0 * 0.97, 13.0 * 1.015])
     np.testing.assert_allclose(
         t["Fc"]["ci95_curvature"], [13.0 * np.exp(-0.01), 13.0 * np.exp(0.01)]
