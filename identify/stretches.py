@@ -168,13 +168,13 @@ def name(base: str, log: RigLog, s: Stretch) -> str:
 
 def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarray, segment: int,
                base: Params, cfg: Config, names: list[str] | None = None) -> dict:  # fmt: skip
-    """What the rows left out (``rest_logs``, their noise ``sigmas`` (n, 3), their logs'
-    names in the report ``names``) would change: the
-    rest cut into segments of ``segment`` rows in chunks of the fit's segment count (so that
-    the fit's compiled programs serve), each chunk's locals and modes fitted at the globals
-    ``w``, the Schur complements and scores summed over the chunks, and the step
-    :func:`rest_step` takes (module docstring), and the :data:`N_WORST` segments of highest
-    chi-square per degree of freedom (``worst``: log, times, chi^2/dof)."""
+    """What the rows left out (``rest_logs``, their noise ``sigmas`` (n, 3), their logs' names
+    in the report ``names``) would change: the rest cut into segments of ``segment`` rows in
+    chunks of the fit's segment count (so that the fit's compiled programs serve), each
+    chunk's locals and modes fitted at the globals ``w``, the Schur complements and scores
+    summed over the chunks for the step :func:`rest_step` takes (module docstring), and the
+    :data:`N_WORST` segments of highest chi-square per degree of freedom (``worst``: log,
+    times, chi^2/dof)."""
     n_fit = int(np.shape(fit_segs.u1)[0])
     segs = make_segments(rest_logs, segment, sigmas, pad_to=n_fit)
     n = len(cfg.free)
@@ -201,7 +201,8 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
         rows, left = data_and_dof(chunk, 0)
         n_data, dof, n_seg = n_data + rows, dof + left, n_seg + int(real.sum())
     names = names or [log.source for log in rest_logs]
-    c, li, a, length = (np.concatenate(x) for x in (seg_chi2, seg_log, seg_start, seg_rows))
+    c, li, a, length = (np.concatenate([*x, np.zeros(0, int)]) for x in
+                        (seg_chi2, seg_log, seg_start, seg_rows))  # fmt: skip
     per_dof = c / np.maximum(3 * length - N_SEGMENT_LOCAL, 1)
     worst = []
     for k in np.argsort(-per_dof)[:N_WORST]:

@@ -128,7 +128,9 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
     if rest is not None and rest["chi2_per_dof_rest"] > CHI2_ADEQUATE_LOG:
         reasons.append(
             f"the rows left out of the fit: chi^2/dof {rest['chi2_per_dof_rest']:.3g} at the"
-            f" fitted parameters (> {CHI2_ADEQUATE_LOG:g}; worst {_where(rest['worst'][0])})"
+            f" fitted parameters (> {CHI2_ADEQUATE_LOG:g}"
+            + "".join(f"; worst {_where(q)}" for q in rest.get("worst", [])[:1])
+            + ")"
         )
         worst_logs.append("the rows left out of the fit")
     if lag_test is not None and lag_test["shown"]:

@@ -173,3 +173,25 @@ def test_the_closing_lines_say_how_much_of_the_logs_was_fitted():
     assert lines[0].startswith("  Fc = 13 N  [12.9, 13.1]")
     assert "fitted on 2 stretches, 15 s of 600 s" in lines[-1] and "at most 0.41" in lines[-1]
     assert len(value_lines({**rep, "stretches": {"used": False}})) == 1
+
+
+def test_a_rest_too_short_for_a_segment_is_checked_as_empty():
+    """Stretches that leave only runs shorter than a segment: no rest segments, a zero step
+    that passes, no worst segments, and the adequacy verdict does not trip over it."""
+    from identify import core, verdict
+
+    n = 200
+    t = np.arange(n) * 1e-3
+    log = make_log(t, np.full(n, 0.1), np.full(n, 2e5), np.full(n, 2e5), np.full(n, 5.0),
+                   np.full(n, 5.0))  # fmt: skip
+    free = core.DEFAULT_FREE
+    cfg = core.Config(free=free, Tc=1e-3)
+    fit_segs = core.make_segments([log], 50)
+    sigmas = np.zeros((0, 3))
+    part = stretches.check_rest(np.zeros(len(free)), fit_segs, [], sigmas, 50, Params(), cfg)
+    assert part["segments"] == 0 and part["worst"] == [] and not part["g"].any()
+    q = stretches.rest_step(np.eye(len(free)), part, np.eye(len(free)), 1.0, free, 1.96)
+    assert q["passed"] and q["T"] == 0.0 and q["worst"] == []
+    good = {c: {"chi2_per_dof": 1.0, "lag1_autocorrelation": 0.0} for c in ("z", "p1", "p2")}
+    v = verdict.adequacy({"a": good}, 1.0, rest=q | {"chi2_per_dof_rest": 5.0})
+    assert not v["adequate"] and "the rows left out of the fit" in v["verdict"]
