@@ -112,16 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             rows = long_log(args.minutes, log)
         env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_NUM_CPU_DEVICES=str(args.devices))
+        out_dir = Path(tmp) / "out"
         # No compilation cache: every run pays its compilations, as a first run does.
-        cmd = [
-            str(PNEULEG),
-            "identify",
-            str(log),
-            "--out",
-            str(Path(tmp) / "out"),
-            "--cache-dir",
-            "",
-        ]
+        cmd = [str(PNEULEG), "identify", str(log), "--out", str(out_dir), "--cache-dir", ""]
         if args.rig is not None:
             cmd += ["--free", " ".join(truth or {})]
         if args.max_fit_s is not None:
@@ -137,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             proc.kill()
         err = proc.communicate()[1].decode(errors="replace")
         wall = time.perf_counter() - t0
-        report = Path(tmp) / "out" / "identification.json"
+        report = out_dir / "identification.json"
         result = json.loads(report.read_text()) if report.exists() else {}
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     out = {

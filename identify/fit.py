@@ -223,8 +223,7 @@ def identify(
     if chosen is not None:
         fitted = sum(s.b - s.a for s in chosen)
         rest_chunks = (sum(len(log) for log in whole[0]) - fitted) / fitted
-    progress = Progress(stream, skip + (() if chosen is not None else ("rest of the logs",)),
-                        rest_chunks)  # fmt: skip
+    progress = Progress(stream, skip, rest_chunks)
     ms = multistart(logs, segs, base, cfg, st, starts=starts, search_iters=search_iters,
                     iters=iters, refine_starts=refine_starts, seed=seed, progress=progress,
                     timing=timing)  # fmt: skip

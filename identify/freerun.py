@@ -40,7 +40,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings, open_loop
 
 from . import noise
-from .traces import _fit_quality, _initial_spools, free_run
+from .traces import _fit_quality, _initial_spools, commands, free_run
 
 ENSEMBLE = 8  # perturbed starts per log
 T_MAX = 12.0
@@ -63,13 +63,6 @@ def starts_at_rest(log: RigLog) -> bool:
     """No count change over the first ``START_ROWS`` rows: the free run's start at rest holds."""
     z = np.asarray(log.z[:START_ROWS])
     return float(np.ptp(z)) == 0.0
-
-
-def _commands(log: RigLog, du1: float, du2: float, n_max: int):
-    pad = n_max - len(log)
-    u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
-    u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
-    return jnp.asarray(u1), jnp.asarray(u2)
 
 
 def replay(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
@@ -96,7 +89,7 @@ def spread(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: 
     z0 = log.z[0] + rng.uniform(-q / 2, q / 2, ENSEMBLE)
     p10 = log.p1[0] + rng.normal(0.0, sigma["p1"], ENSEMBLE)
     p20 = log.p2[0] + rng.normal(0.0, sigma["p2"], ENSEMBLE)
-    u1, u2 = _commands(log, du1, du2, n_max)
+    u1, u2 = commands(log, du1, du2, n_max)
     xv = _initial_spools(log, p, du1, du2, spools)
     run = jax.vmap(
         lambda a, b, c: open_loop(

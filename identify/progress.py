@@ -52,6 +52,8 @@ class Progress:
     def __init__(self, stream: TextIO | None, skip: tuple[str, ...] = (),
                  rest_chunks: float | None = None):  # fmt: skip
         self.stream = stream
+        if rest_chunks is None:  # the logs fitted whole: no rest to check
+            skip = (*skip, "rest of the logs")
         self.stages = [(n, w) for n, w in shares(rest_chunks).items() if n not in skip]
         self.total = sum(w for _, w in self.stages)
         self.done = 0.0

@@ -47,6 +47,15 @@ def _initial_spools(log: RigLog, p: Params, du1: float, du2: float, spools: str)
     return tuple(xv)
 
 
+def commands(log: RigLog, du1: float, du2: float, n_max: int):
+    """A log's voltages less the nulls' offsets ``du1 du2`` [V], padded with the last to
+    ``n_max`` rows (every free run of an identification shares one compilation)."""
+    pad = n_max - len(log)
+    u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
+    u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
+    return jnp.asarray(u1), jnp.asarray(u2)
+
+
 def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
              spools="rest"):  # fmt: skip
     """The whole log replayed open loop (``pneuleg_jax.open_loop``), from its first row at rest,
@@ -54,13 +63,11 @@ def free_run(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max
     (``spools="null"``) or offset by the fit's estimate (``spools``: two voltage equivalents).
     Padded to ``n_max`` rows so every log shares one compilation."""
     n = len(log)
-    pad = n_max - n
-    u1 = np.concatenate([log.u1, np.full(pad, log.u1[-1])]) - du1
-    u2 = np.concatenate([log.u2, np.full(pad, log.u2[-1])]) - du2
+    u1, u2 = commands(log, du1, du2, n_max)
     xv1, xv2 = _initial_spools(log, p, du1, du2, spools)
     tr = open_loop(
-        p, jnp.asarray(u1), jnp.asarray(u2), log.Tc, log.z[0], log.p1[0], log.p2[0], st,
-        jnp.asarray(xv1), jnp.asarray(xv2),
+        p, u1, u2, log.Tc, log.z[0], log.p1[0], log.p2[0], st, jnp.asarray(xv1),
+        jnp.asarray(xv2),
     )  # fmt: skip
     return {k: np.asarray(getattr(tr, k))[:n] for k in ("z", "p1", "p2")}
 
