@@ -100,12 +100,22 @@ def _jacobian_ad(w, deltas, segs: Segments, base: Params, cfg: Config):
     """``(r, Jg, Jl)`` as :func:`_jacobian`, by forward-mode AD (the derivative of the smooth
     piece the point lies on). For the curvature: a difference step can straddle a stick-slip
     event of one segment and put a spurious slope in a whole column (measured: the Cd column
-    20 times too large at the bundled logs' optimum, its interval 500 times too narrow)."""
+    20 times too large at the bundled logs' optimum, its interval 500 times too narrow).
+
+    The columns are pushed forward one direction at a time (``lax.map`` over the ``n + 6``
+    directions, each vmapped over the segments), not all at once as ``jax.jacfwd`` does: the
+    program batched over segments and directions together is the slower to compile. On the
+    bundled logs' 128 segments, first call (tracing and compilation) against each later one:
+    25.1 s and 0.07 s with ``jacfwd``, 18.6 s and 0.11 s so (two devices, medians of three
+    runs); 48 s and 0.17 s against 24 s and 0.28 s on one device. An identification calls it
+    once, a long log's rest check once a chunk (39 on 10 minutes)."""
+    n = w.shape[0]
+    E = jnp.eye(n + N_LOCAL)
 
     def one(d, seg):
         f = lambda w, d: segment_residuals(w, d, seg, base, cfg)  # noqa: E731
-        Jg, Jl = jax.jacfwd(f, argnums=(0, 1))(w, d)
-        return f(w, d), Jg, Jl
+        J = jax.lax.map(lambda e: jax.jvp(f, (w, d), (e[:n], e[n:]))[1], E)  # (n + 6, R)
+        return f(w, d), J[:n].T, J[n:].T
 
     return jax.vmap(one, (0, _SEG_AXES))(deltas, segs)
 
