@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,13 +44,23 @@ def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
     return r, jnp.moveaxis((res[1:] - r) / FD_STEP_LOCAL, 0, -1)
 
 
+_PLACED: OrderedDict = OrderedDict()
+"""The last :data:`_PLACED_MAX` segment sets and parameters laid out over the devices, keyed by
+their arrays' identities (:func:`_over_devices`)."""
+_PLACED_MAX = 4
+
+
 def _over_devices(w, deltas, rest, segs: Segments, base: Params):
     """The arguments laid out over every device JAX sees: the segments (and the starts' locals
     (B, S, 6) and modes (B, S)) split along the segments, padded to a whole number per device
     by repeating the last (the caller drops the padding's results), the rest replicated. Given
     the globals the segments are independent rollouts, so each device runs its share. On 2 CPU
     devices the local Jacobians of the bundled logs take about two thirds of one device's
-    time. Returns the arguments and the padded segment count."""
+    time. Returns the arguments and the padded segment count.
+
+    The segments and ``base`` are the same in every call of a stage, and laying them out took
+    5 of a residual evaluation's 8.4 ms (the bundled logs, one start): they are laid out once
+    and kept (:data:`_PLACED`) while their arrays are JAX arrays, which cannot change."""
     devices = jax.devices()
     mesh = Mesh(np.asarray(devices), ("segments",))
     n_seg = int(np.shape(deltas)[1])
@@ -61,8 +73,30 @@ def _over_devices(w, deltas, rest, segs: Segments, base: Params):
     def whole(x):
         return jax.device_put(np.asarray(x), NamedSharding(mesh, P()))
 
-    segs = jax.tree.map(lambda a: put(a, 0) if np.ndim(a) >= 1 else whole(a), segs)
-    return (whole(w), put(deltas, 1), put(rest, 1), segs, jax.tree.map(whole, base)), len(keep)
+    leaves = jax.tree.leaves((segs, base))
+    key = (tuple(map(id, leaves)), tuple(devices), len(keep))
+    held = _PLACED.get(key)
+    if held is not None and all(a is b for a, b in zip(held[0], leaves, strict=True)):
+        _PLACED.move_to_end(key)
+        placed = held[1]
+    else:
+        placed = (jax.tree.map(lambda a: put(a, 0) if np.ndim(a) >= 1 else whole(a), segs),
+                  jax.tree.map(whole, base))  # fmt: skip
+        if all(isinstance(a, jax.Array) for a in jax.tree.leaves(segs)):
+            _PLACED[key] = (leaves, placed)  # the leaves held: their ids are not reused
+            while len(_PLACED) > _PLACED_MAX:
+                _PLACED.popitem(last=False)
+    return (whole(w), put(deltas, 1), put(rest, 1), placed[0], placed[1]), len(keep)
+
+
+ONE_AT_A_TIME = 4
+"""Batches of up to this many starts go through the one-start program, one start at a time.
+Every batch size is a program of its own to compile, about 5 s each on the bundled logs (11 of
+them in a first identification: 3 starts in the search, 2 in Levenberg-Marquardt, 9 in the
+scans, 1 after), and for so few starts batching hardly pays: on the bundled logs, 2 starts'
+forward-difference Jacobian took 54 ms batched and 57 ms one at a time; 9 starts' 216 and
+258 ms, so larger batches stay batched. The batched and one-start programs agree to rounding,
+not to the bit."""
 
 
 def _batched(fn):
@@ -85,6 +119,11 @@ def _batched(fn):
     sharded = jax.jit(batch, static_argnames=("cfg",))
 
     def on_first_device(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+        B = int(np.shape(w)[0])
+        if 1 < B <= ONE_AT_A_TIME:
+            outs = [on_first_device(w[k : k + 1], deltas[k : k + 1], rest[k : k + 1], segs,
+                                    base, cfg) for k in range(B)]  # fmt: skip
+            return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
         devices = jax.devices()
         if len(devices) == 1:
             return sharded(w, deltas, rest, segs, base, cfg)

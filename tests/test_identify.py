@@ -169,6 +169,59 @@ def test_segments_spread_over_two_cpu_devices_give_the_one_device_results(tmp_pa
     assert np.ptp(r) > 1.0  # not a trivial comparison: the residuals vary
 
 
+_LAYOUT = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_num_cpu_devices", 2)
+import numpy as np
+from dataclasses import replace
+from data import read_log
+from identify import core, jacobian
+from pneuleg_jax import Params
+
+log = read_log({path!r})
+segs = [core.make_segments([log], 50), core.make_segments([replace(log, z=log.z + 0.01)], 50)]
+cfg = core.Config(free=core.DEFAULT_FREE, Tc=log.Tc)
+w = core.w_of(core.initial_values(Params(), cfg.free), cfg.free)
+ws = np.stack([w + 0.01 * k for k in range(5)])
+deltas = np.zeros((5, segs[0].z.shape[0], core.N_LOCAL))
+rest = np.repeat(np.asarray(segs[0].rest)[None], 5, 0)
+
+def r(k, B, fresh=False):
+    if fresh:
+        jacobian._PLACED.clear()
+    a = core._arrays(segs[k])
+    return np.asarray(core.residuals_b(ws[:B], deltas[:B], rest[:B], a, Params(), cfg))
+
+out = dict(a_fresh=r(0, 5, True), b_fresh=r(1, 5, True))
+out.update(a=r(0, 5), b=r(1, 5), a_again=r(0, 5), b_three=r(1, 3), held=len(jacobian._PLACED))
+np.savez({out!r}, **out)
+"""
+
+
+def test_the_segments_laid_out_once_serve_only_their_own_calls(tmp_path, tiny_log):
+    """On two devices the segments are laid out over the devices once and kept (the layout
+    took 5 of a residual evaluation's 8.4 ms): two segment sets of the same shapes, called in
+    turn, each get their own rollouts, as with the layout made afresh; a batch of three starts
+    (run one start at a time, ``jacobian.ONE_AT_A_TIME``) gives the batch of five's first
+    three to rounding."""
+    out = tmp_path / "layout.npz"
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    code = _LAYOUT.format(path=tiny_log, out=str(out))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    q = np.load(out)
+    assert int(q["held"]) == 2  # both layouts kept
+    assert np.ptp(q["a_fresh"] - q["b_fresh"]) > 1.0  # the two sets differ
+    for name, fresh in (("a", "a_fresh"), ("b", "b_fresh"), ("a_again", "a_fresh")):
+        np.testing.assert_array_equal(q[name], q[fresh])
+    assert 3 <= jacobian.ONE_AT_A_TIME < 5  # three run one at a time, five batched
+    np.testing.assert_allclose(q["b_three"], q["b_fresh"][:3], rtol=0, atol=1e-9)
+
+
 def test_cli_refuses_a_bad_log(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("t_s,z_m,p1_MPa,p2_MPa,u1_V\n0,0.1,0.2,0.2,5\n0.001,0.1,0.2,0.2,5\n")
