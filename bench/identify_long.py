@@ -123,13 +123,15 @@ def main(argv: list[str] | None = None) -> int:
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         samples = []
         while proc.poll() is None and time.perf_counter() - t0 < args.timeout_s:
-            time.sleep(10.0)
-            samples.append((round(time.perf_counter() - t0, 1), _cpu_s(proc.pid)))
+            try:  # the wall time to the child's exit, not to the next sample
+                proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                samples.append((round(time.perf_counter() - t0, 1), _cpu_s(proc.pid)))
+        wall = time.perf_counter() - t0
         timed_out = proc.poll() is None
         if timed_out:
             proc.kill()
         err = proc.communicate()[1].decode(errors="replace")
-        wall = time.perf_counter() - t0
         report = out_dir / "identification.json"
         result = json.loads(report.read_text()) if report.exists() else {}
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
