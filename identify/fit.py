@@ -45,7 +45,15 @@ from .table import (  # noqa: F401 (the table's thresholds, as before)
 )
 from .traces import _fit_quality
 from .traces import free_run as free_run
-from .verdict import adequacy, data_verdicts, excitation, fit_problems, residual_stats, status_of
+from .verdict import (
+    adequacy,
+    data_verdicts,
+    excitation,
+    fit_problems,
+    no_static_excess,
+    residual_stats,
+    status_of,
+)
 
 SEGMENT = 50
 """Default segment length [periods] of the multiple shooting: with twice as long segments the
@@ -277,8 +285,9 @@ def identify(
         rest_q = stretches.rest_step(cv.S, part, cv.cov_xi, cv.s2, free, Z95)
     problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values)
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
-    not_determined = excitation(logs, base, free, {n: values[n] - base.u0 for n in free
-                                                   if n.startswith("u0_")})  # fmt: skip
+    not_determined = no_static_excess(at_bound, values, free) | excitation(
+        logs, base, free, {n: values[n] - base.u0 for n in free if n.startswith("u0_")}
+    )
     # The friction terms' intervals from the cost's own rise (identify.profile).
     t = time.perf_counter()
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -53,18 +53,40 @@ def fit_problems(fr: FitResult, cost_given: float, iters: int, free: tuple[str, 
     ]
     for n in at_bound:
         b = core.coordinate_bound(n, free)
+        if n in no_static_excess(at_bound, values, free):
+            continue  # not a failure of the fit: Fs not determined
         if b is core.FS_RATIO:
             problems.append(
                 f"Fs / Fc = {values['Fs'] / values['Fc']:.6g} ended at a bound ({b.lo:g}..{b.hi:g})"
-                + (
-                    ": no static friction above the Coulomb friction is seen"
-                    if values["Fs"] / values["Fc"] < 1.01
-                    else ""
-                )
             )
         else:
             problems.append(f"{n} = {values[n]:.6g} {b.unit} ended at a bound ({b.lo:g}..{b.hi:g})")
     return problems, at_bound
+
+
+def no_static_excess(at_bound: list[str], values: dict[str, float],
+                     free: tuple[str, ...]) -> dict[str, str]:  # fmt: skip
+    """``{"Fs": why}`` where ``Fs / Fc`` ended at its lower bound 1 (``at_bound``, ``values``:
+    :func:`fit_problems`'), else ``{}``.
+
+    The bound is the model's own (static friction at least the Coulomb friction, MODEL.md),
+    not a search box: a fit that ends there sees no break-away force above ``Fc``. The logs
+    then do not tell ``Fs``, whatever it is, and the other parameters stand on their own: on
+    ``bench.identify_random`` four plants whose one log was a move into a stop ended so
+    (their truths 1.25 to 2 times ``Fc``; seed 13's plants 9 and 27, seed 2013's 4 and 10),
+    every other determined parameter within 6 % of its truth and its interval holding it. So
+    ``Fs`` is reported not determined, not the fit failed; at the upper bound (5) the fit did
+    fail."""
+    if not ("Fs" in at_bound and core.coordinate_bound("Fs", free) is core.FS_RATIO):
+        return {}
+    ratio = values["Fs"] / values["Fc"]
+    if ratio >= 1.01:
+        return {}
+    return {
+        "Fs": f"Fs / Fc ended at its lower bound 1 ({ratio:.6g}): the fit sees no static"
+        " friction above the Coulomb friction, so these logs do not tell Fs (a log of the"
+        " piston breaking away from rest would)"
+    }
 
 
 def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: int) -> dict:

@@ -115,3 +115,28 @@ def test_a_fitted_log_cut_mid_transient_is_replayed_from_its_fitted_spools():
     assert with_fit["initial_spools"] == "fitted" and with_fit["passed"], with_fit["T"]
     assert max(with_fit["T"].values()) < 3.0
     assert "spools" not in freerun.report({"a": with_fit})["a"]
+
+
+def test_fs_at_its_lower_bound_is_not_determined_not_a_failed_fit():
+    """Fs / Fc at 1, the model's own bound (no static friction above the Coulomb friction
+    seen), leaves Fs not determined and the fit not failed; at the upper bound (5), or Fs at a
+    bound of its own (Fc not free), the fit failed."""
+    from identify import core
+    from identify.lm import FitResult
+
+    def problems_of(values, free):
+        w = core.w_of(values, free)
+        fr = FitResult(w, np.zeros((1, 6)), np.zeros(1, bool), 1.0, 2.0, 5, True, [])
+        problems, at_bound = verdict.fit_problems(fr, 2.0, 60, free, values)
+        return problems, at_bound, verdict.no_static_excess(at_bound, values, free)
+
+    free = ("Fs", "Fc", "Bv")
+    problems, at_bound, why = problems_of({"Fs": 10.00001, "Fc": 10.0, "Bv": 100.0}, free)
+    assert at_bound == ["Fs"] and problems == []
+    assert "lower bound 1" in why["Fs"] and "breaking away from rest" in why["Fs"]
+    assert verdict.status_of(problems, True, not why) == "not_determined"
+    problems, at_bound, why = problems_of({"Fs": 49.9999, "Fc": 10.0, "Bv": 100.0}, free)
+    assert at_bound == ["Fs"] and why == {} and problems[0].startswith("Fs / Fc = 4.9999")
+    lo = core.BOUNDS["Fs"].lo
+    problems, at_bound, why = problems_of({"Fs": lo * 1.00001, "Bv": 100.0}, ("Fs", "Bv"))
+    assert at_bound == ["Fs"] and why == {} and "ended at a bound" in problems[0]
