@@ -93,10 +93,13 @@ ONE_AT_A_TIME = 4
 """Batches of up to this many starts go through the one-start program, one start at a time.
 Every batch size is a program of its own to compile, about 5 s each on the bundled logs (11 of
 them in a first identification: 3 starts in the search, 2 in Levenberg-Marquardt, 9 in the
-scans, 1 after), and for so few starts batching hardly pays: on the bundled logs, 2 starts'
-forward-difference Jacobian took 54 ms batched and 57 ms one at a time; 9 starts' 216 and
-258 ms, so larger batches stay batched. The batched and one-start programs agree to rounding,
-not to the bit."""
+scans, 1 after), and for so few starts batching pays little. The forward-difference Jacobian
+batched and one start at a time, two devices: 2 starts 54 and 57 ms on the bundled logs' 128
+segments, 136 and 143 ms on 376; 3 starts 228 and 288 ms on 376 (the search's few
+iterations); 9 starts 216 and 258 ms on 128, so larger batches stay batched. On the bundled
+logs the first run took 112 s instead of 158 s, later runs 50 s instead of 59 s (with
+:func:`_over_devices`' kept layout). The batched and one-start programs agree to rounding, not
+to the bit."""
 
 
 def _batched(fn):
