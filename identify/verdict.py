@@ -83,9 +83,9 @@ def no_static_excess(at_bound: list[str], values: dict[str, float],
     if ratio >= 1.01:
         return {}
     return {
-        "Fs": f"Fs / Fc ended at its lower bound 1 ({ratio:.6g}): the fit sees no static"
-        " friction above the Coulomb friction, so these logs do not tell Fs (a log of the"
-        " piston breaking away from rest would)"
+        "Fs": f"Fs / Fc = {ratio:.4f}, at its lower bound 1: the fit sees no static friction"
+        " above the Coulomb friction, so these logs do not tell Fs (a log of the piston"
+        " breaking away from rest would)"
     }
 
 

@@ -133,7 +133,8 @@ def test_fs_at_its_lower_bound_is_not_determined_not_a_failed_fit():
     free = ("Fs", "Fc", "Bv")
     problems, at_bound, why = problems_of({"Fs": 10.00001, "Fc": 10.0, "Bv": 100.0}, free)
     assert at_bound == ["Fs"] and problems == []
-    assert "lower bound 1" in why["Fs"] and "breaking away from rest" in why["Fs"]
+    assert why["Fs"].startswith("Fs / Fc = 1.0000, at its lower bound 1")
+    assert "breaking away from rest" in why["Fs"]
     assert verdict.status_of(problems, True, not why) == "not_determined"
     problems, at_bound, why = problems_of({"Fs": 49.9999, "Fc": 10.0, "Bv": 100.0}, free)
     assert at_bound == ["Fs"] and why == {} and problems[0].startswith("Fs / Fc = 4.9999")
