@@ -60,7 +60,7 @@ def _over_devices(w, deltas, rest, segs: Segments, base: Params):
 
     The segments and ``base`` are the same in every call of a stage, and laying them out took
     5 of a residual evaluation's 8.4 ms (the bundled logs, one start): they are laid out once
-    and kept (:data:`_PLACED`) while their arrays are JAX arrays, which cannot change."""
+    and kept (:data:`_PLACED`) unless a NumPy array among them could change under the key."""
     devices = jax.devices()
     mesh = Mesh(np.asarray(devices), ("segments",))
     n_seg = int(np.shape(deltas)[1])
@@ -75,14 +75,14 @@ def _over_devices(w, deltas, rest, segs: Segments, base: Params):
 
     leaves = jax.tree.leaves((segs, base))
     key = (tuple(map(id, leaves)), tuple(devices), len(keep))
-    held = _PLACED.get(key)
-    if held is not None and all(a is b for a, b in zip(held[0], leaves, strict=True)):
+    held = _PLACED.get(key)  # an entry holds its leaves, so a matching key means the same ones
+    if held is not None:
         _PLACED.move_to_end(key)
         placed = held[1]
     else:
         placed = (jax.tree.map(lambda a: put(a, 0) if np.ndim(a) >= 1 else whole(a), segs),
                   jax.tree.map(whole, base))  # fmt: skip
-        if all(isinstance(a, jax.Array) for a in jax.tree.leaves(segs)):
+        if not any(isinstance(a, np.ndarray) for a in leaves):  # NumPy arrays can change
             _PLACED[key] = (leaves, placed)  # the leaves held: their ids are not reused
             while len(_PLACED) > _PLACED_MAX:
                 _PLACED.popitem(last=False)

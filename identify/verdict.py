@@ -51,10 +51,11 @@ def fit_problems(fr: FitResult, cost_given: float, iters: int, free: tuple[str, 
     at_bound = [
         n for n, s in zip(free, sig, strict=True) if s < core.AT_BOUND or s > 1 - core.AT_BOUND
     ]
+    not_failed = no_static_excess(at_bound, values, free)  # Fs not determined instead
     for n in at_bound:
         b = core.coordinate_bound(n, free)
-        if n in no_static_excess(at_bound, values, free):
-            continue  # not a failure of the fit: Fs not determined
+        if n in not_failed:
+            continue
         if b is core.FS_RATIO:
             problems.append(
                 f"Fs / Fc = {values['Fs'] / values['Fc']:.6g} ended at a bound ({b.lo:g}..{b.hi:g})"
