@@ -236,7 +236,11 @@ def _lag_shown(records: list[dict], lagged: bool) -> str:
 def _at(records: list[dict], t_max: float) -> dict:
     """The verdict with the free-run test at ``t_max``: status counts, wrong answers reported
     ok, and against the status without the test: refused plants that were ok and right (false
-    alarms) and ok and wrong (detections)."""
+    alarms) and ok and wrong (detections). The identifier adds the fit's intervals' spread to a
+    free run's allowance only where it failed at ``identify.freerun.T_MAX`` (its ``T``
+    includes it there, ``T_start_only`` beside it), so below ``T_MAX`` a log between ``t_max``
+    and ``T_MAX`` counts with the start's spread alone: the counts there are an upper bound on
+    the alarms."""
     runs = [r for r in records if r["status"] != "crashed"]
     st = {r["plant"]: status_at(r, t_max) for r in runs}
     before = [r for r in runs if r.get("status_without_free_run") == "ok"]

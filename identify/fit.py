@@ -313,20 +313,30 @@ def identify(
         for n, log, s, f in zip(names, logs, seg_tr, free_tr, strict=True)
     }
     h_noise = [noise.estimate(log, assumed) for log in heldout]
-    runs_ = freerun.check_logs(
-        dict(zip(names + heldout_names, logs + heldout, strict=True)), p_fit, float(du1),
-        float(du2), st, n_max,
-        {n: {c: q[c]["sigma"] for c in noise.CHANNELS}
-         for n, q in zip(names + heldout_names, noise_est + h_noise, strict=True)},
-        dict(zip(names, spool_eq, strict=True)),
-    )  # fmt: skip
-    heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
-    # Does each held-out free run test the fit, or do models within the reported intervals
-    # replay the log much closer than the fit (identify.prediction)?
+    all_logs = dict(zip(names + heldout_names, logs + heldout, strict=True))
+    log_sigmas = {n: {c: q[c]["sigma"] for c in noise.CHANNELS}
+                  for n, q in zip(all_logs, noise_est + h_noise, strict=True)}  # fmt: skip
+    runs_ = freerun.check_logs(all_logs, p_fit, float(du1), float(du2), st, n_max, log_sigmas,
+                               dict(zip(names, spool_eq, strict=True)))  # fmt: skip
+    # Models within the reported intervals (identify.prediction), replayed on each held-out
+    # log and on each log whose free run failed: does a held-out free run test the fit, and is
+    # a failed one farther than the parameters' spread allows (identify.freerun)?
     cov = prediction.reported_covariance(cv.cov_xi, pt.table, free)
     sets = prediction.draws(values, cov, free, prediction.ENSEMBLE)
+    spreads = {
+        n: prediction.spread(
+            log, p_fit, base.u0, sets, st, n_max, runs_[n]["spools"], runs_[n]["free"]
+        )
+        for n, log in all_logs.items()
+        if n in heldout_names or freerun.failed(runs_[n])
+    }
+    for n in runs_:
+        if freerun.failed(runs_[n]):
+            runs_[n] = freerun.allow_parameters(runs_[n], all_logs[n], log_sigmas[n],
+                                                spreads[n].ms)  # fmt: skip
+    heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
     for n, log in zip(heldout_names, heldout, strict=True):
-        q = prediction.judge(log, runs_[n], p_fit, base.u0, sets, st, n_max)
+        q = prediction.judge(log, runs_[n], p_fit, base.u0, sets, st, n_max, spreads[n])
         heldout_quality[n]["free_run_determined"] = q
         if not q["determined"]:
             heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])

@@ -19,6 +19,16 @@ not always: a stick-slip piston's free run is heavy-tailed). The threshold ``T_M
 calibrated on the true model of fresh random rigs of ``bench.random_rig``
 (``python -m bench.identify_random --calibrate``; figures at ``T_MAX``).
 
+A fitted model is not the truth either: models within the fit's intervals replay a log
+differently, and a stick-slip piston turns that into millimetres. Were the fit right, the
+truth's free run would lie about a draw's distance from the fit's (``identify.prediction``), so
+where a log fails the test above, it is judged again with the draws' mean square distance from
+the fitted free run added to the allowance (:func:`allow_parameters`, ``T`` and
+``T_start_only`` in the report): it fails only where no model the logs allow would be expected
+that far from it. On the randomized benchmark (seed 13, plant 19: every parameter within 1.4 %
+of the truth and inside its interval) the held-out step's p1 failed at T = 25 from the start's
+spread alone, while the draws' free runs lay a median 3 mm from the fitted one.
+
 A log whose piston moves at its first row (a log cut from a longer run) has no known start: a
 free run from rest says nothing about the model there, and the log is not tested (reported).
 The initial spools: of at rest for the first voltages, at null and, for a fitted log, as the
@@ -130,6 +140,28 @@ def check_log(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_ma
         "T": t,
         "passed": max(t.values()) <= T_MAX,
         "spread_rms": {c: float(np.sqrt(v)) for c, v in s.items()},
+    }
+
+
+def failed(q: dict) -> bool:
+    """A :func:`check_log` result that was tested and failed."""
+    return bool(q.get("tested")) and not q["passed"]
+
+
+def allow_parameters(q: dict, log: RigLog, sigma: dict[str, float],
+                     parameter_ms: dict[str, float]) -> dict:  # fmt: skip
+    """A :func:`check_log` result judged again with ``parameter_ms`` (per channel: the mean
+    square distance of free runs of models within the fit's intervals from the fitted one,
+    :func:`identify.prediction.spread`) added to the start's spread: ``T`` and ``passed``
+    from that, ``T_start_only`` the test before, ``parameter_spread_rms`` the addition."""
+    start = {c: v**2 for c, v in q["spread_rms"].items()}
+    both = {c: start[c] + parameter_ms[c] for c in noise.CHANNELS}
+    t = statistic(q["free"], log, sigma, both)
+    return q | {
+        "T": t,
+        "passed": max(t.values()) <= T_MAX,
+        "T_start_only": q["T"],
+        "parameter_spread_rms": {c: float(np.sqrt(parameter_ms[c])) for c in noise.CHANNELS},
     }
 
 

@@ -38,6 +38,8 @@ logs lack: fit it too).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from data.logs import RigLog
@@ -93,30 +95,47 @@ def reported_covariance(cov_xi: np.ndarray, table: dict[str, dict],
     return cov
 
 
+class Spread(NamedTuple):
+    """The free runs of parameter sets beside a log's fitted free run (:func:`spread`)."""
+
+    d: np.ndarray  # per set: the position RMS distance [m] from the fitted free run
+    e: np.ndarray  # per set: the position RMS error [m] against the log
+    ms: dict[str, float]  # per channel: the mean over sets of the mean square distance (SI^2)
+
+
 def spread(log: RigLog, p: Params, u0: float, sets: list[dict[str, float]], st: Settings,
-           n_max: int, spools, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+           n_max: int, spools, centre: dict[str, np.ndarray]) -> Spread:  # fmt: skip
     """For each parameter set of ``sets`` (on the plant ``p``, valve nulls ``u0_*`` relative to
-    ``u0``), the free run from the same start and initial ``spools``: its position RMS distance
-    [m] from ``centre`` (the fitted free run's ``z``) and its position RMS error [m] against the
-    log."""
+    ``u0``), the free run from the same start and initial ``spools``, set beside ``centre``
+    (the fitted free run, per channel) and the log (:class:`Spread`). Its ``ms`` is the
+    parameters' share of the fitted free run's expected square error per channel, were the
+    fit right (the truth about a draw's distance from the fit): the free-run test adds it to
+    what the noise and the start allow (:func:`identify.freerun.allow_parameters`)."""
     n = len(log)
     d, e = [], []
+    ms = dict.fromkeys(centre, 0.0)
     for vals in sets:
         q = p._replace(**{k: v for k, v in vals.items() if k in Params._fields})
         du1, du2 = vals.get("u0_1", u0) - u0, vals.get("u0_2", u0) - u0
-        z = free_run(log, q, du1, du2, st, n_max, spools)["z"][:n]
-        d.append(float(np.sqrt(np.mean((z - centre) ** 2))))
+        run = free_run(log, q, du1, du2, st, n_max, spools)
+        z = run["z"][:n]
+        d.append(float(np.sqrt(np.mean((z - centre["z"]) ** 2))))
         e.append(float(np.sqrt(np.mean((z - np.asarray(log.z)) ** 2))))
-    return np.asarray(d), np.asarray(e)
+        for c in ms:
+            ms[c] += float(np.mean((run[c][:n] - centre[c]) ** 2)) / max(len(sets), 1)
+    return Spread(np.asarray(d), np.asarray(e), ms)
 
 
 def judge(log: RigLog, run: dict, p: Params, u0: float, sets: list[dict[str, float]],
-          st: Settings, n_max: int) -> dict:  # fmt: skip
+          st: Settings, n_max: int, spread_: Spread | None = None) -> dict:  # fmt: skip
     """One log's verdict from its free-run result ``run`` (:func:`identify.freerun.check_log`:
     ``free``, ``spools``, ``rms_z_m``): the draws' distances from the fitted free run and
     their ``QUANTILE`` over the fit's error, the ``QUANTILE`` of ``e / e_k``, and whether the free
-    run is determined (both conditions of the module docstring)."""
-    d, e_k = spread(log, p, u0, sets, st, n_max, run["spools"], run["free"]["z"])
+    run is determined (both conditions of the module docstring). ``spread_``: the draws' free
+    runs (:func:`spread`) where already computed."""
+    if spread_ is None:
+        spread_ = spread(log, p, u0, sets, st, n_max, run["spools"], run["free"])
+    d, e_k = spread_.d, spread_.e
     e = run["rms_z_m"]
     ratio = float(np.quantile(e / np.maximum(e_k, 1e-12), QUANTILE))
     reach = float(np.quantile(d, QUANTILE) / max(e, 1e-12))

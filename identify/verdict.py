@@ -160,11 +160,14 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
         reasons.append(lag.line(lag_test))
         worst_channels.append("p1 p2 (lag)")
     for name, q in free_runs.items():
-        if q.get("tested") and not q["passed"]:
+        if freerun.failed(q):
             c = max(q["T"], key=q["T"].get)
+            allow = "the noise and the start"
+            if "T_start_only" in q:
+                allow = "the noise, the start and the fit's intervals"
             free_reasons.append(
-                f"{name} free run: {c} error {q['T'][c]:.3g} times what the noise and the start"
-                f" allow (> {freerun.T_MAX:g})"
+                f"{name} free run: {c} error {q['T'][c]:.3g} times what {allow} allow"
+                f" (> {freerun.T_MAX:g})"
             )
             reasons.append(free_reasons[-1])
             worst_channels.append(f"{name} {c} (free run)")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from data.logs import make_log
-from identify import coords, freerun, prediction
+from identify import coords, freerun, prediction, verdict
 from pneuleg_jax import Params, Settings, open_loop
 
 P = Params()
@@ -16,12 +16,13 @@ FREE = ("Fc", "Bv", "u0_1", "u0_2")
 ST = Settings()
 
 
-@pytest.fixture(scope="module")
-def log():
-    """1 s of PRBS at 1 kHz, valves about 5 V +-0.3 V, from rest at mid-stroke."""
+def _prbs(rest_rows: int):
+    """1 s of PRBS at 1 kHz, valves about 5 V +-0.3 V (at 5 V for the first ``rest_rows``),
+    from rest at mid-stroke."""
     rng = np.random.default_rng(7)
     n = 1000
     s = np.repeat(rng.choice([-1.0, 1.0], n // 40 + 1), 40)[:n]
+    s[:rest_rows] = 0.0
     u1, u2 = 5.0 + 0.3 * s, 5.0 - 0.3 * s
     p20 = 0.2e6 + P.m * P.g / P.A
     tr = open_loop(P, u1, u2, 1e-3, 0.1, 0.2e6, p20, ST)
@@ -30,6 +31,18 @@ def log():
     p1 = np.asarray(tr.p1)[:n] + rng.normal(0.0, 1500.0, n)
     p2 = np.asarray(tr.p2)[:n] + rng.normal(0.0, 1500.0, n)
     return make_log(np.arange(n) * 1e-3, z, p1, p2, u1, u2)
+
+
+@pytest.fixture(scope="module")
+def log():
+    """The PRBS from its first row: the piston moves at once (no free-run test)."""
+    return _prbs(0)
+
+
+@pytest.fixture(scope="module")
+def log_at_rest():
+    """The PRBS after 60 rows at null: its free run is tested (identify.freerun)."""
+    return _prbs(60)
 
 
 def _values():
@@ -100,3 +113,27 @@ def test_draws_come_from_the_reported_intervals_where_the_profile_widened_them()
     f = np.log(11.0 / 9.0) / np.log(np.sqrt(11.0 / 9.0))
     np.testing.assert_allclose(f, 2.0)
     np.testing.assert_allclose(out, [[4e-4, 1e-4], [1e-4, 1e-4]])
+
+
+def test_a_failed_free_run_is_judged_again_with_the_intervals_spread(log_at_rest):
+    """A fit 20 mV off in the first valve's null: its free run fails on the noise and the
+    start's spread alone. With the null's standard deviation 20 mV (the truth one standard
+    deviation away) the draws' spread explains the error: it passes; with 5 mV (four away) or
+    0.1 mV it still fails, T_start_only kept beside T."""
+    log = log_at_rest
+    sigma = {"z": 10e-6 / np.sqrt(12.0), "p1": 1500.0, "p2": 1500.0}
+    du1 = 0.020
+    fit = _values() | {"u0_1": P.u0 + du1}
+    run = freerun.check_log(log, P, du1, 0.0, ST, len(log), sigma)
+    assert freerun.failed(run) and max(run["T"].values()) > 10 * freerun.T_MAX
+    verdicts = {}
+    for sd in (1e-4, 0.005, 0.020):
+        sets = prediction.draws(fit, np.diag([1e-12, 1e-12, sd**2, 1e-12]), FREE, 16)
+        sp = prediction.spread(log, P, P.u0, sets, ST, len(log), run["spools"], run["free"])
+        q = freerun.allow_parameters(run, log, sigma, sp.ms)
+        assert q["T_start_only"] == run["T"] and all(q["T"][c] <= run["T"][c] for c in run["T"])
+        verdicts[sd] = q["passed"]
+    assert verdicts == {1e-4: False, 0.005: False, 0.020: True}
+    q = freerun.allow_parameters(run, log, sigma, sp.ms)
+    reasons = verdict.adequacy({}, 1.0, {"a": run, "b": q | {"passed": False}})["verdict"]
+    assert "the noise and the start allow" in reasons and "the fit's intervals allow" in reasons
