@@ -18,7 +18,10 @@ tolerance (10 % friction terms, 5 % tau_v and Cd, 0.02 V the nulls), or the held
 exceeds 1.5 while the report calls that free run determined (``identify.prediction``: at most
 10 % of the draws within the reported intervals replay it 1.5x closer than the fit). The strict
 count (any miss in an ok plant, flagged or not) is reported beside it.
-``--resummarize FILE`` recomputes the summary of a saved run.
+``--resummarize FILE`` recomputes the summary of a saved run. ``--from-truth`` also fits each
+plant from the truth's values (the nulls at their mean; one start, no search) and records that
+fit's status, cost and errors beside the plant's (``from_truth``): a lower optimum there is a
+search failure, the same cost or a higher one is the cost's own preference (or its flatness).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from bench import identify_calibrate
 TOL = {"Fs": 0.10, "Fc": 0.10, "Bv": 0.10, "tau_v": 0.05, "Cd": 0.05}
 TOL_NULL_V = 0.02
 RATIO_OK = 1.5
+LOWER_FROM_TRUTH = 1e-3  # a fit from the truth this much lower in cost found another optimum
 FREE = ("Fs", "Fc", "Bv", "tau_v", "Cd", "u0_1", "u0_2")
 OUT = Path(__file__).with_name("identify_random.json")
 VERDICT_OUT = Path(__file__).with_name("identify_random_verdict.json")
@@ -95,6 +99,7 @@ def judge(rig, res, held, st) -> dict:
         "problems": rep["problems"],
         "adequate": rep["adequacy"]["adequate"],
         "chi2_per_dof": rep["adequacy"]["chi2_per_dof"],
+        "cost": rep["optimizer"]["fit"]["cost"],
         "lag1_pressure_max": max(
             q[c]["lag1_autocorrelation"]
             for q in rep["noise_model"]["residuals"].values()
@@ -115,6 +120,18 @@ def judge(rig, res, held, st) -> dict:
         # the fit (identify.prediction)? A ratio miss where it says not is a flagged miss.
         "heldout_free_run_determined": rep["heldout_fit"][name]["free_run_determined"],
         "misses": wrong,
+    }
+
+
+def from_truth(rec: dict, other: dict) -> dict:
+    """The fit from the truth's values (``--from-truth``) beside the plant's own ``rec``: its
+    status, cost and errors, and whether it reached a lower optimum (the search missed it) or
+    not (the cost itself prefers the plant's own optimum, or is flat between them)."""
+    return {
+        "status": other["status"],
+        "cost": other["cost"],
+        "errors": {n: q["error"] for n, q in other["params"].items()},
+        "lower_optimum": other["cost"] < rec["cost"] * (1.0 - LOWER_FROM_TRUTH),
     }
 
 
@@ -276,6 +293,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--calibrate", action="store_true", help="the free-run test's calibration (true model)"
     )
+    ap.add_argument(
+        "--from-truth",
+        action="store_true",
+        help="also fit each plant from the truth's values (one start, no search): a search"
+        " failure or the cost's own optimum",
+    )
     ap.add_argument("--resummarize", type=Path, metavar="FILE", help="recompute a run's summary")
     args = ap.parse_args(argv)
     if args.resummarize:
@@ -329,24 +352,28 @@ def main(argv: list[str] | None = None) -> int:
         logs = [random_rig.simulate(rig, r, rng) for r in runs]
         held = random_rig.simulate(rig, held_run, rng)
         t = time.perf_counter()
+        kw = {
+            "free": FREE,
+            "iters": args.iters,
+            "segment_pad": pad,
+            "seed": i,
+            "heldout": [held],
+            "second_opinion": False,
+            "stream": None,
+            "names": [f"log{k}_{r.kind}" for k, r in enumerate(runs)],
+            "st": st,
+            "heldout_names": ["heldout"],
+        }
         try:
             res = fit.identify(
-                logs,
-                Params(),
-                free=FREE,
-                starts=args.starts,
-                search_iters=args.search_iters,
-                iters=args.iters,
-                segment_pad=pad,
-                seed=i,
-                heldout=[held],
-                second_opinion=False,
-                stream=None,
-                names=[f"log{k}_{r.kind}" for k, r in enumerate(runs)],
-                st=st,
-                heldout_names=["heldout"],
+                logs, Params(), starts=args.starts, search_iters=args.search_iters, **kw
             )
             rec = judge(rig, res, held, st)
+            if args.from_truth:
+                truth = rig.truth()
+                base = rig.p._replace(u0=0.5 * (truth["u0_1"] + truth["u0_2"]))
+                res = fit.identify(logs, base, starts=1, search_iters=0, **kw)
+                rec["from_truth"] = from_truth(rec, judge(rig, res, held, st))
         except Exception as exc:  # a crash is a result too: recorded, not hidden
             rec = {
                 "status": "crashed",
@@ -370,7 +397,13 @@ def main(argv: list[str] | None = None) -> int:
             f" lag={(rec.get('pressure_lag') or {}).get('lag_s', float('nan')) * 1e3:.3g} ms"
             f" t={(rec.get('pressure_lag') or {}).get('t', float('nan')):.3g}"
             f" ratio={rec['heldout_rms_z_m'].get('ratio', float('nan')):.3g}"
-            f" {rec['seconds']:.0f} s",
+            f" {rec['seconds']:.0f} s"
+            + (
+                f" from the truth: {rec['from_truth']['status']}, cost"
+                f" {rec['from_truth']['cost']:.6g} against {rec['cost']:.6g}"
+                if "from_truth" in rec
+                else ""
+            ),
             file=sys.stderr,
             flush=True,
         )
