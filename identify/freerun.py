@@ -27,7 +27,9 @@ the fitted free run added to the allowance (:func:`allow_parameters`, ``T`` and
 ``T_start_only`` in the report): it fails only where no model the logs allow would be expected
 that far from it. On the randomized benchmark (seed 13, plant 19: every parameter within 1.4 %
 of the truth and inside its interval) the held-out step's p1 failed at T = 25 from the start's
-spread alone, while the draws' free runs lay a median 3 mm from the fitted one.
+spread alone, while the draws' free runs lay a median 3 mm from the fitted one; with their spread
+(4.0 kPa RMS in p1, 4.3 mm in z) its largest T is 2.1, and the plant is ok, its held-out log
+reported unable to validate the fit (``identify.prediction``).
 
 A log whose piston moves at its first row (a log cut from a longer run) has no known start: a
 free run from rest says nothing about the model there, and the log is not tested (reported).
