@@ -119,8 +119,12 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--free", " ".join(truth or {})]
         if args.max_fit_s is not None:
             cmd += ["--max-fit-s", f"{args.max_fit_s:g}"]
+        # The child's progress goes to a file, not a pipe: a pipe nobody reads while it runs
+        # blocks the child once its buffer (64 KiB) is full.
+        err_path = Path(tmp) / "stderr.txt"
+        err_file = err_path.open("wb")
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err_file)
         samples = []
         while proc.poll() is None and time.perf_counter() - t0 < args.timeout_s:
             try:  # the wall time to the child's exit, not to the next sample
@@ -131,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         timed_out = proc.poll() is None
         if timed_out:
             proc.kill()
-        err = proc.communicate()[1].decode(errors="replace")
+        proc.wait()
+        err_file.close()
+        err = err_path.read_bytes().decode(errors="replace")
         report = out_dir / "identification.json"
         result = json.loads(report.read_text()) if report.exists() else {}
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
