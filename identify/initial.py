@@ -17,7 +17,8 @@ measured states put in (equation error, the classic first step of a rig identifi
   integrated over windows: ``dp + k p dV / V = C_d k R (T_s q_in - T_i q_out) / V dt`` with the
   flows of unit ``C_d`` at the measured pressure and the spool driven through the lag (eq. 6)
   by the logged voltages. Linear in ``C_d`` for a given ``tau_v``; ``tau_v`` is the one of the
-  least residual on a logarithmic grid.
+  least residual on a logarithmic grid, and where the valve nulls are free, so are each
+  valve's null offset on a grid (each chamber sees only its own valve; one ``C_d`` for both).
 
 Noise in the measured states biases these estimates (errors in the variables), and the leak of
 the bundled logs is not in them either: they are starts, and the output-error fit finishes.
@@ -48,6 +49,8 @@ STOP_MARGIN = 2e-3  # m: windows and rests this close to a stop are left out (st
 REST_MIN = 10  # samples: a rest is at least this long before a break-away counts
 TAU_GRID = np.geomspace(0.5e-3, 30e-3, 49)  # s: the valve lags tried
 TAU_SLOWEST = 10e-3  # s: the slowest lag a real MPYE shows; its transient is skipped
+NULL_COARSE = np.linspace(-0.3, 0.3, 25)  # V: valve-null offsets tried first (nulls free)
+NULL_FINE = np.linspace(-0.025, 0.025, 11)  # V: then about the best of those
 _DEFAULT_SETTINGS = Settings()
 
 
@@ -120,30 +123,84 @@ def _static(logs: list[RigLog], forces: list[np.ndarray], p: Params, est: Estima
         est.notes["Fs"] = "no break-away above Fc seen away from the stops"
 
 
-def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
+def _ends(log: RigLog) -> np.ndarray:
+    """The first rows of the chamber equation's windows in ``log``: from the first window after
+    the spools' first transient (where they were at the log's first row is not known, CONTRACT,
+    and 5 lags of the slowest valve forget it)."""
+    W = FLOW_WINDOW
+    skip = W * math.ceil(5 * TAU_SLOWEST / log.Tc / W)
+    return np.arange(skip, len(log) - W, W)
+
+
+def _windows(log: RigLog, c: int, p: Params, st: Settings, d: float):
+    """Chamber ``c`` (0: upper) of ``log`` over the windows of :func:`_ends`: ``(y, x)``, the
+    measured pressure change term ``dp + k p dV / V`` (windows,) and the unit-``C_d`` one
+    (``len(TAU_GRID)``, windows) with the valve's voltages less the null offset ``d`` [V]."""
     unit = p._replace(Cd=1.0)  # the flows are linear in Cd
     law = flow_law(unit, st.flow, st.pr_lam)
+    Tc, ends = log.Tc, _ends(log)
+    V = np.asarray(chamber.volumes(np.asarray(log.z), p)[c])
+    pa = np.asarray(log.p1 if c == 0 else log.p2) + P_ATM
+    u = np.asarray(log.u1 if c == 0 else log.u2)
+    # dp + k p dV / V over each period (trapezoid in p, exact in log V).
+    lhs = np.diff(pa) + p.k * 0.5 * (pa[1:] + pa[:-1]) * np.diff(np.log(V))
+    y = np.add.reduceat(lhs, ends)[: len(ends)]
+    xv = _spool(u - d, p, Tc)  # (taus, n)
+    sT = np.asarray(chamber.sqrt_temperature(pa, p))
+    qi, qo = valve.port_flows(jnp.asarray(xv), pa, sT, unit, law, st.flow)
+    g = np.asarray(chamber.pressure_rate(pa, V, 0.0, qi, qo, sT, unit))  # (taus, n)
+    per = Tc * 0.5 * (g[:, 1:] + g[:, :-1])
+    return y, np.add.reduceat(per, ends, axis=1)[:, : len(ends)]
+
+
+def _flow_sums(logs: list[RigLog], p: Params, st: Settings,
+               du: list[np.ndarray]) -> list[np.ndarray]:  # fmt: skip
+    """Per chamber ``c``, null offset of its valve ``du[c]`` [V] and lag of ``TAU_GRID``: the
+    sums ``x.y, x.x, y.y`` over every window of every log (:func:`_windows`), shape
+    ``(len(du[c]), len(TAU_GRID), 3)``."""
+    out = [np.zeros((len(d), len(TAU_GRID), 3)) for d in du]
+    for log in logs:
+        if not len(_ends(log)):
+            continue
+        for c in (0, 1):
+            for j, d in enumerate(du[c]):
+                y, x = _windows(log, c, p, st, float(d))
+                out[c][j] += np.stack(
+                    [x @ y, np.einsum("tw,tw->t", x, x), np.full(len(x), y @ y)], 1
+                )
+    return out
+
+
+def _best_nulls(sums: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The null offsets' indices (into each chamber's of :func:`_flow_sums`) of the least
+    residual over every lag, one ``C_d`` for both chambers (``y.y - (x.y)^2 / x.x`` over both
+    chambers' sums)."""
+    s1, s2 = sums[0][:, None], sums[1][None, :]  # (du1, du2, taus, 3)
+    a, b, c = (s1[..., k] + s2[..., k] for k in range(3))
+    sse = c - a**2 / np.maximum(b, 1e-300)
+    i1, i2, _ = np.unravel_index(int(np.argmin(sse)), sse.shape)
+    return i1, i2
+
+
+def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate,
+          nulls: tuple[bool, bool] = (False, False)) -> None:  # fmt: skip
+    """``tau_v`` and ``C_d`` from the chamber equation (module docstring), and where ``nulls``
+    says a valve's null is free, its null too: a valve 0.1 V off its nominal null turns the
+    flows near null around, and with the nominal one the least residual lay at the grid's
+    slowest lag (30 ms) with ``C_d`` 0.02 against the truth's 3.4 ms and 0.64 (a random rig of
+    ``bench.random_rig``, seed 13 plant 21; with its nulls free, 4.8 ms and 0.69, the nulls
+    within 2 mV). The offsets are searched on :data:`NULL_COARSE`, then on :data:`NULL_FINE`
+    about the best; ``tau_v`` and ``C_d`` are then solved at the offsets found."""
+    centre = np.zeros(2)
+    if any(nulls):
+        for grid in (NULL_COARSE, NULL_FINE):
+            du = [centre[v] + grid if free else np.zeros(1) for v, free in enumerate(nulls)]
+            i1, i2 = _best_nulls(_flow_sums(logs, p, st, du))
+            centre = np.array([du[0][i1], du[1][i2]])
     ys, xs = [], []  # per tau: stacked windows of both chambers
     for log in logs:
-        Tc, n = log.Tc, len(log)
-        W = FLOW_WINDOW
-        # From the first window after the spools' first transient: where they were at the
-        # log's first row is not known (CONTRACT), and 5 lags of the slowest valve forget it.
-        skip = W * math.ceil(5 * TAU_SLOWEST / Tc / W)
-        ends = np.arange(skip, n - W, W)
-        z = np.asarray(log.z)
-        V1, V2 = (np.asarray(v) for v in chamber.volumes(z, p))
-        for pg, V, u in ((log.p1, V1, log.u1), (log.p2, V2, log.u2)):
-            pa = np.asarray(pg) + P_ATM
-            # dp + k p dV / V over each period (trapezoid in p, exact in log V).
-            lhs = np.diff(pa) + p.k * 0.5 * (pa[1:] + pa[:-1]) * np.diff(np.log(V))
-            y = np.add.reduceat(lhs, ends)[: len(ends)]
-            xv = _spool(np.asarray(u), p, Tc)  # (taus, n)
-            sT = np.asarray(chamber.sqrt_temperature(pa, p))
-            qi, qo = valve.port_flows(jnp.asarray(xv), pa, sT, unit, law, st.flow)
-            g = np.asarray(chamber.pressure_rate(pa, V, 0.0, qi, qo, sT, unit))  # (taus, n)
-            per = Tc * 0.5 * (g[:, 1:] + g[:, :-1])
-            x = np.add.reduceat(per, ends, axis=1)[:, : len(ends)]
+        for c in (0, 1):
+            y, x = _windows(log, c, p, st, float(centre[c]))
             ys.append(y)
             xs.append(x)
     y, x = np.concatenate(ys), np.concatenate(xs, axis=1)
@@ -166,6 +223,11 @@ def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate) -> None:
         est.values["Cd"] = cd_i
     else:
         est.notes["Cd"] = f"equation error gave Cd = {cd_i:.3g} <= 0"
+    for v, free in enumerate(nulls):
+        if free:
+            est.values[f"u0_{v + 1}"] = p.u0 + float(centre[v])
+            if abs(centre[v]) >= NULL_COARSE[-1]:
+                est.notes[f"u0_{v + 1}"] = "the least residual lies at the end of the grid"
 
 
 def _spool(u: np.ndarray, p: Params, Tc: float) -> np.ndarray:
@@ -183,10 +245,12 @@ def _spool_path(u: jnp.ndarray, p: Params, Tc: float) -> jnp.ndarray:
     return jax.lax.scan(body, x0, u)[1]
 
 
-def estimate(logs: list[RigLog], p: Params, st: Settings = _DEFAULT_SETTINGS) -> Estimate:
+def estimate(logs: list[RigLog], p: Params, st: Settings = _DEFAULT_SETTINGS,
+             nulls: tuple[bool, bool] = (False, False)) -> Estimate:  # fmt: skip
     """Equation-error values of ``Fc Bv Fs tau_v Cd`` from ``logs`` at the plant ``p`` (its
-    other parameters, ``m A Kv Kva u0``..., are taken as given). A parameter the logs do not
-    give (no sliding, no break-away) is left out, with the reason in ``notes``."""
+    other parameters, ``m A Kv Kva u0``..., are taken as given) and, where ``nulls`` says
+    so, of the valve nulls ``u0_1 u0_2``. A parameter the logs do not give (no sliding, no
+    break-away) is left out, with the reason in ``notes``."""
     est = Estimate()
     # The applied force [N] from the measured pressures, per log.
     forces = [
@@ -194,5 +258,5 @@ def estimate(logs: list[RigLog], p: Params, st: Settings = _DEFAULT_SETTINGS) ->
         for log in logs
     ]
     _friction(logs, forces, p, est)
-    _flow(logs, p, st, est)
+    _flow(logs, p, st, est, nulls)
     return est

@@ -60,7 +60,7 @@ def multistart(
     w_base = core.w_of(given, free)
     progress.start("equation-error start")
     t = time.perf_counter()
-    ee = initial.estimate(logs, base, st)
+    ee = initial.estimate(logs, base, st, nulls=("u0_1" in free, "u0_2" in free))
     timing["equation_error"] = time.perf_counter() - t
     progress.finish("equation-error start")
     w_ee = core.w_of({n: ee.values.get(n, v) for n, v in given.items()}, free)

@@ -253,6 +253,39 @@ def test_equation_error_start_on_the_bundled_logs():
     assert est.counts["friction_windows"] > 20 and est.counts["break_aways"] > 0
 
 
+def test_equation_error_finds_the_valve_nulls_where_they_are_free():
+    """A PRBS log of the model whose valves' nulls lie 0.12 V above and 0.09 V below the
+    nominal one (the valve sees the logged voltage less that), pressure noise 1.5 kPa: with
+    the nulls free the estimate finds them to 10 mV and tau_v, Cd to 10 %; at the nominal nulls
+    the flow terms come out more than 10 % off, three times as far (the fit's start before)."""
+    from pneuleg_jax import Settings, open_loop
+
+    p = Params(tau_v=4e-3, Cd=0.6)
+    rng = np.random.default_rng(11)
+    n = 1500
+    s = np.repeat(rng.choice([-1.0, 1.0], n // 30 + 1), 30)[:n]
+    u1, u2 = 5.0 + 0.35 * s, 5.0 - 0.35 * s
+    du = (0.12, -0.09)
+    p20 = 0.2e6 + p.m * p.g / p.A
+    tr = open_loop(p, u1 - du[0], u2 - du[1], 1e-3, 0.1, 0.2e6, p20, Settings())
+    z = np.round(np.asarray(tr.z)[:n] / 1e-5) * 1e-5
+    p1 = np.asarray(tr.p1)[:n] + rng.normal(0.0, 1500.0, n)
+    p2 = np.asarray(tr.p2)[:n] + rng.normal(0.0, 1500.0, n)
+    log = make_log(np.arange(n) * 1e-3, z, p1, p2, u1, u2)
+    est = initial.estimate([log], Params(), nulls=(True, True))
+    assert abs(est.values["u0_1"] - (5.0 + du[0])) < 0.010
+    assert abs(est.values["u0_2"] - (5.0 + du[1])) < 0.010
+    assert est.values["tau_v"] == pytest.approx(p.tau_v, rel=0.1)
+    assert est.values["Cd"] == pytest.approx(p.Cd, rel=0.1)
+    nominal = initial.estimate([log], Params())
+    assert "u0_1" not in nominal.values
+
+    def off(e):
+        return max(abs(e.values.get(k, 0.0) / getattr(p, k) - 1.0) for k in ("tau_v", "Cd"))
+
+    assert off(nominal) > 0.1 and off(est) < off(nominal) / 3, (off(nominal), off(est))
+
+
 def test_equation_error_says_what_a_still_log_cannot_give():
     n = 300
     t = np.arange(n) * 1e-3
