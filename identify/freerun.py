@@ -25,11 +25,14 @@ truth's free run would lie about a draw's distance from the fit's (``identify.pr
 where a log fails the test above, it is judged again with the draws' mean square distance from
 the fitted free run added to the allowance (:func:`allow_parameters`, ``T`` and
 ``T_start_only`` in the report): it fails only where no model the logs allow would be expected
-that far from it. On the randomized benchmark (seed 13, plant 19: every parameter within 1.4 %
-of the truth and inside its interval) the held-out step's p1 failed at T = 25 from the start's
-spread alone, while the draws' free runs lay a median 3 mm from the fitted one; with their spread
-(4.0 kPa RMS in p1, 4.3 mm in z) its largest T is 2.1, and the plant is ok, its held-out log
-reported unable to validate the fit (``identify.prediction``).
+that far from it. On the randomized benchmark (seed 13, plant 19, fitted from the nominal
+nulls' equation-error start: every parameter within 1.4 % of the truth and inside its
+interval) the held-out step's p1 failed at T = 25 from the start's spread alone, while the
+draws' free runs lay a median 3 mm from the fitted one; with their spread (4.0 kPa RMS in p1,
+4.3 mm in z) its largest T was 2.1, and the plant ok, its held-out log reported unable to
+validate the fit (``identify.prediction``). Plant 20 of the same benchmark, started from the
+fitted nulls (``identify.initial``), a leak, every determined value within 0.8 % and 5 mV:
+p1's T 31.9 from the start alone, 7.6 with the draws' 2.0 kPa.
 
 A log whose piston moves at its first row (a log cut from a longer run) has no known start: a
 free run from rest says nothing about the model there, and the log is not tested (reported).

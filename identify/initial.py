@@ -171,7 +171,7 @@ def _flow_sums(logs: list[RigLog], p: Params, st: Settings,
     return out
 
 
-def _best_nulls(sums: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _best_nulls(sums: list[np.ndarray]) -> tuple[int, int]:
     """The null offsets' indices (into each chamber's of :func:`_flow_sums`) of the least
     residual over every lag, one ``C_d`` for both chambers (``y.y - (x.y)^2 / x.x`` over both
     chambers' sums)."""
@@ -179,7 +179,7 @@ def _best_nulls(sums: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     a, b, c = (s1[..., k] + s2[..., k] for k in range(3))
     sse = c - a**2 / np.maximum(b, 1e-300)
     i1, i2, _ = np.unravel_index(int(np.argmin(sse)), sse.shape)
-    return i1, i2
+    return int(i1), int(i2)
 
 
 def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate,
