@@ -189,7 +189,9 @@ def _flow(logs: list[RigLog], p: Params, st: Settings, est: Estimate,
     flows near null around, and with the nominal one the least residual lay at the grid's
     slowest lag (30 ms) with ``C_d`` 0.02 against the truth's 3.4 ms and 0.64 (a random rig of
     ``bench.random_rig``, seed 13 plant 21; with its nulls free, 4.8 ms and 0.69, the nulls
-    within 2 mV). The offsets are searched on :data:`NULL_COARSE`, then on :data:`NULL_FINE`
+    within 2.2 mV: the fine grid's step is 5 mV). On the bundled logs (``data/generate_logs.py``,
+    another generator, nulls at 5 V) the nulls come out at 5.000 V together and within 5 mV
+    log by log. The offsets are searched on :data:`NULL_COARSE`, then on :data:`NULL_FINE`
     about the best; ``tau_v`` and ``C_d`` are then solved at the offsets found."""
     centre = np.zeros(2)
     if any(nulls):

@@ -134,6 +134,5 @@ def test_a_failed_free_run_is_judged_again_with_the_intervals_spread(log_at_rest
         assert q["T_start_only"] == run["T"] and all(q["T"][c] <= run["T"][c] for c in run["T"])
         verdicts[sd] = q["passed"]
     assert verdicts == {1e-4: False, 0.005: False, 0.020: True}
-    q = freerun.allow_parameters(run, log, sigma, sp.ms)
     reasons = verdict.adequacy({}, 1.0, {"a": run, "b": q | {"passed": False}})["verdict"]
     assert "the noise and the start allow" in reasons and "the fit's intervals allow" in reasons
