@@ -1,14 +1,15 @@
 """Long logs: ``pneuleg identify`` on a log of a given length.
 
     .venv/bin/python -m bench.identify_long [--minutes 1] [--devices 2] [--timeout-s 1800]
-        [--rig SEED | --model] [--max-fit-s S] [--out F]
+        [--rig SEED | --model] [--max-fit-s S] [--n-sub N] [--out F]
 
 Writes a log of ``--minutes`` at 1 kHz, runs the console script on it in a subprocess
 (``--devices`` CPU devices, the console script's other defaults but no compilation cache, so
-that every run pays its compilations as a first run does; ``--max-fit-s`` passed on when
-given) under a wall-clock limit, samples the child's CPU time every 10 s (a run that stops using
-CPU without finishing is the hang of issue 13), and writes ``bench/identify_long_results.json``:
-wall time, exit status, peak memory, the CPU samples, the stretches fitted.
+that every run pays its compilations as a first run does; ``--max-fit-s`` and ``--n-sub``
+passed on when given) under a wall-clock limit, samples the child's CPU time every 10 s (a run
+that stops using CPU without finishing is the hang of issue 13), and writes
+``bench/identify_long_results.json``: wall time, exit status, peak memory, the CPU samples, the
+stretches fitted.
 
 The log is the bundled open-loop PRBS log repeated (time running on; the piston jumps where the
 copies meet, which no model explains), or with ``--rig SEED`` an open-loop PRBS of that length
@@ -100,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--rig", type=int, default=None, metavar="SEED")
     src.add_argument("--model", action="store_true")
     ap.add_argument("--max-fit-s", type=float, default=None, metavar="S")
+    ap.add_argument("--n-sub", type=int, default=None, metavar="N")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
@@ -119,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--free", " ".join(truth or {})]
         if args.max_fit_s is not None:
             cmd += ["--max-fit-s", f"{args.max_fit_s:g}"]
+        if args.n_sub is not None:
+            cmd += ["--n-sub", str(args.n_sub)]
         # The child's progress goes to a file, not a pipe: a pipe nobody reads while it runs
         # blocks the child once its buffer (64 KiB) is full.
         err_path = Path(tmp) / "stderr.txt"

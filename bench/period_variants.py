@@ -105,11 +105,13 @@ def one_pass(L: Lane, p: Params, g, sc, st: Settings, law, ctrl, n: int, directi
         return plant.rhs(xx, y.stuck, y.d, u1, u2, p, law, st)
 
     k1, lam = etdrk4.stiff_part(x, f)
+    k2 = plant.curvature(f, x, k1, lam)  # the event prediction's, at this state
     lam = (None, None, jnp.where(start, lam[2], L.lam1), jnp.where(start, lam[3], L.lam2))
     lam = (*lam, None, None)
     # The event prediction of plant.substep (used only at a substep's start).
     F0 = mechanics.applied_force(x.p1, x.p2, p)
-    t_break, d_break = mechanics.time_to_break(F0, (k1.p2 - k1.p1) * p.A, x.z, p)
+    dF, ddF = (k1.p2 - k1.p1) * p.A, (k2.p2 - k2.p1) * p.A
+    t_break, d_break = mechanics.time_to_break(F0, dF, ddF, x.z, p)
     t_rest = mechanics.time_to_rest(x.v, k1.v, y.d)
     t_stop = mechanics.time_to_stop(x.z, x.v, k1.v, y.d, p)
     t_event = jnp.where(y.stuck, t_break, jnp.minimum(t_rest, t_stop))

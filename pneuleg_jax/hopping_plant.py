@@ -179,11 +179,14 @@ def hop_mechanics(args: tuple[Params, Body], law: FlowLaw, st: Settings) -> Mech
     def field(y: RigState, u1, u2):
         return lambda xx: rates(xx, y.stuck, y.d, y.contact, u1, u2, p, body, law, st)
 
-    def predict(y: RigState, k1: HopContinuous):
+    def predict(y: RigState, k1: HopContinuous, k2: HopContinuous):
         x = y.x
         dF_p = (k1.p2 - k1.p1) * p.A
-        dF_app = dF_p + jnp.where(y.contact, 0.0, p.m / (p.m + body.M) * body.B_g * k1.w)
-        ev = mech.piston_events(x, k1, y.stuck, y.d, _rest_force(x, y.contact, p, body), dF_app, p)
+        flight = jnp.where(y.contact, 0.0, p.m / (p.m + body.M) * body.B_g)  # d F_app / d w
+        dF_app = dF_p + flight * k1.w
+        ddF_app = (k2.p2 - k2.p1) * p.A + flight * k2.w
+        F_app = _rest_force(x, y.contact, p, body)
+        ev = mech.piston_events(x, k1, y.stuck, y.d, F_app, dF_app, ddF_app, p)
         t_touch = mech.time_to_reach(-foot_height(x, body), x.w + x.v, k1.w + k1.v, -1.0)
         lam0 = _lambda(x, y.d, p)
         dlam = p.Bv * k1.v - dF_p

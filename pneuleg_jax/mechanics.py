@@ -64,15 +64,21 @@ def _safe_div(num: jnp.ndarray, den: jnp.ndarray, ok: jnp.ndarray) -> jnp.ndarra
 
 
 def time_to_break(
-    F_app: jnp.ndarray, dF_app: jnp.ndarray, z: jnp.ndarray, p: Params
+    F_app: jnp.ndarray, dF_app: jnp.ndarray, ddF_app: jnp.ndarray, z: jnp.ndarray, p: Params
 ) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Predicted time [s] until a stuck piston breaks away, and the direction it then slides.
 
-    ``F_app`` is extrapolated linearly with its rate ``dF_app`` [N/s]; 0 if it already exceeds
-    the break-away force, ``inf`` if it is not heading there."""
+    ``F_app`` is extrapolated to second order with its rate ``dF_app`` [N/s] and its curvature
+    ``ddF_app`` [N/s^2]; 0 if it already exceeds the break-away force, ``inf`` if it does not
+    get there. Second order, not linear: after a voltage step the spool is still opening (the
+    valve lag), so the chamber pressures and ``F_app`` bend, and a linear extrapolation put the
+    break-away up to a substep early or late. Measured (one substep of 1 ms): the paper
+    scenario's largest position error against the SciPy reference 12 um with the linear
+    extrapolation, 0.12 um with this one; on a random rig's PRBS (``bench.random_rig``, seed 5,
+    20 s) 406 um against 18 um, where a late break-away had left the piston stuck."""
     f_b = break_force(p)
-    t_up = jnp.where(F_app > f_b, 0.0, _safe_div(f_b - F_app, dF_app, dF_app > 0.0))
-    t_down = jnp.where(F_app < -f_b, 0.0, _safe_div(-f_b - F_app, dF_app, dF_app < 0.0))
+    t_up = jnp.where(F_app > f_b, 0.0, time_to_reach(f_b - F_app, dF_app, ddF_app, 1.0))
+    t_down = jnp.where(F_app < -f_b, 0.0, time_to_reach(-f_b - F_app, dF_app, ddF_app, -1.0))
     t_up = jnp.where(z < p.s, t_up, _INF)
     t_down = jnp.where(z > 0.0, t_down, _INF)
     return jnp.minimum(t_up, t_down), jnp.where(t_up <= t_down, 1.0, -1.0)
@@ -80,7 +86,10 @@ def time_to_break(
 
 def time_to_rest(v: jnp.ndarray, a: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:
     """Predicted time [s] until a piston sliding in direction ``d`` at ``v`` with acceleration
-    ``a`` comes to rest (constant ``a``); 0 if it already moves against ``d``."""
+    ``a`` comes to rest (constant ``a``); 0 if it already moves against ``d``. Constant, not
+    second order as the break-away's force: with the jerk added the hard open-loop case of
+    ``tests/test_accuracy.py`` was integrated less well at one substep (4.6 um RMS against
+    3.0 um) and the paper scenario no better."""
     t = _safe_div(-v, a, d * a < 0.0)
     return jnp.where(d * v < 0.0, 0.0, t)
 
@@ -119,11 +128,12 @@ class PistonEvents(NamedTuple):
 
 
 def piston_events(
-    x: Any, k1: Any, stuck: jnp.ndarray, d: jnp.ndarray, F_app, dF_app, p: Params
+    x: Any, k1: Any, stuck: jnp.ndarray, d: jnp.ndarray, F_app, dF_app, ddF_app, p: Params
 ) -> PistonEvents:
-    """Break-away (stuck, under ``F_app`` [N] changing at ``dF_app`` [N/s]), rest or stop
-    (sliding in direction ``d`` with acceleration ``k1.v``) predicted from ``x``."""
-    t_break, d_break = time_to_break(F_app, dF_app, x.z, p)
+    """Break-away (stuck, under ``F_app`` [N] changing at ``dF_app`` [N/s], bending at
+    ``ddF_app`` [N/s^2]), rest or stop (sliding in direction ``d`` with acceleration ``k1.v``)
+    predicted from ``x``."""
+    t_break, d_break = time_to_break(F_app, dF_app, ddF_app, x.z, p)
     t_rest = time_to_rest(x.v, k1.v, d)
     t_stop = time_to_stop(x.z, x.v, k1.v, d, p)
     t = jnp.where(stuck, t_break, jnp.minimum(t_rest, t_stop))

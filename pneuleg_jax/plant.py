@@ -4,8 +4,9 @@ Integration: ``Settings.n_sub`` fixed substeps per controller period of exponent
 :mod:`pneuleg_jax.etdrk4`: the chambers' stiff relaxation integrated exactly, the rest as
 explicit RK4). The spool lag and
 the chambers are smooth inside a substep; the friction and the stops are not, so each substep
-predicts, from the state and its rate at the substep's start, whether the piston comes to rest,
-breaks away or reaches a stop within it. If so, the substep is split there: RK4 up to the event,
+predicts, from the state and its rate at the substep's start (for a break-away, also the applied
+force's curvature, :func:`curvature`), whether the piston comes to rest, breaks away or reaches a
+stop within it. If so, the substep is split there: RK4 up to the event,
 the mode switch (``v := 0``, stuck or sliding the other way, ``z :=`` the stop), RK4 for the rest.
 Because the event time is a smooth function of the state, the rollout stays continuous in the
 parameters and its gradients carry the events' sensitivities. A prediction that misses (the
@@ -115,19 +116,37 @@ def rhs(
     return Continuous(z=v, v=jnp.where(stuck, 0.0, acc), p1=dp1, p2=dp2, xv1=dxv1, xv2=dxv2)
 
 
+def curvature(f: Callable[[Any], Any], x: Any, k1: Any, lam: tuple) -> Any:
+    """The second time derivative of the state at ``x`` along the field ``f`` (its rate there
+    ``k1 = f(x)``), with the mode and the commands held: ``d/dt f(x(t)) = f'(x) k1``, one
+    forward-mode product, less the chambers' stiff relaxation ``lam * k1`` (``lam``:
+    :func:`~pneuleg_jax.etdrk4.stiff_part`'s). The break-away's prediction extrapolates the
+    applied force with it (:func:`pneuleg_jax.mechanics.time_to_break`). Why less the stiff
+    part: a chamber relaxing towards the supply or the atmosphere settles in tens of
+    microseconds (``p'' = lam p'``), and a parabola through that curvature bends on where the
+    pressure has long settled; it predicted break-aways that never came (a piston held at a stop
+    at supply pressure, ``tests/test_gradients.py``). What is left is the bend the opening spool
+    and the moving piston give, the one a linear extrapolation missed."""
+    k2 = jax.jvp(f, (x,), (k1,))[1]
+    return type(k2)(
+        *(c if li is None else c - li * r for c, li, r in zip(k2, lam, k1, strict=True))
+    )
+
+
 class Mechanics(NamedTuple):
     """One rig's mechanics as the substep sees them (all closures over the rig's parameters).
 
     - ``field(y, u1, u2) -> f``: the rate ``f(x) = dx/dt`` of the continuous state in ``y``'s mode.
-    - ``predict(y, k1) -> (t_event, info)``: the time [s] to the next event from ``y`` with rate
-      ``k1 = f(y.x)`` (``inf`` if none is foreseen), and what ``switch`` needs to know about it.
+    - ``predict(y, k1, k2) -> (t_event, info)``: the time [s] to the next event from ``y`` with
+      rate ``k1 = f(y.x)`` and curvature ``k2`` (:func:`curvature`) (``inf`` if none is
+      foreseen), and what ``switch`` needs to know about it.
     - ``switch(y, x_a, info, event) -> y_a``: the state at the event (``x_a`` integrated up to
       it) in its new mode, with the event's reset applied where ``event``; ``y``'s mode elsewhere.
     - ``repair(y) -> y``: the end of a substep, where an event that was not foreseen is caught.
     """
 
     field: Callable[..., Callable[[Any], Any]]
-    predict: Callable[[Any, Any], tuple[jnp.ndarray, Any]]
+    predict: Callable[[Any, Any, Any], tuple[jnp.ndarray, Any]]
     switch: Callable[[Any, Any, Any, jnp.ndarray], Any]
     repair: Callable[[Any], Any]
 
@@ -138,7 +157,7 @@ def hybrid_substep(y: Any, u1: jnp.ndarray, u2: jnp.ndarray, h: jnp.ndarray, mec
     predicts inside the substep (module docstring)."""
     f_a = mech.field(y, u1, u2)
     k1, lam = stiff_part(y.x, f_a)
-    t_event, info = mech.predict(y, k1)
+    t_event, info = mech.predict(y, k1, curvature(f_a, y.x, k1, lam))
     event = t_event <= h
     h_a = jnp.where(event, t_event, h)
 
@@ -191,9 +210,10 @@ def hybrid_pass(
     start = ~pending.cont
     f = mech.field(y, u1, u2)
     k1, lam = stiff_part(y.x, f)
+    k2 = curvature(f, y.x, k1, lam)
     held = iter(pending.lam)
     lam = tuple(None if li is None else jnp.where(start, li, next(held)) for li in lam)
-    t_event, info = mech.predict(y, k1)
+    t_event, info = mech.predict(y, k1, k2)
     event = start & (t_event <= h)
     h_a = jnp.where(event, t_event, jnp.where(start, h, pending.h_left))
     x_a = etdrk4(y.x, k1, h_a, f, lam)
@@ -211,9 +231,10 @@ def clamped_mechanics(p: Params, law: FlowLaw, st: Settings) -> Mechanics:
     def field(y: PlantState, u1, u2):
         return lambda xx: rhs(xx, y.stuck, y.d, u1, u2, p, law, st)
 
-    def predict(y: PlantState, k1: Continuous):
+    def predict(y: PlantState, k1: Continuous, k2: Continuous):
         F0 = mechanics.applied_force(y.x.p1, y.x.p2, p)
-        ev = mechanics.piston_events(y.x, k1, y.stuck, y.d, F0, (k1.p2 - k1.p1) * p.A, p)
+        dF, ddF = (k1.p2 - k1.p1) * p.A, (k2.p2 - k2.p1) * p.A
+        ev = mechanics.piston_events(y.x, k1, y.stuck, y.d, F0, dF, ddF, p)
         return ev.t, ev
 
     def switch(y: PlantState, xa: Continuous, ev: mechanics.PistonEvents, event) -> PlantState:

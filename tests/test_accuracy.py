@@ -23,14 +23,16 @@ def test_paper_scenario_meets_the_issue_figures():
 
 @pytest.mark.parametrize(
     ("n_sub", "z_tol", "p_tol"),
-    [(1, 2e-5, 250.0), (2, 1e-6, 15.0)],
+    [(1, 5e-7, 3.0), (2, 5e-7, 3.0)],
     ids=["default-1-substep", "2-substeps"],
 )
 def test_paper_scenario_matches_reference(paper_reference, n_sub, z_tol, p_tol):
     """Exact stick-slip: the end point agrees with the reference to 1e-8 m at any step (both end
     0.31 um past z_d, where the set points' energy balance lies). Along the fast move (0.5 m/s)
-    the default single substep per 1 ms period is within 12 um and 153 Pa of the reference
-    (measured), two substeps within 0.6 um and 8 Pa."""
+    the default single substep per 1 ms period is within 0.12 um and 0.4 Pa of the reference
+    (measured), two substeps within 0.07 um and 0.8 Pa. With the break-away predicted from a
+    linear extrapolation of the applied force (before 2026-12-22) they were 12 um and 153 Pa,
+    0.6 um and 8 Pa (:func:`pneuleg_jax.mechanics.time_to_break`)."""
     a = as_np(pj.closed_loop(P, G, SC, 1000, pj.Settings(n_sub=n_sub)))
     ref = paper_reference
     assert abs(a["z"][-1] - ref["z"][-1]) < 1e-8
@@ -95,5 +97,5 @@ def test_both_flow_forms_match_reference(flow):
         reference.DEFAULT_PARAMS, reference.PAPER_GAINS, reference.PAPER_SCENARIO, 0.3, flow=flow
     )
     a = as_np(pj.closed_loop(P, G, SC, 300, pj.Settings(flow=flow)))
-    assert np.max(np.abs(a["z"] - ref["z"])) < 2e-5  # measured 12 um (iso6358), 13 um
-    assert np.max(np.abs(a["p2"] - ref["p2"])) < 250.0  # measured 153 Pa, 173 Pa
+    assert np.max(np.abs(a["z"] - ref["z"])) < 5e-7  # measured 0.118 um (iso6358), 0.117 um
+    assert np.max(np.abs(a["p2"] - ref["p2"])) < 3.0  # measured 0.37 Pa, 0.37 Pa

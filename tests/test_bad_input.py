@@ -151,7 +151,7 @@ CASES = [
     ([*SIM[:1], "--t-final", "0.05", "--params", "{params_tau_tiny}", "--allow-unusual"], 3,
      "the simulation diverged", "trajectory.csv"),
     ([*SIM[:1], "--t-final", "2", "--gains", "{gains_tc_ms}", "--allow-unusual"], 3,
-     "the simulation diverged: p1 = -3.67", "trajectory.csv"),
+     "at t = 1 s (period 1); likely cause: Tc = 1 s: did you mean 1 ms?", "trajectory.csv"),
     # gains.json: one validation everywhere
     ([*SIM, "--gains", "{gains_partial}"], 2, "missing field Kp2", None),
     ([*MC, "--gains", "{gains_partial}"], 2, "missing field Kp2", None),

@@ -10,6 +10,7 @@ import pytest
 from pneuleg_jax import PAPER_GAINS, PAPER_SCENARIO, Params, Settings, hopping, loop, plant
 from pneuleg_jax import montecarlo as mc
 from pneuleg_jax.controller import Controller, energy_pd
+from pneuleg_jax.etdrk4 import stiff_part
 from pneuleg_jax.flow import flow_law
 from pneuleg_jax.hop_controller import hop_controller, touchdown_switch
 from pneuleg_jax.hop_params import Body, hop_from_dict
@@ -65,8 +66,13 @@ def test_passes_equal_the_clamped_substep_bit_for_bit():
     @jax.jit
     def both(y, u1, u2):
         sub = jax.vmap(lambda y, a, b: plant.hybrid_substep(y, a, b, h, mech))(y, u1, u2)
-        k1 = jax.vmap(lambda y, a, b: mech.field(y, a, b)(y.x))(y, u1, u2)
-        t_event, info = jax.vmap(mech.predict)(y, k1)
+
+        def predict(y, a, b):
+            f = mech.field(y, a, b)
+            k1, lam = stiff_part(y.x, f)
+            return mech.predict(y, k1, plant.curvature(f, y.x, k1, lam))
+
+        t_event, info = jax.vmap(predict)(y, u1, u2)
         return sub, jax.vmap(lambda y, a, b: by_passes(y, a, b, h, mech))(y, u1, u2), info
 
     sub, (got, done1, done2), ev = both(y, u1, u2)
