@@ -19,8 +19,9 @@ next to each other form one stretch, and each stretch is fitted as a log of its 
 initial spools are unknowns, as any log's (:func:`identify.localfit.spool_starts`).
 
 The rest is not ignored. :func:`check_rest` cuts every row left out into segments, fits their
-locals at the fitted globals (:func:`identify.localfit.reseat_locals`) and takes one
-Gauss-Newton step of the globals with the rest's information added to the fit's. The step is
+locals at the fitted globals (:func:`identify.localfit.reseat_locals`; longer where a segment's
+locals stalled far above the noise) and takes one Gauss-Newton step of the globals with the
+rest's information added to the fit's. The step is
 what fitting the rest too would change, to first order: it is reported per parameter as a
 fraction of that parameter's 95 % half-width, and a step beyond what the intervals allow jointly
 (:func:`rest_step`) is a problem: the stretches did not represent the logs. The rest's
@@ -41,7 +42,9 @@ from pneuleg_jax import Params
 
 from .curvature import data_and_dof, jacobians_xi, schur_parts
 from .initial import REST_MIN, V_SLIDE
-from .localfit import reseat_locals
+from .jacobian import residuals_b
+from .localfit import reseat_locals, segment_costs
+from .model import _arrays
 from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, _slope, make_segments
 
 MAX_FIT_S = 15.0
@@ -59,6 +62,19 @@ depends on them (its score has the locals eliminated to first order: on 105 s of
 rig's rest T was 241.5, 242.1, 242.1 after 1, 4, 8), the rest's chi-square does: 1.75, 1.51,
 1.30, 1.30 per degree of freedom after 1, 4, 6, 8 (a stick-slip segment's locals converge
 slowly)."""
+RESEAT_ITERS_STALLED = 30
+"""... and for a chunk of the rest where a segment's chi-square per degree of freedom is still
+above :data:`STALLED_CHI2` after them, all again with this many, each segment keeping the
+better fit. A segment with several stick-slip events has kinks in its locals' cost, and its
+locals crawl: on a random rig's PRBS (``bench.identify_long --rig 5``, 2 minutes) the segment
+at 14.05 s, where the piston sticks, breaks away and sticks again within 50 ms, stood at
+chi^2/dof 7938 at the true parameters after 6 iterations and at 0.8 after 30, and alone it
+had made the rest's chi^2/dof 4.8 against the fit's 0.84, an alarm that the model did not
+explain the rows left out."""
+STALLED_CHI2 = 3.0
+"""Chi-square per degree of freedom of a segment of the rest above which its locals are taken
+as not converged (noise alone: about 1, with a standard deviation of 0.12 on a segment of 50
+rows)."""
 N_WORST = 5
 """Segments of the rest named in the report, those the fitted model explains worst."""
 ALPHA = 0.01
@@ -171,7 +187,8 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
     """What the rows left out (``rest_logs``, their noise ``sigmas`` (n, 3), their logs' names
     in the report ``names``) would change: the rest cut into segments of ``segment`` rows in
     chunks of the fit's segment count (so that the fit's compiled programs serve), each
-    chunk's locals and modes fitted at the globals ``w``, the Schur complements and scores
+    chunk's locals and modes fitted at the globals ``w`` (a chunk with a segment whose locals
+    stalled again, longer: :data:`RESEAT_ITERS_STALLED`), the Schur complements and scores
     summed over the chunks for the step :func:`rest_step` takes (module docstring), and the
     :data:`N_WORST` segments of highest chi-square per degree of freedom (``worst``: log,
     times, chi^2/dof)."""
@@ -188,6 +205,7 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
         d0 = jnp.zeros((1, n_fit, N_LOCAL))
         rest, deltas, _ = reseat_locals(jnp.asarray(w)[None], d0, rest0, chunk, base, cfg,
                                         RESEAT_ITERS, from_current=False)  # fmt: skip
+        rest, deltas = _stalled_refit(w, rest, deltas, rest0, chunk, real, base, cfg)
         chunk = chunk._replace(rest=rest[0])
         r, Jg, Jl = jacobians_xi(w, deltas[0], chunk, base, cfg)
         S_s, g = schur_parts(r, Jg, Jl)
@@ -212,6 +230,24 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
                       "chi2_per_dof": float(per_dof[k])})  # fmt: skip
     return {"S": S_rest, "g": g_rest, "chi2": chi2, "n_data": n_data, "segments": n_seg,
             "dof": dof, "worst": worst}  # fmt: skip
+
+
+def _stalled_refit(w, rest, deltas, rest0, chunk: Segments, real: np.ndarray, base: Params,
+                   cfg: Config):  # fmt: skip
+    """A chunk's locals and modes (``rest``, ``deltas``, batch of one) refitted afresh with
+    :data:`RESEAT_ITERS_STALLED` iterations where a real segment's chi-square per degree of
+    freedom is still above :data:`STALLED_CHI2`; each segment keeps the lower cost."""
+    arrs = _arrays(chunk)
+    wb = jnp.asarray(w)[None]
+    cost = segment_costs(residuals_b(wb, deltas, rest, arrs, base, cfg))[0]
+    rows = np.asarray(jnp.sum(chunk.mask, axis=1))
+    per_dof = 2.0 * cost / np.maximum(3 * rows - N_SEGMENT_LOCAL, 1)
+    if not np.any(real & (per_dof > STALLED_CHI2)):
+        return rest, deltas
+    rest2, d2, _ = reseat_locals(wb, jnp.zeros_like(deltas), rest0, chunk, base, cfg,
+                                 RESEAT_ITERS_STALLED, from_current=False)  # fmt: skip
+    better = jnp.asarray(segment_costs(residuals_b(wb, d2, rest2, arrs, base, cfg))[0] < cost)
+    return jnp.where(better[None], rest2, rest), jnp.where(better[None, :, None], d2, deltas)
 
 
 def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,

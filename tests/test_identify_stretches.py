@@ -195,3 +195,36 @@ def test_a_rest_too_short_for_a_segment_is_checked_as_empty():
     good = {c: {"chi2_per_dof": 1.0, "lag1_autocorrelation": 0.0} for c in ("z", "p1", "p2")}
     v = verdict.adequacy({"a": good}, 1.0, rest=q | {"chi2_per_dof_rest": 5.0})
     assert not v["adequate"] and "the rows left out of the fit" in v["verdict"]
+
+
+@pytest.mark.slow  # about 2 min: a 14 s rig run and the compilation of a 7-parameter chunk
+def test_a_stalled_segment_of_the_rest_is_refitted_longer():
+    """On a random rig's PRBS (``bench.random_rig``, seed 5; its own integration at 6 substeps),
+    the rest of 13.9..14.3 s checked at the true parameters: the segment at 14.05 s, where the
+    piston sticks, breaks away and sticks again within 50 ms, stood far above the noise after
+    the usual iterations of its locals (chi^2/dof 125 here, measured) and is at the noise once
+    refitted longer (1.1); with the refit switched off the check says so again."""
+    from bench import random_rig
+    from identify import core, fit, noise
+    from pneuleg_jax import Settings
+
+    rng = np.random.default_rng(5)
+    rig = random_rig.draw_rig(rng, None)
+    log = random_rig.simulate(rig, random_rig.draw_run(rng, rig.p, 14.3, "prbs"), rng)
+    piece = stretches.cut(log, stretches.Stretch(0, 13900, 14300))
+    free = ("Fs", "Fc", "Bv", "tau_v", "Cd", "u0_1", "u0_2")
+    cfg = core.Config(free=free, st=Settings(), Tc=log.Tc)
+    assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    est = noise.estimate(log, assumed)
+    sig = np.array([[est[c]["sigma"] for c in noise.CHANNELS]])
+    segs = core.make_segments([piece], fit.SEGMENT, sig, pad_to=8)
+    w = core.w_of(rig.truth(), free)
+
+    def worst(limit: float) -> float:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(stretches, "STALLED_CHI2", limit)
+            part = stretches.check_rest(w, segs, [piece], sig, fit.SEGMENT, Params(), cfg)
+        return part["worst"][0]["chi2_per_dof"]
+
+    assert worst(stretches.STALLED_CHI2) < 2.0
+    assert worst(np.inf) > 10.0
