@@ -68,9 +68,10 @@ above :data:`STALLED_CHI2` after them, all again with this many, each segment ke
 better fit. A segment with several stick-slip events has kinks in its locals' cost, and its
 locals crawl: on a random rig's PRBS (``bench.identify_long --rig 5``, 2 minutes) the segment
 at 14.05 s, where the piston sticks, breaks away and sticks again within 50 ms, stood at
-chi^2/dof 7938 at the true parameters after 6 iterations and at 0.8 after 30, and alone it
-had made the rest's chi^2/dof 4.8 against the fit's 0.84, an alarm that the model did not
-explain the rows left out."""
+chi^2/dof 7938 at the true parameters after 6 iterations and at 0.8 after 30 (125 and 1.1 in
+a 14.3 s run of the same rig, ``tests/test_identify_stretches.py``); in one fit of that log it
+alone had made the rest's chi^2/dof 4.8 against the fit's 0.84, an alarm that the model did
+not explain the rows left out."""
 STALLED_CHI2 = 3.0
 """Chi-square per degree of freedom of a segment of the rest above which its locals are taken
 as not converged (noise alone: about 1, with a standard deviation of 0.12 on a segment of 50

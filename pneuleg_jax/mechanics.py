@@ -75,7 +75,8 @@ def time_to_break(
     break-away up to a substep early or late. Measured (one substep of 1 ms): the paper
     scenario's largest position error against the SciPy reference 12 um with the linear
     extrapolation, 0.12 um with this one; on a random rig's PRBS (``bench.random_rig``, seed 5,
-    20 s) 406 um against 18 um, where a late break-away had left the piston stuck."""
+    20 s, one substep against six) 406 um against 18 um: near the threshold, one substep's
+    piston broke away where six substeps' stayed stuck."""
     f_b = break_force(p)
     t_up = jnp.where(F_app > f_b, 0.0, time_to_reach(f_b - F_app, dF_app, ddF_app, 1.0))
     t_down = jnp.where(F_app < -f_b, 0.0, time_to_reach(-f_b - F_app, dF_app, ddF_app, -1.0))
