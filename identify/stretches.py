@@ -222,7 +222,7 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
     names = names or [log.source for log in rest_logs]
     c, li, a, length = (np.concatenate([*x, np.zeros(0, int)]) for x in
                         (seg_chi2, seg_log, seg_start, seg_rows))  # fmt: skip
-    per_dof = c / np.maximum(3 * length - N_SEGMENT_LOCAL, 1)
+    per_dof = _per_dof(c, length)
     worst = []
     for k in np.argsort(-per_dof)[:N_WORST]:
         t = np.asarray(rest_logs[li[k]].t)
@@ -233,6 +233,11 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
             "dof": dof, "worst": worst}  # fmt: skip
 
 
+def _per_dof(chi2_seg: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Each segment's chi-square per degree of freedom: three samples a row, less its locals."""
+    return chi2_seg / np.maximum(3 * rows - N_SEGMENT_LOCAL, 1)
+
+
 def _stalled_refit(w, rest, deltas, rest0, chunk: Segments, real: np.ndarray, base: Params,
                    cfg: Config):  # fmt: skip
     """A chunk's locals and modes (``rest``, ``deltas``, batch of one) refitted afresh with
@@ -241,8 +246,7 @@ def _stalled_refit(w, rest, deltas, rest0, chunk: Segments, real: np.ndarray, ba
     arrs = _arrays(chunk)
     wb = jnp.asarray(w)[None]
     cost = segment_costs(residuals_b(wb, deltas, rest, arrs, base, cfg))[0]
-    rows = np.asarray(jnp.sum(chunk.mask, axis=1))
-    per_dof = 2.0 * cost / np.maximum(3 * rows - N_SEGMENT_LOCAL, 1)
+    per_dof = _per_dof(2.0 * cost, np.asarray(jnp.sum(chunk.mask, axis=1)))
     if not np.any(real & (per_dof > STALLED_CHI2)):
         return rest, deltas
     rest2, d2, _ = reseat_locals(wb, jnp.zeros_like(deltas), rest0, chunk, base, cfg,
