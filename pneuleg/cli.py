@@ -121,8 +121,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         staged = _Staging(args.out, args.command)
         args.out = str(staged.path)
-        with _renamed_output(str(staged.path), shown):
+        with _renamed_output(str(staged.path), shown), _kept_interrupt() as ctrl_c:
             status = int(args._module.run(args) or 0)
+            if ctrl_c.seen:
+                raise KeyboardInterrupt  # one that was raised where it got lost
     except KeyboardInterrupt:
         if staged is not None:
             staged.discard()
@@ -242,6 +244,41 @@ def _remove_orphans(folder: Path) -> None:
             shutil.rmtree(path, ignore_errors=True)
         except (PermissionError, OverflowError):
             pass  # another user's process, or not a process id: not ours to judge
+
+
+class _CtrlC:
+    seen = False
+
+
+@contextmanager
+def _kept_interrupt() -> Iterator[_CtrlC]:
+    """Ctrl-C remembered, not only raised. Python raises the KeyboardInterrupt wherever the
+    main thread is when it handles the signal; raised inside a finaliser or another callback
+    that no caller can see (a ``__del__``, a weakref callback during garbage collection) it is
+    printed as "Exception ignored" and lost, and the command ran on and wrote its results (seen
+    once in three full-suite runs: ``tests/test_bad_input.py``'s interrupted identify exited 3).
+    Here the interrupt is also kept in a flag the caller checks when the command returns, and a
+    lost one is not printed."""
+    flag = _CtrlC()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        flag.seen = True
+        raise KeyboardInterrupt
+
+    def unraisable(info: Any) -> None:
+        if not (flag.seen and isinstance(info.exc_value, KeyboardInterrupt)):
+            hook(info)
+
+    previous, hook = signal.signal(signal.SIGINT, on_sigint), sys.unraisablehook
+    sys.unraisablehook = unraisable
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = hook
 
 
 @contextmanager

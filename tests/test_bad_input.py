@@ -519,7 +519,9 @@ def test_interrupted_identify_prints_one_line_exits_130_and_writes_nothing(tmp_p
     2-core machine) inside the full suite, whose two workers already load both cores, one run
     took 465 s instead of 12 and finished with exit 3, the SIGINT lost (2026-12-21; alone, or
     beside three busy loops, it passes in 12 to 29 s). That is the two-device path under load
-    of the identification issue, not what this test is about; it is left to that issue."""
+    of the identification issue, not what this test is about; it is left to that issue. With
+    one device it failed once in three full-suite runs (2026-12-22, exit 3): the suspect, a
+    KeyboardInterrupt lost in a finaliser, is the next test's; the CLI keeps the interrupt now."""
     monkeypatch.setenv("JAX_NUM_CPU_DEVICES", "1")
     out = tmp_path / "o"
     _earlier_run(out, ["params.json"])
@@ -568,6 +570,34 @@ def test_every_command_interrupted_mid_write_leaves_nothing(tmp_path, monkeypatc
     assert main([command, *argv, "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert err == f"pneuleg {command}: interrupted; nothing written to {out}\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_ctrl_c_lost_in_a_finaliser_still_interrupts_and_writes_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    """A KeyboardInterrupt raised inside a finaliser is printed as "Exception ignored" and lost
+    (Python cannot pass it to anyone); the command then ran on and wrote its results. It is
+    the suspect of the interrupted identify that once exited 3 in the full suite."""
+    finished = []
+
+    class Finalised:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(100_000):  # the handler runs here, inside the finaliser
+                pass
+            finished.append(True)
+
+    def run(args):
+        Finalised()  # collected at once
+        (Path(args.out) / "summary.json").write_text("{}")
+        return 0
+
+    monkeypatch.setattr(cli.COMMANDS["simulate"], "run", run)
+    out = tmp_path / "o"
+    assert main(["simulate", "--out", str(out)]) == 130
+    assert finished == []  # the interrupt came inside the finaliser, and was lost there
+    assert capsys.readouterr().err == f"pneuleg simulate: interrupted; nothing written to {out}\n"
     assert list(tmp_path.iterdir()) == []
 
 
