@@ -12,7 +12,14 @@ import optax
 from pneuleg_jax import Params
 
 from .jacobian import jacobian_b, residuals_b
-from .localfit import encoder_modes, reseat_locals, segment_costs, spool_starts
+from .localfit import (
+    encoder_modes,
+    refit_stalled,
+    reseat_locals,
+    segment_chi2,
+    segment_costs,
+    spool_starts,
+)
 from .model import _arrays
 from .normal import cost, lm_step, local_gn_step, normal_diagonals, predicted_cost
 from .segments import N_LOCAL, Config, Segments
@@ -263,9 +270,11 @@ def refine(
     """The final fit of a batch of starts ``w0`` (B, n): the locals fitted afresh from the
     measurements and the friction modes chosen per segment (:func:`reseat_locals`; a search's
     locals, fitted under wrong globals, can sit in a poor basin of a stick-slip segment), then
-    Levenberg-Marquardt; the locals re-seated at its optimum and the fit repeated while any
-    segment changes (at most ``rounds`` fits; the last is not re-seated). Iterations add up
-    over the rounds."""
+    Levenberg-Marquardt; the locals re-seated at its optimum (those of stalled segments refitted
+    longer, :func:`refit_stalled`) and the fit repeated while any segment changes (at most
+    ``rounds`` fits; the last is not re-seated). Once, segments far above the noise after that
+    are set aside for one fit (:func:`_set_aside`), and the next fit has them back. Each start
+    keeps its lowest-cost fit of every segment; iterations add up over the rounds."""
     B = w0.shape[0]
     S = segs.z.shape[0]
     w = jnp.asarray(w0)
@@ -276,22 +285,88 @@ def refine(
     rest = encoder_modes(segs, B)
     deltas = spool_starts(w, jnp.zeros((B, S, N_LOCAL)), rest, segs, base, cfg)
     fits: list[FitResult] = []
+    best: list[FitResult] = []  # each start's lowest-cost fit of every segment
     total = np.zeros(B, int)
+    aside: np.ndarray | None = None  # the segments set aside for the next fit
+    was_aside = False
     for k in range(rounds):
+        fit_segs = segs if aside is None else segs._replace(mask=segs.mask * ~aside[:, None])
         fits = levenberg_marquardt(
-            w, deltas, rest, segs, base, cfg, max_iter=max_iter, stream=stream
+            w, deltas, rest, fit_segs, base, cfg, max_iter=max_iter, stream=stream
         )
         total += np.array([f.iterations for f in fits])
+        if aside is None:
+            best = [f if not best or f.cost < b.cost else b
+                    for f, b in zip(fits, best or fits, strict=True)]  # fmt: skip
         w = jnp.asarray(np.stack([f.w for f in fits]))
         deltas = jnp.asarray(np.stack([f.deltas for f in fits]))
         rest = jnp.asarray(np.stack([f.rest for f in fits]))
         if k == rounds - 1:
-            # The result is always a Levenberg-Marquardt one, its convergence that of the fit
-            # with these modes (re-seating after it and discarding that marked a fit at its
-            # optimum "not converged").
+            # The result is always a Levenberg-Marquardt fit of every segment, its convergence
+            # that of the fit with its modes (re-seating after it and discarding that marked a
+            # fit at its optimum "not converged").
             break
         rest, deltas, changed = reseat_locals(w, deltas, rest, segs, base, cfg)
+        # The longer refit where a few segments far above the noise dominate the cost, and for
+        # the segments that were set aside (measured to need it: the segment of _set_aside's
+        # docstring, at the truth, 4722 after 8 iterations, 0.8 after 30).
+        dominant = _set_aside(*segment_chi2(w, deltas, rest, segs, base, cfg), segs)
+        if aside is not None or dominant is not None:
+            rest, deltas, more = refit_stalled(w, rest, deltas, segs, base, cfg)
+            changed += more
+            dominant = _set_aside(*segment_chi2(w, deltas, rest, segs, base, cfg), segs)
         _progress("reseat", k + 1, np.array([changed]), stream)
+        if aside is not None:
+            aside = None  # back in the next fit, which runs whatever changed
+            continue
+        if not was_aside and k + 2 < rounds:
+            aside = dominant
+            if aside is not None:
+                was_aside = True
+                _progress("set aside", k + 1, np.array([aside.sum()]), stream)
+                continue
         if changed == 0:
             break
-    return [f._replace(iterations=int(t)) for f, t in zip(fits, total, strict=True)]
+    return [f._replace(iterations=int(t)) for f, t in zip(best, total, strict=True)]
+
+
+ASIDE_CHI2 = 30.0
+"""Chi-square per degree of freedom of a segment, its locals refitted longer, above which it
+is set aside for one fit (:func:`_set_aside`)."""
+ASIDE_SHARE = 0.05
+"""The largest share of the real segments set aside (the worst ones)."""
+ASIDE_COST_SHARE = 0.25
+"""... and the least share of a start's chi-square they must hold together: a few segments
+that dominate the fit (the one below held three times the others' together), not the many a
+model error leaves above the noise (a first version without this share, and without keeping
+each start's best fit, raised the final cost of six of seed 13's random plants in
+``bench.identify_random`` and made the effect-free plant 19 inadequate)."""
+
+
+def _set_aside(chi2: np.ndarray, pd: np.ndarray, segs: Segments) -> np.ndarray | None:
+    """The segments (S,) bool to leave out of the next fit, from their chi-square ``chi2`` and
+    per degree of freedom ``pd`` (B, S) after the re-seating: those above :data:`ASIDE_CHI2`,
+    at most :data:`ASIDE_SHARE` of them, the worst first, where they hold
+    :data:`ASIDE_COST_SHARE` of some start's chi-square; None if there are none.
+
+    A segment where the piston's break-away is near its threshold is a cliff in ``F_s``: on a
+    random rig's 2-minute PRBS (``bench.identify_long --rig 5``) the segment at 14.05 s, its
+    locals refitted at the true parameters, stood at chi^2/dof 0.8, with ``F_s`` 0.05 N (0.13 %)
+    higher at 1.2, 0.12 N higher at 402 (the piston no longer breaks away, and while it sticks
+    the measurements say nothing of how near it is). Where the fit had arrived, with ``F_s``
+    1.3 % high, that segment refitted stood at 1397, its chi-square three times all the other
+    segments' together: it held the fit in its optimum. Set aside for one fit, the fit reached
+    the truth's basin, and the next, with it again, stayed there (every parameter within 0.09
+    %, chi^2/dof 0.84). The result is always the fit of every segment, and the adequacy verdict
+    sees every one."""
+    real = np.asarray(segs.log_index) >= 0
+    worst = np.max(np.where(real[None], pd, 0.0), axis=0)
+    over = np.flatnonzero(worst > ASIDE_CHI2)
+    keep = over[np.argsort(-worst[over])][: max(1, int(ASIDE_SHARE * real.sum()))]
+    held = np.sum(chi2[:, keep], axis=1) / np.maximum(np.sum(np.where(real, chi2, 0.0), axis=1),
+                                                       1e-300)  # fmt: skip
+    if keep.size == 0 or not np.any(held >= ASIDE_COST_SHARE):
+        return None
+    aside = np.zeros(real.shape, bool)
+    aside[keep] = True
+    return aside

@@ -15,6 +15,16 @@ from .segments import LOCAL_SCALE, N_LOCAL, N_SEGMENT_LOCAL, Config, Segments
 
 SWITCH_GAIN = 1.0
 """Least decrease of a segment's cost (half chi-square) for which its friction mode is switched."""
+RESEAT_ITERS_STALLED = 30
+"""Iterations of the locals, afresh, for segments still above :data:`STALLED_CHI2` after a
+re-seating (:func:`refit_stalled`). A segment with several stick-slip events has kinks in its
+locals' cost, and its locals crawl: on a random rig's PRBS (``bench.identify_long --rig 5``, 2
+minutes) the segment at 14.05 s, where the piston sticks, breaks away and sticks again within
+50 ms, stood at chi^2/dof 7938 at the true parameters after 6 iterations and at 0.8 after 30
+(125 and 1.1 in a 14.3 s run of the same rig, ``tests/test_identify_stretches.py``)."""
+STALLED_CHI2 = 3.0
+"""Chi-square per degree of freedom of a segment above which its locals are taken as not
+converged (noise alone: about 1, with a standard deviation of 0.12 on a segment of 50 rows)."""
 
 
 def encoder_modes(segs: Segments, B: int) -> jnp.ndarray:
@@ -64,6 +74,34 @@ def fit_locals(w, deltas, rest, segs: Segments, base: Params, cfg: Config, iters
         c = np.where(ok, c_try, c)
         lam = np.where(ok, np.maximum(lam / 3.0, 1e-9), lam * 4.0)
     return d, c
+
+
+def per_dof(chi2_seg: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Each segment's chi-square per degree of freedom: three samples a row, less its locals."""
+    return chi2_seg / np.maximum(3 * rows - N_SEGMENT_LOCAL, 1)
+
+
+def segment_chi2(
+    w, deltas, rest, segs: Segments, base: Params, cfg: Config
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every segment's chi-square (B, S) at globals ``w`` (B, n), and per degree of freedom."""
+    r = residuals_b(jnp.asarray(w), jnp.asarray(deltas), jnp.asarray(rest), _arrays(segs), base,
+                    cfg)  # fmt: skip
+    c = 2.0 * segment_costs(r)
+    return c, per_dof(c, np.asarray(jnp.sum(segs.mask, axis=1)))
+
+
+def refit_stalled(w, rest, deltas, segs: Segments, base: Params, cfg: Config):
+    """The locals and modes ``rest`` (B, S), ``deltas`` (B, S, 6) at the globals ``w`` (B, n),
+    refitted afresh with :data:`RESEAT_ITERS_STALLED` iterations in both modes where a real
+    segment's chi-square per degree of freedom is above :data:`STALLED_CHI2` (all segments of
+    the batch then, each keeping the better fit: :func:`reseat_locals`). Returns ``(rest,
+    deltas, changed count)``."""
+    real = np.asarray(segs.log_index) >= 0
+    if not np.any(real & (segment_chi2(w, deltas, rest, segs, base, cfg)[1] > STALLED_CHI2)):
+        return rest, deltas, 0
+    return reseat_locals(w, deltas, rest, segs, base, cfg, RESEAT_ITERS_STALLED,
+                         from_current=False)  # fmt: skip
 
 
 def spool_starts(w, deltas, rest, segs: Segments, base: Params, cfg: Config) -> jnp.ndarray:

@@ -40,12 +40,11 @@ from scipy.stats import chi2
 from data.logs import RigLog, make_log
 from pneuleg_jax import Params
 
+from . import localfit
 from .curvature import data_and_dof, jacobians_xi, schur_parts
 from .initial import REST_MIN, V_SLIDE
-from .jacobian import residuals_b
-from .localfit import reseat_locals, segment_costs
-from .model import _arrays
-from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, _slope, make_segments
+from .localfit import STALLED_CHI2, refit_stalled, reseat_locals, segment_chi2
+from .segments import N_LOCAL, Config, Segments, _slope, make_segments
 
 MAX_FIT_S = 15.0
 """Seconds of log fitted at most (all logs together); longer logs are fitted on stretches."""
@@ -61,21 +60,13 @@ RESEAT_ITERS = 6
 depends on them (its score has the locals eliminated to first order: on 105 s of a random
 rig's rest T was 241.5, 242.1, 242.1 after 1, 4, 8), the rest's chi-square does: 1.75, 1.51,
 1.30, 1.30 per degree of freedom after 1, 4, 6, 8 (a stick-slip segment's locals converge
-slowly)."""
-RESEAT_ITERS_STALLED = 30
-"""... and for a chunk of the rest where a segment's chi-square per degree of freedom is still
-above :data:`STALLED_CHI2` after them, all again with this many, each segment keeping the
-better fit. A segment with several stick-slip events has kinks in its locals' cost, and its
-locals crawl: on a random rig's PRBS (``bench.identify_long --rig 5``, 2 minutes) the segment
-at 14.05 s, where the piston sticks, breaks away and sticks again within 50 ms, stood at
-chi^2/dof 7938 at the true parameters after 6 iterations and at 0.8 after 30 (125 and 1.1 in
-a 14.3 s run of the same rig, ``tests/test_identify_stretches.py``); in one fit of that log it
-alone had made the rest's chi^2/dof 4.8 against the fit's 0.84, an alarm that the model did
-not explain the rows left out."""
-STALLED_CHI2 = 3.0
-"""Chi-square per degree of freedom of a segment of the rest above which its locals are taken
-as not converged (noise alone: about 1, with a standard deviation of 0.12 on a segment of 50
-rows)."""
+slowly; those still far above the noise after them are refitted longer:
+:func:`identify.localfit.refit_stalled`; in one fit of a random rig's 2-minute PRBS the segment
+at 14.05 s alone had made the rest's chi^2/dof 4.8 against the fit's 0.84, an alarm that the
+model did not explain the rows left out)."""
+MAX_LEFT_OUT = 0.05
+"""Largest share of the rest's segments left out of its step (far above the noise with their
+locals refitted) for which the check can pass: 1.4 % in the 10-minute rig-5 log."""
 N_WORST = 5
 """Segments of the rest named in the report, those the fitted model explains worst."""
 ALPHA = 0.01
@@ -188,41 +179,77 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
     """What the rows left out (``rest_logs``, their noise ``sigmas`` (n, 3), their logs' names
     in the report ``names``) would change: the rest cut into segments of ``segment`` rows in
     chunks of the fit's segment count (so that the fit's compiled programs serve), each
-    chunk's locals and modes fitted at the globals ``w`` (a chunk with a segment whose locals
-    stalled again, longer: :data:`RESEAT_ITERS_STALLED`), the Schur complements and scores
-    summed over the chunks for the step :func:`rest_step` takes (module docstring), and the
+    chunk's locals and modes fitted at the globals ``w`` (the segments whose locals stalled,
+    longer: :func:`identify.localfit.refit_stalled`), the Schur complements and scores
+    summed over the chunks for the step :func:`rest_step` takes (module docstring; ``S g``
+    of all segments, ``S_at_noise g_at_noise`` of those at most
+    :data:`identify.localfit.STALLED_CHI2` after that, the others counted in
+    ``left_out_of_step``), and the
     :data:`N_WORST` segments of highest chi-square per degree of freedom (``worst``: log,
     times, chi^2/dof)."""
     n_fit = int(np.shape(fit_segs.u1)[0])
     segs = make_segments(rest_logs, segment, sigmas, pad_to=n_fit)
-    n = len(cfg.free)
-    S_rest, g_rest = np.zeros((n, n)), np.zeros(n)
-    chi2, n_data, dof, n_seg = 0.0, 0, 0, 0
-    seg_chi2, seg_log, seg_start, seg_rows = [], [], [], []
-    for k in range(0, int(np.shape(segs.u1)[0]), n_fit):
-        chunk = jax.tree.map(lambda a: a[k : k + n_fit] if np.ndim(a) else a, segs)  # noqa: B023
-        real = np.asarray(chunk.log_index) >= 0
+    S_all = int(np.shape(segs.u1)[0])
+    wb = jnp.asarray(w)[None]
+
+    def take(idx):
+        return jax.tree.map(lambda a: a[idx] if np.ndim(a) else a, segs)
+
+    # The locals, chunk by chunk; then those still far above the noise, gathered from all the
+    # chunks into as few as they fill, refitted longer (each chunk that held one refitted
+    # whole, the 10-minute rig-5 log's rest took 180 s).
+    rest, deltas = np.zeros(S_all, bool), np.zeros((S_all, N_LOCAL))
+    pd = np.zeros(S_all)  # after the usual iterations
+    for k in range(0, S_all, n_fit):
+        chunk = take(slice(k, k + n_fit))
         rest0 = jnp.asarray(chunk.rest, bool)[None]
         d0 = jnp.zeros((1, n_fit, N_LOCAL))
-        rest, deltas, _ = reseat_locals(jnp.asarray(w)[None], d0, rest0, chunk, base, cfg,
-                                        RESEAT_ITERS, from_current=False)  # fmt: skip
-        rest, deltas = _stalled_refit(w, rest, deltas, rest0, chunk, real, base, cfg)
-        chunk = chunk._replace(rest=rest[0])
-        r, Jg, Jl = jacobians_xi(w, deltas[0], chunk, base, cfg)
+        r_k, d_k, _ = reseat_locals(wb, d0, rest0, chunk, base, cfg, RESEAT_ITERS,
+                                    from_current=False)  # fmt: skip
+        rest[k : k + n_fit], deltas[k : k + n_fit] = np.asarray(r_k[0]), np.asarray(d_k[0])
+        pd[k : k + n_fit] = segment_chi2(wb, d_k, r_k, chunk, base, cfg)[1][0]
+    stalled = np.flatnonzero((np.asarray(segs.log_index) >= 0) & (pd > STALLED_CHI2))
+    for k in range(0, len(stalled), n_fit):
+        idx = stalled[k : k + n_fit]
+        idx = np.concatenate([idx, np.full(n_fit - len(idx), idx[-1])])  # filled with a repeat
+        r_k, d_k, _ = refit_stalled(wb, rest[idx][None], deltas[idx][None], take(idx), base,
+                                       cfg)  # fmt: skip
+        rest[idx], deltas[idx] = np.asarray(r_k[0]), np.asarray(d_k[0])
+
+    n = len(cfg.free)
+    S_rest, g_rest = np.zeros((n, n)), np.zeros(n)
+    S_use, g_use = np.zeros((n, n)), np.zeros(n)  # of the segments at the noise
+    chi2, n_data, dof, n_seg, n_out = 0.0, 0, 0, 0, 0
+    seg_chi2, seg_log, seg_start, seg_rows = [], [], [], []
+    for k in range(0, S_all, n_fit):
+        chunk = take(slice(k, k + n_fit))._replace(rest=jnp.asarray(rest[k : k + n_fit]))
+        real = np.asarray(chunk.log_index) >= 0
+        r, Jg, Jl = jacobians_xi(w, jnp.asarray(deltas[k : k + n_fit]), chunk, base, cfg)
         S_s, g = schur_parts(r, Jg, Jl)
+        c_k = np.asarray(jnp.sum(r**2, axis=1))
+        # The step is first order: a segment whose locals are still far from the noise (a
+        # break-away at its threshold, a cliff in F_s, or a basin the refit did not leave)
+        # would steer it by a gradient that refitting does not follow. Measured on the
+        # 10-minute rig-5 log at the fitted parameters (every one within 0.06 % of the truth):
+        # T = 37.9 with all 11700 segments, 9.4 without the 166 (1.4 %) above the limit.
+        rows_k = np.asarray(jnp.sum(chunk.mask, axis=1))
+        use = real & (localfit.per_dof(c_k, rows_k) <= STALLED_CHI2)
         S_rest += S_s[real].sum(axis=0)
         g_rest += g[real].sum(axis=0)
+        S_use += S_s[use].sum(axis=0)
+        g_use += g[use].sum(axis=0)
+        n_out += int(real.sum() - use.sum())
         chi2 += float(jnp.sum(r[real] ** 2))
-        seg_chi2.append(np.asarray(jnp.sum(r**2, axis=1))[real])
+        seg_chi2.append(c_k[real])
         seg_log.append(np.asarray(chunk.log_index)[real])
         seg_start.append(np.asarray(chunk.start)[real])
-        seg_rows.append(np.asarray(jnp.sum(chunk.mask, axis=1))[real])
+        seg_rows.append(rows_k[real])
         rows, left = data_and_dof(chunk, 0)
         n_data, dof, n_seg = n_data + rows, dof + left, n_seg + int(real.sum())
     names = names or [log.source for log in rest_logs]
     c, li, a, length = (np.concatenate([*x, np.zeros(0, int)]) for x in
                         (seg_chi2, seg_log, seg_start, seg_rows))  # fmt: skip
-    per_dof = _per_dof(c, length)
+    per_dof = localfit.per_dof(c, length)
     worst = []
     for k in np.argsort(-per_dof)[:N_WORST]:
         t = np.asarray(rest_logs[li[k]].t)
@@ -230,29 +257,8 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
         worst.append({"log": names[li[k]], "from_s": float(t[a[k]]), "to_s": to_s,
                       "chi2_per_dof": float(per_dof[k])})  # fmt: skip
     return {"S": S_rest, "g": g_rest, "chi2": chi2, "n_data": n_data, "segments": n_seg,
-            "dof": dof, "worst": worst}  # fmt: skip
-
-
-def _per_dof(chi2_seg: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Each segment's chi-square per degree of freedom: three samples a row, less its locals."""
-    return chi2_seg / np.maximum(3 * rows - N_SEGMENT_LOCAL, 1)
-
-
-def _stalled_refit(w, rest, deltas, rest0, chunk: Segments, real: np.ndarray, base: Params,
-                   cfg: Config):  # fmt: skip
-    """A chunk's locals and modes (``rest``, ``deltas``, batch of one) refitted afresh with
-    :data:`RESEAT_ITERS_STALLED` iterations where a real segment's chi-square per degree of
-    freedom is still above :data:`STALLED_CHI2`; each segment keeps the lower cost."""
-    arrs = _arrays(chunk)
-    wb = jnp.asarray(w)[None]
-    cost = segment_costs(residuals_b(wb, deltas, rest, arrs, base, cfg))[0]
-    per_dof = _per_dof(2.0 * cost, np.asarray(jnp.sum(chunk.mask, axis=1)))
-    if not np.any(real & (per_dof > STALLED_CHI2)):
-        return rest, deltas
-    rest2, d2, _ = reseat_locals(wb, jnp.zeros_like(deltas), rest0, chunk, base, cfg,
-                                 RESEAT_ITERS_STALLED, from_current=False)  # fmt: skip
-    better = jnp.asarray(segment_costs(residuals_b(wb, d2, rest2, arrs, base, cfg))[0] < cost)
-    return jnp.where(better[None], rest2, rest), jnp.where(better[None, :, None], d2, deltas)
+            "dof": dof, "worst": worst, "left_out_of_step": n_out, "S_at_noise": S_use,
+            "g_at_noise": g_use}  # fmt: skip
 
 
 def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,
@@ -267,8 +273,13 @@ def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,
     test. The joint one is ``T = step^T cov_xi^-1 step``, about chi-square with as many degrees
     of freedom as determined parameters; the rest is at odds with the stretches when ``T``
     exceeds its ``1 - ALPHA`` quantile. The rest's chi-square per degree of freedom is given
-    beside the fit's."""
-    step = -np.linalg.pinv(S_fit + part["S"]) @ part["g"]
+    beside the fit's. The step leaves out the segments whose locals stayed far above the noise
+    (:func:`check_rest`); where they are more than :data:`MAX_LEFT_OUT` of the rest, the step is
+    that of all segments, and the check does not pass: the rest is then not explained, whatever
+    the step says."""
+    few_out = part["left_out_of_step"] <= MAX_LEFT_OUT * part["segments"]
+    S, g = (part["S_at_noise"], part["g_at_noise"]) if few_out else (part["S"], part["g"])
+    step = -np.linalg.pinv(S_fit + S) @ g
     var = np.diag(cov_xi)
     seen = np.isfinite(var) & (var > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -285,8 +296,9 @@ def rest_step(S_fit: np.ndarray, part: dict, cov_xi: np.ndarray, s2_fit: float,
         "chi2_per_dof_rest": part["chi2"] / max(part["dof"], 1),
         "chi2_per_dof_fit": s2_fit,
         "segments": part["segments"],
+        "left_out_of_step": part["left_out_of_step"],
         "worst": part["worst"],
-        "passed": bool(T <= limit),
+        "passed": bool(T <= limit and few_out),
     }
 
 
@@ -317,13 +329,24 @@ def summary(chosen: list[Stretch] | None, logs: list[RigLog], names: list[str],
 
 
 def line(q: dict, fitted_s: float, total_s: float) -> str:
-    """The problem's sentence when the rest is at odds with the stretches: what it would
+    """The problem's sentence when the rest is not explained (more than :data:`MAX_LEFT_OUT`
+    of its segments far above the noise) or at odds with the stretches: what it would
     change, and the two explanations (the stretches miss what the rest holds, or the model's
     own error, not the noise, limits what these logs say; a longer fit tells which). The
     integration is named: a random rig integrated at 6 substeps a period failed so on 10 and on
     2 minutes of PRBS (T = 88 and 242 against 18.5), the same rig integrated at the
     identifier's 1 passed (T = 4.9 on 2 minutes, every interval holding the truth)."""
     worst = max(q["step_over_half_width"], key=q["step_over_half_width"].__getitem__)
+    n, m = q["left_out_of_step"], q["segments"]
+    if n > MAX_LEFT_OUT * m:
+        return (
+            f"{n} of the {m} segments of the {total_s - fitted_s:.0f} s of log left out of the"
+            f" fit ({100 * n / m:.2g} %) stay far above the noise at the fitted parameters"
+            f" (chi^2/dof above {STALLED_CHI2:g} with their locals refitted; the rest's"
+            f" chi^2/dof {q['chi2_per_dof_rest']:.3g} against the fit's"
+            f" {q['chi2_per_dof_fit']:.3g}): the model does not explain the rest, and the check"
+            f" of what it would change cannot stand on the others"
+        )
     return (
         f"the {total_s - fitted_s:.0f} s of log left out of the fit (its {fitted_s:.0f} s of"
         f" stretches) would move the parameters beyond their intervals (T = {q['T']:.3g} >"

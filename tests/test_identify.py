@@ -527,3 +527,33 @@ def test_slope_is_each_windows_least_squares_slope(n, half):
         lo, hi = max(0, k - half), min(n, k + half + 1)
         want = np.polyfit(np.arange(lo, hi) * 1e-3, z[lo:hi], 1)[0] if hi - lo >= 2 else 0.0
         assert v[k] == pytest.approx(want, rel=1e-9, abs=1e-12), k
+
+
+def test_segments_set_aside_are_the_worst_real_ones_above_the_limit_few_and_dominant():
+    from identify import lm
+
+    S = 100
+    segs = core.Segments(*([None] * 12), log_index=np.r_[np.zeros(S - 4, int), -np.ones(4, int)],
+                         start=None)  # fmt: skip
+    pd = np.ones((2, S))
+    chi2 = 144.0 * pd
+
+    def aside():
+        return lm._set_aside(chi2, pd, segs)
+
+    assert aside() is None
+    pd[1, 7] = 400.0  # one start's cliff counts
+    pd[0, 3] = lm.ASIDE_CHI2 * 1.01
+    pd[:, 98] = 1e6  # a padding segment: never
+    chi2[:] = 144.0 * pd
+    assert np.flatnonzero(aside()).tolist() == [3, 7]  # in start 1, 400 of 495 segments' worth
+    for b in range(2):  # holding a fifth of each start's chi-square: no
+        others = chi2[b, :96].sum() - chi2[b, [3, 7]].sum()
+        chi2[b, [3, 7]] = 0.1 * others / 0.8
+    assert aside() is None
+    pd[0, 10:30] = np.linspace(100.0, 200.0, 20)  # more than the share: the worst of them
+    chi2[:] = 144.0 * pd
+    a = aside()
+    cap = int(lm.ASIDE_SHARE * (S - 4))
+    assert a.sum() == cap and a[7] and not a[3]
+    assert np.all(a[30 - (cap - 1) : 30])

@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import chi2
 
 from data.logs import make_log
-from identify import stretches
+from identify import localfit, stretches
 from pneuleg_jax import Params
 
 TC = 1e-3
@@ -94,7 +94,8 @@ def test_the_rest_step_is_what_fitting_everything_would_give_on_a_linear_problem
     xa = np.linalg.lstsq(A, ya, rcond=None)[0]
     x_all = np.linalg.lstsq(np.vstack([A, B]), np.r_[ya, yb], rcond=None)[0]
     part = {"S": B.T @ B, "g": B.T @ (B @ xa - yb), "chi2": 1.0, "dof": 1, "segments": 1,
-            "worst": []}  # fmt: skip
+            "worst": [], "left_out_of_step": 0}  # fmt: skip
+    part |= {"S_at_noise": part["S"], "g_at_noise": part["g"]}
     cov = np.diag(np.full(n, 0.01**2))
     free = ("a", "b", "c", "d")
     q = stretches.rest_step(A.T @ A, part, cov, 1.0, free, 1.96)
@@ -162,6 +163,24 @@ def test_the_rest_check_steps_back_towards_the_truth(prbs):
             assert np.all(left < tol * np.abs(xi - xi_true)[i]), (left, xi - xi_true)
 
 
+def test_the_rest_step_leaves_out_segments_far_above_the_noise_unless_too_many():
+    """The step of the segments at the noise (their ``S g``) where few are left out; where more
+    than ``MAX_LEFT_OUT`` are, the step of all and a failed check that says why."""
+    n, free = 2, ("a", "b")
+    S_all, g_all = np.eye(n), np.array([10.0, 0.0])  # the stalled segments steer it far
+    part = {"S": S_all, "g": g_all, "S_at_noise": np.eye(n), "g_at_noise": np.zeros(n),
+            "chi2": 100.0, "dof": 90, "segments": 100, "worst": []}  # fmt: skip
+    cov = np.eye(n) * 0.01
+    q = stretches.rest_step(np.eye(n), part | {"left_out_of_step": 5}, cov, 1.0, free, 1.96)
+    assert q["passed"] and q["T"] == 0.0 and q["left_out_of_step"] == 5
+    q = stretches.rest_step(np.eye(n), part | {"left_out_of_step": 6}, cov, 1.0, free, 1.96)
+    assert not q["passed"] and q["T"] == pytest.approx(25.0 / 0.01)  # step -g / 2 = (-5, 0)
+    q = stretches.rest_step(np.eye(n), part | {"left_out_of_step": 6, "g": np.zeros(n)}, cov,
+                            1.0, free, 1.96)  # fmt: skip
+    assert not q["passed"] and q["T"] == 0.0
+    assert stretches.line(q, 15.0, 600.0).startswith("6 of the 100 segments of the 585 s")
+
+
 def test_the_closing_lines_say_how_much_of_the_logs_was_fitted():
     from identify.report import value_lines
 
@@ -222,9 +241,9 @@ def test_a_stalled_segment_of_the_rest_is_refitted_longer():
 
     def worst(limit: float) -> float:
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(stretches, "STALLED_CHI2", limit)
+            mp.setattr(localfit, "STALLED_CHI2", limit)
             part = stretches.check_rest(w, segs, [piece], sig, fit.SEGMENT, Params(), cfg)
         return part["worst"][0]["chi2_per_dof"]
 
-    assert worst(stretches.STALLED_CHI2) < 2.0
+    assert worst(localfit.STALLED_CHI2) < 2.0
     assert worst(np.inf) > 10.0
