@@ -43,7 +43,7 @@ from pneuleg_jax import Params
 from . import localfit
 from .curvature import data_and_dof, jacobians_xi, schur_parts
 from .initial import REST_MIN, V_SLIDE
-from .localfit import STALLED_CHI2, refit_stalled, reseat_locals, segment_chi2
+from .localfit import refit_stalled, reseat_locals, segment_chi2
 from .segments import N_LOCAL, Config, Segments, _slope, make_segments
 
 MAX_FIT_S = 15.0
@@ -208,7 +208,7 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
                                     from_current=False)  # fmt: skip
         rest[k : k + n_fit], deltas[k : k + n_fit] = np.asarray(r_k[0]), np.asarray(d_k[0])
         pd[k : k + n_fit] = segment_chi2(wb, d_k, r_k, chunk, base, cfg)[1][0]
-    stalled = np.flatnonzero((np.asarray(segs.log_index) >= 0) & (pd > STALLED_CHI2))
+    stalled = np.flatnonzero((np.asarray(segs.log_index) >= 0) & (pd > localfit.STALLED_CHI2))
     for k in range(0, len(stalled), n_fit):
         idx = stalled[k : k + n_fit]
         idx = np.concatenate([idx, np.full(n_fit - len(idx), idx[-1])])  # filled with a repeat
@@ -233,7 +233,7 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
         # 10-minute rig-5 log at the fitted parameters (every one within 0.06 % of the truth):
         # T = 37.9 with all 11700 segments, 9.4 without the 166 (1.4 %) above the limit.
         rows_k = np.asarray(jnp.sum(chunk.mask, axis=1))
-        use = real & (localfit.per_dof(c_k, rows_k) <= STALLED_CHI2)
+        use = real & (localfit.per_dof(c_k, rows_k) <= localfit.STALLED_CHI2)
         S_rest += S_s[real].sum(axis=0)
         g_rest += g[real].sum(axis=0)
         S_use += S_s[use].sum(axis=0)
@@ -342,7 +342,7 @@ def line(q: dict, fitted_s: float, total_s: float) -> str:
         return (
             f"{n} of the {m} segments of the {total_s - fitted_s:.0f} s of log left out of the"
             f" fit ({100 * n / m:.2g} %) stay far above the noise at the fitted parameters"
-            f" (chi^2/dof above {STALLED_CHI2:g} with their locals refitted; the rest's"
+            f" (chi^2/dof above {localfit.STALLED_CHI2:g} with their locals refitted; the rest's"
             f" chi^2/dof {q['chi2_per_dof_rest']:.3g} against the fit's"
             f" {q['chi2_per_dof_fit']:.3g}): the model does not explain the rest, and the check"
             f" of what it would change cannot stand on the others"
