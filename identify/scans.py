@@ -80,6 +80,32 @@ def _scanned(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config
     return steps, ws, d, np.sum(c, axis=-1)
 
 
+CONTINUATIONS = 1
+"""How many more times a Levenberg-Marquardt run after a scan's move that stopped on its
+iteration limit goes on from where it stopped. A move across a stick-slip step can land far
+from the next smooth optimum: on the random plant 1 of ``bench.identify_random --seed 2013``
+the fourth such run went from half chi-square 2153.5 to 2086.8 in its 60 iterations, still
+falling, and the identification was reported failed for it (the final fit's own 60)."""
+
+
+def _continued(w, d, rest, segs: Segments, base: Params, cfg: Config, max_iter: int,
+               stream) -> FitResult:  # fmt: skip
+    """Levenberg-Marquardt from the globals ``w`` (n,), locals ``d`` (S, 6) and modes ``rest``
+    (S,), continued afresh from its end while it stops on its limit (at most
+    :data:`CONTINUATIONS` times); the iterations add up, ``at_limit`` is the last run's."""
+    fit = levenberg_marquardt(w[None], d[None], rest[None], segs, base, cfg,
+                              max_iter=max_iter, stream=stream)[0]  # fmt: skip
+    for _ in range(CONTINUATIONS):
+        if not fit.at_limit:
+            break
+        more = levenberg_marquardt(np.asarray(fit.w)[None], np.asarray(fit.deltas)[None],
+                                   np.asarray(fit.rest)[None], segs, base, cfg,
+                                   max_iter=max_iter, stream=stream)[0]  # fmt: skip
+        fit = more._replace(iterations=fit.iterations + more.iterations, cost0=fit.cost0,
+                            history=fit.history + more.history)  # fmt: skip
+    return fit
+
+
 def polish(
     fr: FitResult,
     segs: Segments,
@@ -91,7 +117,8 @@ def polish(
     stream=None,
 ) -> tuple[FitResult, list[dict]]:
     """The fit ``fr`` continued across the cost's steps (a pattern search at the kinks,
-    Levenberg-Marquardt on the smooth pieces): every free parameter in turn is scanned
+    Levenberg-Marquardt on the smooth pieces, continued where it stops on its limit:
+    :func:`_continued`): every free parameter in turn is scanned
     (:func:`scan`), and where a move lowers the cost by more than ``SWITCH_GAIN``,
     Levenberg-Marquardt goes on from there (modes held). Sweeps over the parameters repeat
     while one helps (at most ``sweeps``). Returns the final fit and one record per scan."""
@@ -106,10 +133,7 @@ def polish(
             _progress(f"scan {name}", len(records), np.array([shift, c]), stream)
             if shift == reference[name] or c > fr.cost - SWITCH_GAIN:
                 continue
-            new = levenberg_marquardt(
-                w[None], d[None], np.asarray(fr.rest)[None], segs, base, cfg,
-                max_iter=max_iter, stream=stream,
-            )[0]  # fmt: skip
+            new = _continued(w, d, np.asarray(fr.rest), segs, base, cfg, max_iter, stream)
             rec["cost_after"] = new.cost
             if new.cost < fr.cost - SWITCH_GAIN:
                 fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
