@@ -85,7 +85,8 @@ CONTINUATIONS = 1
 iteration limit goes on from where it stopped. A move across a stick-slip step can land far
 from the next smooth optimum: on the random plant 1 of ``bench.identify_random --seed 2013``
 the fourth such run went from half chi-square 2153.5 to 2086.8 in its 60 iterations, still
-falling, and the identification was reported failed for it (the final fit's own 60)."""
+falling, and the identification was reported failed (its fit stopped on its iteration limit);
+11 more iterations converge it."""
 
 
 def _continued(w, d, rest, segs: Segments, base: Params, cfg: Config, max_iter: int,
