@@ -94,16 +94,18 @@ def _continued(w, d, rest, segs: Segments, base: Params, cfg: Config, max_iter: 
     """Levenberg-Marquardt from the globals ``w`` (n,), locals ``d`` (S, 6) and modes ``rest``
     (S,), continued afresh from its end while it stops on its limit (at most
     :data:`CONTINUATIONS` times); the iterations add up, ``at_limit`` is the last run's."""
-    fit = levenberg_marquardt(w[None], d[None], rest[None], segs, base, cfg,
-                              max_iter=max_iter, stream=stream)[0]  # fmt: skip
-    for _ in range(CONTINUATIONS):
+    fit: FitResult | None = None
+    for _ in range(1 + CONTINUATIONS):
+        start = (w, d, rest) if fit is None else (fit.w, fit.deltas, fit.rest)
+        w_k, d_k, rest_k = (np.asarray(a)[None] for a in start)
+        more = levenberg_marquardt(w_k, d_k, rest_k, segs, base, cfg, max_iter=max_iter,
+                                   stream=stream)[0]  # fmt: skip
+        fit = more if fit is None else more._replace(
+            iterations=fit.iterations + more.iterations, cost0=fit.cost0,
+            history=fit.history + more.history)  # fmt: skip
         if not fit.at_limit:
             break
-        more = levenberg_marquardt(np.asarray(fit.w)[None], np.asarray(fit.deltas)[None],
-                                   np.asarray(fit.rest)[None], segs, base, cfg,
-                                   max_iter=max_iter, stream=stream)[0]  # fmt: skip
-        fit = more._replace(iterations=fit.iterations + more.iterations, cost0=fit.cost0,
-                            history=fit.history + more.history)  # fmt: skip
+    assert fit is not None
     return fit
 
 
