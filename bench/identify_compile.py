@@ -37,7 +37,6 @@ from data.generate_logs import EXPERIMENTS, TRUTH, simulate_experiment  # noqa: 
 from identify import core  # noqa: E402
 from identify import jacobian as J  # noqa: E402
 from identify.coords import initial_values, w_of  # noqa: E402
-from identify.curvature import native_ad  # noqa: E402
 from identify.fit import SEGMENT, SEGMENT_PAD  # noqa: E402
 from identify.model import _arrays  # noqa: E402
 from identify.segments import N_LOCAL  # noqa: E402
@@ -94,9 +93,8 @@ def main(argv=None) -> dict:
     for seconds in args.seconds:
         xs, cfg = problem(seconds, tuple(args.free))
         for name in args.programs:
-            cfg_p = native_ad(cfg) if name == "ad_jacobian" else cfg
-            fused, a = measure(PROGRAMS[name], xs, cfg_p, None, args.repeats)
-            unfused, b = measure(PROGRAMS[name], xs, cfg_p, J.UNFUSED, args.repeats)
+            fused, a = measure(PROGRAMS[name], xs, cfg, None, args.repeats)
+            unfused, b = measure(PROGRAMS[name], xs, cfg, J.UNFUSED, args.repeats)
             pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
             diff = max(float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(x))), 1e-300))
                        for x, y in pairs)  # fmt: skip

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -103,18 +102,11 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
     return cov
 
 
-def native_ad(cfg: Config) -> Config:
-    """``cfg`` for forward mode through the plain period (ad="native": the same values; the
-    default "jacobian" rule is built for reverse mode and compiles far slower under jacfwd)."""
-    return replace(cfg, st=replace(cfg.st, ad="native"))
-
-
 def jacobians_xi(w, deltas, segs: Segments, base: Params, cfg: Config):
     """``(r, Jg, Jl)`` of every segment at the globals ``w`` and locals ``deltas`` (S, 6), by
-    forward-mode AD through the plain period (:func:`native_ad`), ``Jg`` in the globals'
+    forward-mode AD through the segments' integration passes, ``Jg`` in the globals'
     coordinates ``xi`` (the chain rule through ``dxi/dw``)."""
-    cfg_ad = native_ad(cfg)
-    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg_ad))
+    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg))
     return r, Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free))), Jl
 
 

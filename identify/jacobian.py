@@ -113,13 +113,26 @@ def _batched(fn, compiler_options: dict | None = None):
     devices' threads: the suspect in a 1-minute log's identification that stopped using CPU
     and never returned on a loaded machine (issue 13; not reproduced here). The transfer is a
     copy; the rollouts, the expensive part, stay spread over the devices, and no compiled
-    program of an identification holds a collective (tests/test_identify_devices.py)."""
+    program of an identification holds a collective (tests/test_identify_devices.py). The
+    rollouts' loops end with their last lane (:func:`identify.model.simulate_segment`), a test
+    over every segment that XLA would partition as an all-reduce per pass; so each device runs
+    its share as its own program (``shard_map``), waiting for its own last lane only."""
 
     def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
         one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg)  # noqa: E731
         return jax.vmap(one)(w, deltas, rest)
 
-    sharded = jax.jit(batch, static_argnames=("cfg",), compiler_options=compiler_options)
+    def per_device(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+        mesh = Mesh(np.asarray(jax.devices()), ("segments",))
+        along = P(None, "segments")
+        specs = (P(), along, along, jax.tree.map(lambda a: P("segments") if np.ndim(a) else P(),
+                 segs), jax.tree.map(lambda a: P(), base))  # fmt: skip
+        f = jax.shard_map(lambda w, d, m, s, b: batch(w, d, m, s, b, cfg), mesh=mesh,
+                          in_specs=specs, out_specs=along, check_vma=False)  # fmt: skip
+        return f(w, deltas, rest, segs, base)
+
+    single = jax.jit(batch, static_argnames=("cfg",), compiler_options=compiler_options)
+    sharded = jax.jit(per_device, static_argnames=("cfg",), compiler_options=compiler_options)
 
     def on_first_device(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
         B = int(np.shape(w)[0])
@@ -129,7 +142,7 @@ def _batched(fn, compiler_options: dict | None = None):
             return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
         devices = jax.devices()
         if len(devices) == 1:
-            return sharded(w, deltas, rest, segs, base, cfg)
+            return single(w, deltas, rest, segs, base, cfg)
         args, _ = _over_devices(w, deltas, rest, segs, base)
         n_seg = int(np.shape(deltas)[1])
         out = jax.device_put(sharded(*args, cfg), devices[0])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pneuleg_jax import Params, plant, valve
+from pneuleg_jax import Params, loop, plant, valve
 from pneuleg_jax.flow import flow_law
 
 from .coords import model_of
@@ -45,11 +45,21 @@ def simulate_segment(w, delta, seg: Segments, base: Params, cfg: Config):
     )
     y = jax.tree.map(lambda a, b: jnp.where(seg.rest, a, b), at_rest, sliding)
 
-    def body(y, u):
-        out = (y.x.z, plant.gauge(y.x.p1), plant.gauge(y.x.p2))
-        return plant.period(y, u[0], u[1], cfg.Tc, p, cfg.st, law), out
+    # The recorded voltages replayed one integration pass at a time (loop.run_lanes): under the
+    # vmap over segments and trial points each lane runs its own passes, and a lane without a
+    # friction or stop event in a substep does not pay for the substep's second segment. The
+    # readings at each period's start are those of plant.period's scan, bit for bit; on the
+    # bundled logs the Jacobians took 0.6 times as long. No derivative rule of Settings.ad
+    # applies: the curvature's forward-mode Jacobian goes through the passes themselves.
+    rows = jnp.arange(u1.shape[0])
 
-    _, (z, p1, p2) = jax.lax.scan(body, y, (u1, u2))
+    def record(acc, k, y, u, measured):
+        return tuple(jnp.where(rows == k, o, a) for o, a in zip(plant.observe(y), acc, strict=True))
+
+    zero = jnp.zeros(rows.shape, jnp.result_type(u1, float))
+    rig = plant.clamped_passes(y, cfg.Tc, p, cfg.st, law)
+    (z, p1, p2), _ = loop.run_lanes(rig, loop.REPLAY, rows.shape[0] - 1, record, (zero,) * 3,
+                                    sensor=loop.COMMANDS, xs=(u1, u2))  # fmt: skip
     return z, p1, p2
 
 

@@ -35,6 +35,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .controller import Controller
+
 
 class Rig(NamedTuple):
     """What the loop drives: ``init`` (the state at ``t = 0``, a pytree), ``period(y, u1, u2)
@@ -57,6 +59,14 @@ class Sensor(NamedTuple):
 
 IDEAL = Sensor(init=lambda: (), read=lambda s, observed, x: (observed, s))
 """Sensors that read the rig exactly, with no memory."""
+
+COMMANDS = Sensor(init=lambda: (), read=lambda s, observed, x: ((x,), s))
+"""What a replayed log's controller (:data:`REPLAY`) reads: the period's per-sample input, the
+recorded commands ``(u1, u2)`` [V], not the rig."""
+
+REPLAY = Controller(init=lambda: (), step=lambda c, u: (u, c))
+"""A log's recorded commands as the loop's controller: it commands what it reads through
+:data:`COMMANDS` (pass the commands as the loop's ``xs``, one pair per sample)."""
 
 
 def default_record(y, u: tuple, measured: tuple) -> tuple:
@@ -179,7 +189,9 @@ def run_lanes(
     sensor: Sensor = IDEAL,
     xs: Any = None,
 ) -> tuple[Any, Lane]:
-    """:func:`run`'s loop for a study that keeps, per lane, only an accumulator: the samples
+    """:func:`run`'s loop for a batch that keeps, per lane, only an accumulator (a Monte Carlo
+    study's summaries; the identification's segments, their readings written into their rows,
+    :func:`identify.model.simulate_segment`): the samples
     are :func:`run`'s (``accumulate(acc, n, y_n, u_n, measured_n) -> acc`` is called at each
     period's start ``n = 0..n_periods``, the last for the final state, where :func:`run`
     records its rows), so the accumulator of a rollout folds :func:`run`'s rows exactly.

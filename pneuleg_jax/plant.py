@@ -204,9 +204,10 @@ def hybrid_pass(
     is over (then repaired, as :func:`hybrid_substep` does); passes until ``done`` give
     :func:`hybrid_substep`'s result bit for bit.
 
-    A batch whose lanes may stand at different points in time (a Monte Carlo study,
-    :func:`pneuleg_jax.loop.run_lanes`) runs one pass per lane at a time, so a lane without an
-    event does not pay for the second segment as it does in a vmapped :func:`hybrid_substep`."""
+    A batch whose lanes may stand at different points in time (a Monte Carlo study, the
+    identification's segments: :func:`pneuleg_jax.loop.run_lanes`) runs one pass per lane at a
+    time, so a lane without an event does not pay for the second segment as it does in a
+    vmapped :func:`hybrid_substep`."""
     start = ~pending.cont
     f = mech.field(y, u1, u2)
     k1, lam = stiff_part(y.x, f)
