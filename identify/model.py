@@ -48,9 +48,10 @@ def simulate_segment(w, delta, seg: Segments, base: Params, cfg: Config):
     # The recorded voltages replayed one integration pass at a time (loop.run_lanes): under the
     # vmap over segments and trial points each lane runs its own passes, and a lane without a
     # friction or stop event in a substep does not pay for the substep's second segment. The
-    # readings at each period's start are those of plant.period's scan, bit for bit; on the
-    # bundled logs the Jacobians took 0.6 times as long. No derivative rule of Settings.ad
-    # applies: the curvature's forward-mode Jacobian goes through the passes themselves.
+    # readings at each period's start are those of plant.period's scan to rounding
+    # (tests/test_lanes.py); on the bundled logs the Jacobians took 0.6 times as long. No
+    # derivative rule of Settings.ad applies: the curvature's forward-mode Jacobian goes
+    # through the passes themselves.
     rows = jnp.arange(u1.shape[0])
 
     def record(acc, k, y, u, measured):

@@ -243,3 +243,46 @@ def test_run_lanes_runs_in_float32():
         ).rows
     )
     assert np.max(np.abs(np.asarray(z, np.float64) - z64)) < 1e-3  # float32's error, not a bug's
+
+
+def test_identification_segments_replayed_by_passes_read_what_the_scan_of_periods_reads():
+    """The identification's segments (identify.model.simulate_segment, the recorded voltages
+    replayed by loop.run_lanes) read, at each period's start, what the plain scan of
+    plant.period (rollout.open_loop) reads from the same start: segments of a bundled
+    closed-loop step, their pistons sticking, breaking away and moving, under vmap. To rounding,
+    not to the bit: the two are different XLA programs, fused differently (measured: a pressure
+    1 ulp apart here and there)."""
+    from pathlib import Path
+
+    from data.logs import read_log
+    from identify import core
+    from identify.model import _SEG_AXES, _arrays, _spool_after, simulate_segment
+    from pneuleg_jax import open_loop
+
+    log = read_log(str(Path(__file__).resolve().parents[1] / "data/logs/step_up_large.csv"))
+    segs = core.make_segments([log], 50)
+    cfg = core.Config()
+    w = jnp.asarray(core.w_of(core.initial_values(P, cfg.free), cfg.free))
+    p, du1, du2 = core.model_of(w, P, cfg.free)
+    at_rest = np.flatnonzero(np.asarray(segs.rest))  # open_loop starts at rest
+    sub = jax.tree.map(lambda a: a[at_rest], _arrays(segs))
+
+    def by_passes(seg):
+        return simulate_segment(w, jnp.zeros(6), seg, P, cfg)
+
+    def by_scan(seg):
+        xv1, xv2 = (
+            _spool_after(u - du, p, cfg) for u, du in ((seg.u1_pre, du1), (seg.u2_pre, du2))
+        )
+        z0 = jnp.clip(seg.z[0], 0.0, p.s)
+        tr = open_loop(p, seg.u1 - du1, seg.u2 - du2, cfg.Tc, z0, seg.p1[0], seg.p2[0],
+                       cfg.st, xv1, xv2)  # fmt: skip
+        return tr.z, tr.p1, tr.p2
+
+    got = jax.jit(jax.vmap(by_passes, (_SEG_AXES,)))(sub)
+    want = jax.jit(jax.vmap(by_scan, (_SEG_AXES,)))(sub)
+    for a, b, atol in zip(got, want, (1e-15, 1e-9, 1e-9), strict=True):  # m, Pa, Pa
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=atol)
+    z = np.asarray(got[0])
+    moved = np.ptp(z, axis=1) > 1e-4
+    assert 0 < moved.sum() < len(z)  # pistons at rest and moving among them
