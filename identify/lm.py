@@ -257,6 +257,30 @@ def levenberg_marquardt(
     ]
 
 
+CONTINUATIONS = 1
+"""How many more times a Levenberg-Marquardt run that stopped on its iteration limit goes on
+from where it stopped (:func:`continue_at_limit`): a fit still falling at its limit is not
+an optimum. One more run converged each such fit measured: a scan's run on the random plant 1
+of ``bench.identify_random --seed 2013`` (11 iterations more, :func:`identify.scans._continued`)
+and the multi-start's final fit of its plant 6 (4 more, :mod:`identify.starts`)."""
+
+
+def continue_at_limit(fit: FitResult, segs: Segments, base: Params, cfg: Config, max_iter: int,
+                      stream=None) -> FitResult:  # fmt: skip
+    """``fit`` (one start's) continued afresh from its end, its globals, locals and modes,
+    while it stops on its iteration limit, at most :data:`CONTINUATIONS` times; the iterations
+    and histories add up, ``cost0`` stays ``fit``'s, ``at_limit`` is the last run's."""
+    for _ in range(CONTINUATIONS):
+        if not fit.at_limit:
+            break
+        w_k, d_k, rest_k = (np.asarray(a)[None] for a in (fit.w, fit.deltas, fit.rest))
+        more = levenberg_marquardt(w_k, d_k, rest_k, segs, base, cfg, max_iter=max_iter,
+                                   stream=stream)[0]  # fmt: skip
+        fit = more._replace(iterations=fit.iterations + more.iterations, cost0=fit.cost0,
+                            history=fit.history + more.history)  # fmt: skip
+    return fit
+
+
 def refine(
     w0: np.ndarray,
     segs: Segments,

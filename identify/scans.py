@@ -8,7 +8,7 @@ import numpy as np
 from pneuleg_jax import Params
 
 from .coords import BOUNDS, values_of, w_of
-from .lm import FitResult, _progress, levenberg_marquardt
+from .lm import FitResult, _progress, continue_at_limit, levenberg_marquardt
 from .localfit import SWITCH_GAIN, fit_locals
 from .segments import Config, Segments
 
@@ -80,33 +80,19 @@ def _scanned(fr: FitResult, name: str, segs: Segments, base: Params, cfg: Config
     return steps, ws, d, np.sum(c, axis=-1)
 
 
-CONTINUATIONS = 1
-"""How many more times a Levenberg-Marquardt run after a scan's move that stopped on its
-iteration limit goes on from where it stopped. A move across a stick-slip step can land far
-from the next smooth optimum: on the random plant 1 of ``bench.identify_random --seed 2013``
-the fourth such run went from half chi-square 2153.5 to 2086.8 in its 60 iterations, still
-falling, and the identification was reported failed (its fit stopped on its iteration limit);
-11 more iterations converge it."""
-
-
 def _continued(w, d, rest, segs: Segments, base: Params, cfg: Config, max_iter: int,
                stream) -> FitResult:  # fmt: skip
     """Levenberg-Marquardt from the globals ``w`` (n,), locals ``d`` (S, 6) and modes ``rest``
-    (S,), continued afresh from its end while it stops on its limit (at most
-    :data:`CONTINUATIONS` times); the iterations add up, ``at_limit`` is the last run's."""
-    fit: FitResult | None = None
-    for _ in range(1 + CONTINUATIONS):
-        start = (w, d, rest) if fit is None else (fit.w, fit.deltas, fit.rest)
-        w_k, d_k, rest_k = (np.asarray(a)[None] for a in start)
-        more = levenberg_marquardt(w_k, d_k, rest_k, segs, base, cfg, max_iter=max_iter,
-                                   stream=stream)[0]  # fmt: skip
-        fit = more if fit is None else more._replace(
-            iterations=fit.iterations + more.iterations, cost0=fit.cost0,
-            history=fit.history + more.history)  # fmt: skip
-        if not fit.at_limit:
-            break
-    assert fit is not None
-    return fit
+    (S,), continued from its end where it stops on its limit (:func:`continue_at_limit`). A
+    move across a stick-slip step can land far from the next smooth optimum: on the random
+    plant 1 of ``bench.identify_random --seed 2013`` the fourth such run went from half
+    chi-square 2153.5 to 2086.8 in its 60 iterations, still falling, and the identification
+    was reported failed (its fit stopped on its iteration limit); 11 more iterations converge
+    it."""
+    w_k, d_k, rest_k = (np.asarray(a)[None] for a in (w, d, rest))
+    fit = levenberg_marquardt(w_k, d_k, rest_k, segs, base, cfg, max_iter=max_iter,
+                              stream=stream)[0]  # fmt: skip
+    return continue_at_limit(fit, segs, base, cfg, max_iter, stream)
 
 
 def polish(

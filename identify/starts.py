@@ -14,7 +14,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 
 from . import core, initial
-from .lm import FitResult
+from .lm import FitResult, continue_at_limit
 from .progress import Progress
 
 
@@ -89,10 +89,15 @@ def multistart(
     w_all = np.array(w_starts)
     w_all[searched] = w_s
     fits = core.refine(w_all[ranked], segs, base, cfg, max_iter=iters)
-    timing["fit"] = time.perf_counter() - t
-    progress.finish("Levenberg-Marquardt")
     final = np.array([x.cost for x in fits])
     best_fit = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
+    # The best fit goes on where it stopped on its limit: the random plant 6 of
+    # ``bench.identify_random --seed 2013`` stopped there at cost 1628.84, both starts at 60
+    # iterations, and was reported failed, every value within 0.9 % of its truth.
+    fits[best_fit] = continue_at_limit(fits[best_fit], segs, base, cfg, iters)
+    final[best_fit] = fits[best_fit].cost
+    timing["fit"] = time.perf_counter() - t
+    progress.finish("Levenberg-Marquardt")
     best = int(ranked[best_fit])
     return MultiStart(
         w_base, ee, xi_starts, searched, c_s, c_start, ranked, fits, final, best_fit, best
