@@ -16,7 +16,9 @@ import time
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 
-def main(argv: list[str] | None = None) -> int:
+def bundled_as_the_console_script() -> tuple[list, list]:
+    """JAX set up as the console script sets it (float64, 512-bit vectors where the cores have
+    them, one CPU device per core), and the bundled logs read: ``(fitted logs, held-out logs)``."""
     import jax
 
     from pneuleg.cli import use_every_core, use_wide_vectors
@@ -25,18 +27,23 @@ def main(argv: list[str] | None = None) -> int:
     use_wide_vectors()  # as the console script
     use_every_core()
     from data.logs import read_log
-    from identify.fit import identify
     from identify.report import bundled_logs
-    from pneuleg_jax import Params
 
+    fit_paths, held_paths = bundled_logs()
+    return [read_log(p) for p in fit_paths], [read_log(p) for p in held_paths]
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=4)
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--no-second-opinion", action="store_true")
     args = parser.parse_args(argv)
-    fit_paths, held_paths = bundled_logs()
-    logs = [read_log(p) for p in fit_paths]
-    held = [read_log(p) for p in held_paths]
+    logs, held = bundled_as_the_console_script()
+    import jax
+
+    from identify.fit import identify
+    from pneuleg_jax import Params
 
     def once():
         start, cpu = time.perf_counter(), time.process_time()

@@ -19,27 +19,22 @@ import types
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+from bench.identify_bench import bundled_as_the_console_script  # noqa: E402
+
 PROGRAMS = ("residuals_b", "jacobian_b", "local_jacobian_b", "jacobian_ad_b")
 
 
 def main(argv: list[str] | None = None) -> int:
-    import jax
-
-    from pneuleg.cli import use_every_core, use_wide_vectors
-
-    jax.config.update("jax_enable_x64", True)  # the application edge, as the CLI's main
-    use_wide_vectors()  # as the console script
-    use_every_core()
-    import identify
-    import identify.jacobian as J
-    from data.logs import read_log
-    from identify.fit import identify as run_identify
-    from identify.report import bundled_logs
-    from pneuleg_jax import Params
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2)
     args = parser.parse_args(argv)
+    logs, held = bundled_as_the_console_script()
+    import jax
+
+    import identify
+    import identify.jacobian as J
+    from identify.fit import identify as run_identify
+    from pneuleg_jax import Params
 
     calls: dict = collections.defaultdict(lambda: [0, 0.0, collections.Counter()])
 
@@ -64,9 +59,6 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(m, name, None) is program:
                 setattr(m, name, wrapped)
 
-    fit_paths, held_paths = bundled_logs()
-    logs = [read_log(p) for p in fit_paths]
-    held = [read_log(p) for p in held_paths]
     for k in range(args.runs):
         calls.clear()
         t = time.perf_counter()
