@@ -189,7 +189,12 @@ of tests/test_e2e.py took 158 and 110 s before, 84 and 82 s after. The 10-minute
 rest check calls it 39 times (two devices, at the truth): the first call 28.9 s against
 14.8 s, the later ones 0.41 s against 0.61 s, 43.7 s against 38.6 s in all. The programs
 called hundreds of times stay fused: without fusion they compile 0.6 to 2.8 s sooner and run 1.7
-to 2.5 times longer (the same benchmark)."""
+to 2.5 times longer (the same benchmark). Measured again with the segments replayed by passes
+(2026-12-24, ``bench/identify_compile.json``): the margin has narrowed, 16.9 s fused against
+14.6 s not on 16 segments (0.057 s against 0.11 s a later call), 16.8 s against 13.8 s on 104
+(0.069 s against 0.21 s). One call in a bundled identification still favours no fusion by
+about 3 s; a 10-minute log's rest check (39 calls on larger chunks) would now likely favour
+fusion: not re-measured."""
 
 jacobian_b = _batched(_jacobian)
 jacobian_ad_b = _batched(_jacobian_ad, UNFUSED)
