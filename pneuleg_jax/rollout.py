@@ -1,5 +1,6 @@
-"""Rollouts: the closed loop (plant + energy-PD controller, :func:`pneuleg_jax.loop.run`) and the
-open loop (plant driven by recorded voltages), each one ``lax.scan`` over controller periods.
+"""Rollouts: the closed loop (plant + energy-PD controller) and the open loop (plant driven by
+recorded voltages, :data:`pneuleg_jax.loop.REPLAY`), each :func:`pneuleg_jax.loop.run`, one
+``lax.scan`` over controller periods.
 
 Both are pure functions of pytrees of numbers, so ``jax.jit``, ``jax.vmap`` and ``jax.grad`` go
 through them with respect to every parameter and gain; only the period count and the
@@ -51,18 +52,8 @@ def row(y: plant.PlantState, u1, u2) -> tuple:
     return (x.z, x.v, plant.gauge(x.p1), plant.gauge(x.p2), x.xv1, x.xv2, u1, u2, y.stuck)
 
 
-def _trajectory(Tc, rows: tuple, last: tuple) -> Trajectory:
-    cols = [jnp.concatenate([r, jnp.asarray(lr)[None]]) for r, lr in zip(rows, last, strict=True)]
-    t = jnp.arange(cols[0].shape[0]) * Tc
-    return Trajectory(t, *cols)
-
-
 def _checkpointed(st: Settings) -> bool:
     return st.checkpoint and st.ad == "native"
-
-
-def _maybe_checkpoint(f, st: Settings):
-    return jax.checkpoint(f) if _checkpointed(st) else f
 
 
 @partial(jax.jit, static_argnames=("n_periods", "st"))
@@ -111,9 +102,13 @@ def open_loop(
     xv10 = valve.spool_rest(u1[0], p) if xv10 is None else xv10
     xv20 = valve.spool_rest(u2[0], p) if xv20 is None else xv20
     y0 = plant.initial_state(z0, p10, p20, xv10, xv20, p)
-
-    def body(y, u):
-        return plant.period(y, u[0], u[1], Tc, p, st, law), row(y, u[0], u[1])
-
-    y, rows = jax.lax.scan(_maybe_checkpoint(body, st), y0, (u1[:-1], u2[:-1]))
-    return _trajectory(Tc, rows, row(y, u1[-1], u2[-1]))
+    res = loop.run(
+        plant.clamped_rig(y0, Tc, p, st, law),
+        loop.REPLAY,
+        u1.shape[0] - 1,
+        sensor=loop.COMMANDS,
+        xs=(u1, u2),
+        record=lambda y, u, _: row(y, *u),
+        checkpoint=_checkpointed(st),
+    )
+    return Trajectory(jnp.arange(u1.shape[0]) * Tc, *res.rows)
