@@ -13,35 +13,97 @@ from jax.sharding import PartitionSpec as P
 from pneuleg_jax import Params
 
 from .model import _SEG_AXES, _residuals, segment_residuals
-from .segments import N_LOCAL, Config, Segments
+from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments
 
 FD_STEP_W = 1e-6  # forward-difference step in the bounded coordinates w
 FD_STEP_LOCAL = 1e-4  # ... in the local variables' units (1 nm, 1 um/s, 0.1 Pa)
 
 
-def _jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
+def _jacobian(w, deltas, segs: Segments, base: Params, cfg: Config, firsts):
     """``(r, Jg, Jl)``: residuals (S, R), their Jacobian w.r.t. ``w`` (S, R, n) and each
     segment's w.r.t. its own locals (S, R, 6), by forward differences of batched rollouts
-    (``1 + n + 4`` rollouts of every segment, one vmapped call)."""
+    (:func:`_rollouts`): ``1 + n + 4`` of every segment, and 3 of each of the segments
+    ``firsts`` for the initial spools' columns (:func:`_spool_columns`)."""
     n = w.shape[0]
     eg = FD_STEP_W * jnp.eye(n)
-    el = FD_STEP_LOCAL * jnp.eye(N_LOCAL)
-    ws = jnp.concatenate([w[None], w + eg, jnp.tile(w, (N_LOCAL, 1))])
+    el = FD_STEP_LOCAL * jnp.eye(N_SEGMENT_LOCAL, N_LOCAL)
+    ws = jnp.concatenate([w[None], w + eg, jnp.tile(w, (N_SEGMENT_LOCAL, 1))])
     ds = jnp.concatenate([jnp.tile(deltas[None], (1 + n, 1, 1)), deltas[None] + el[:, None, :]])
-    res = jax.vmap(_residuals, (0, 0, None, None, None))(ws, ds, segs, base, cfg)
+    res, res_f = _rollouts(ws, ds, segs, base, cfg, firsts, _spool_deltas(deltas, firsts))
     r = res[0]
     Jg = (res[1 : 1 + n] - r) / FD_STEP_W
     Jl = (res[1 + n :] - r) / FD_STEP_LOCAL
+    Jl = jnp.concatenate([Jl, _spool_columns(res_f, firsts, deltas.shape[0])])
     return r, jnp.moveaxis(Jg, 0, -1), jnp.moveaxis(Jl, 0, -1)
 
 
-def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config):
-    """``(r, Jl)``: as :func:`_jacobian` without the globals' columns (``1 + 4`` rollouts)."""
-    el = FD_STEP_LOCAL * jnp.eye(N_LOCAL)
+def _local_jacobian(w, deltas, segs: Segments, base: Params, cfg: Config, firsts):
+    """``(r, Jl)``: as :func:`_jacobian` without the globals' columns (``1 + 4`` rollouts of
+    every segment, 3 of each of ``firsts``)."""
+    el = FD_STEP_LOCAL * jnp.eye(N_SEGMENT_LOCAL, N_LOCAL)
+    ws = jnp.tile(w, (1 + N_SEGMENT_LOCAL, 1))
     ds = jnp.concatenate([deltas[None], deltas[None] + el[:, None, :]])
-    res = jax.vmap(_residuals, (None, 0, None, None, None))(w, ds, segs, base, cfg)
+    res, res_f = _rollouts(ws, ds, segs, base, cfg, firsts, _spool_deltas(deltas, firsts))
     r = res[0]
-    return r, jnp.moveaxis((res[1:] - r) / FD_STEP_LOCAL, 0, -1)
+    Jl = jnp.concatenate([(res[1:] - r) / FD_STEP_LOCAL,
+                          _spool_columns(res_f, firsts, deltas.shape[0])])  # fmt: skip
+    return r, jnp.moveaxis(Jl, 0, -1)
+
+
+def _rollouts(ws, ds, segs: Segments, base: Params, cfg: Config, firsts, d_first):
+    """The residuals (K, S, R) of every segment at each of ``K`` globals ``ws`` (K, n) with
+    its locals ``ds`` (K, S, 6), and (J, F, R) of the segments ``firsts`` (F,) at ``ws[0]``
+    with their locals ``d_first`` (J, F, 6): every rollout a lane of one vmapped call, so
+    that the integration passes' loop runs once (a second loop for the few ``firsts`` would
+    pay the loop's cost per pass, most of it independent of the lanes, again)."""
+    K, S = ds.shape[:2]
+    J, F = d_first.shape[:2]
+    lane_w = jnp.concatenate([jnp.repeat(ws, S, axis=0), jnp.tile(ws[0], (J * F, 1))])
+    lane_d = jnp.concatenate([ds.reshape(K * S, -1), d_first.reshape(J * F, -1)])
+    lane_seg = jnp.concatenate([jnp.tile(jnp.arange(S), K), jnp.tile(firsts, J)])
+    lanes = jax.tree.map(lambda a: a[lane_seg], segs)
+    res = jax.vmap(segment_residuals, (0, 0, _SEG_AXES, None, None))(lane_w, lane_d, lanes,
+                                                                     base, cfg)  # fmt: skip
+    return res[: K * S].reshape(K, S, -1), res[K * S :].reshape(J, F, -1)
+
+
+def _spool_deltas(deltas, firsts):
+    """The locals (3, F, 6) of the segments ``firsts``: as they are, then each initial spool
+    moved by the difference step (:func:`_spool_columns`)."""
+    d = deltas[firsts]
+    el = FD_STEP_LOCAL * jnp.eye(N_LOCAL)[N_SEGMENT_LOCAL:]
+    return jnp.concatenate([d[None], d[None] + el[:, None, :]])
+
+
+def _spool_columns(res_f, firsts, S: int):
+    """The residuals' forward differences (2, S, R) in the last two locals, a log's initial
+    spools, from the rollouts ``res_f`` (3, F, R) of :func:`_spool_deltas` on ``firsts``.
+
+    Only a log's first segment has them (``identify.model.simulate_segment`` multiplies them by
+    ``seg.first``): every other segment's columns are zero, and its two rollouts would repeat
+    its base one exactly. Skipping them saves 2 of the local Jacobian's 7 rollouts a segment
+    and 2 of the full one's ``n + 7``. ``firsts`` may repeat an index or name a segment that is
+    not a log's first (the padding of :func:`_firsts`): the same inputs give the same columns,
+    zero for the latter, so the scatter keeps what it should."""
+    cols = (res_f[1:] - res_f[0]) / FD_STEP_LOCAL
+    return jnp.zeros((cols.shape[0], S, cols.shape[2]), cols.dtype).at[:, firsts].set(cols)
+
+
+FIRSTS_ROUND = 4
+""":func:`_firsts` pads each device's list of a log's first segments to a multiple of this, so
+that log sets of nearly the same count share one compilation."""
+
+
+def _firsts(first: np.ndarray, n_dev: int) -> np.ndarray:
+    """Each device's indices (within its share of the ``len(first)`` segments, split evenly)
+    of a log's first segments (``first`` > 0), padded by repeating its first entry (or 0) to
+    the same multiple of :data:`FIRSTS_ROUND`: ``(n_dev * F,)`` int32, device ``d``'s at
+    ``d * F``."""
+    per = len(first) // n_dev
+    idx = [np.flatnonzero(np.asarray(first[d * per : (d + 1) * per]) > 0) for d in range(n_dev)]
+    F = -(-max(1, *map(len, idx)) // FIRSTS_ROUND) * FIRSTS_ROUND
+    pad = [np.concatenate([i, np.full(F - len(i), i[0] if len(i) else 0)]) for i in idx]
+    return np.concatenate(pad).astype(np.int32)
 
 
 _PLACED: OrderedDict = OrderedDict()
@@ -102,10 +164,12 @@ logs the first run took 112 s instead of 158 s, later runs 50 s instead of 59 s 
 to the bit."""
 
 
-def _batched(fn, compiler_options: dict | None = None):
+def _batched(fn, compiler_options: dict | None = None, spools: bool = False):
     """``fn(w, deltas, segs, base, cfg)`` for a batch of starts, each with its own friction
     modes: ``(w (B, n), deltas (B, S, 6), rest (B, S), segs, base, cfg)``, spread over the
     devices (:func:`_over_devices`), compiled with XLA's ``compiler_options`` where given.
+    ``spools``: ``fn`` takes the indices of a log's first segments among its share too
+    (``firsts``, :func:`_firsts`).
 
     The results come back on the first device. Left sharded over the segments, every program
     that reduces them (the normal equations, the costs, the search's gradient) was partitioned
@@ -118,18 +182,28 @@ def _batched(fn, compiler_options: dict | None = None):
     over every segment that XLA would partition as an all-reduce per pass; so each device runs
     its share as its own program (``shard_map``), waiting for its own last lane only."""
 
-    def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
-        one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg)  # noqa: E731
+    def batch(w, deltas, rest, segs: Segments, base: Params, cfg: Config, firsts):
+        extra = (firsts,) if spools else ()
+        one = lambda w, d, m: fn(w, d, segs._replace(rest=m), base, cfg, *extra)  # noqa: E731
         return jax.vmap(one)(w, deltas, rest)
 
-    def per_device(w, deltas, rest, segs: Segments, base: Params, cfg: Config):
+    def per_device(w, deltas, rest, segs: Segments, base: Params, cfg: Config, firsts):
         mesh = Mesh(np.asarray(jax.devices()), ("segments",))
         along = P(None, "segments")
         specs = (P(), along, along, jax.tree.map(lambda a: P("segments") if np.ndim(a) else P(),
-                 segs), jax.tree.map(lambda a: P(), base))  # fmt: skip
-        f = jax.shard_map(lambda w, d, m, s, b: batch(w, d, m, s, b, cfg), mesh=mesh,
+                 segs), jax.tree.map(lambda a: P(), base), P("segments"))  # fmt: skip
+        f = jax.shard_map(lambda w, d, m, s, b, i: batch(w, d, m, s, b, cfg, i), mesh=mesh,
                           in_specs=specs, out_specs=along, check_vma=False)  # fmt: skip
-        return f(w, deltas, rest, segs, base)
+        return f(w, deltas, rest, segs, base, firsts)
+
+    def firsts_of(segs: Segments, n_pad: int, n_dev: int) -> np.ndarray:
+        """The devices' ``firsts`` over the segments padded to ``n_pad`` as
+        :func:`_over_devices` pads them (by repeating the last); a placeholder where ``fn``
+        takes none."""
+        if not spools:
+            return np.zeros(n_dev, np.int32)
+        first = np.asarray(segs.first)
+        return _firsts(first[np.minimum(np.arange(n_pad), len(first) - 1)], n_dev)
 
     single = jax.jit(batch, static_argnames=("cfg",), compiler_options=compiler_options)
     sharded = jax.jit(per_device, static_argnames=("cfg",), compiler_options=compiler_options)
@@ -141,11 +215,14 @@ def _batched(fn, compiler_options: dict | None = None):
                                     base, cfg) for k in range(B)]  # fmt: skip
             return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
         devices = jax.devices()
-        if len(devices) == 1:
-            return single(w, deltas, rest, segs, base, cfg)
-        args, _ = _over_devices(w, deltas, rest, segs, base)
         n_seg = int(np.shape(deltas)[1])
-        out = jax.device_put(sharded(*args, cfg), devices[0])
+        if len(devices) == 1:
+            return single(w, deltas, rest, segs, base, cfg, firsts_of(segs, n_seg, 1))
+        args, n_pad = _over_devices(w, deltas, rest, segs, base)
+        mesh = Mesh(np.asarray(devices), ("segments",))
+        firsts = jax.device_put(firsts_of(segs, n_pad, len(devices)),
+                                NamedSharding(mesh, P("segments")))  # fmt: skip
+        out = jax.device_put(sharded(*args, cfg, firsts), devices[0])
         return jax.tree.map(lambda a: a[:, :n_seg], out)  # the padding's results dropped
 
     return on_first_device
@@ -196,7 +273,7 @@ to 2.5 times longer (the same benchmark). Measured again with the segments repla
 about 3 s; a 10-minute log's rest check (39 calls on larger chunks) would now likely favour
 fusion: not re-measured."""
 
-jacobian_b = _batched(_jacobian)
+jacobian_b = _batched(_jacobian, spools=True)
 jacobian_ad_b = _batched(_jacobian_ad, UNFUSED)
-local_jacobian_b = _batched(_local_jacobian)
+local_jacobian_b = _batched(_local_jacobian, spools=True)
 residuals_b = _batched(_residuals)

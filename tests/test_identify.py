@@ -13,12 +13,13 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from data import generate_logs as gen
 from data import make_log, read_log, write_log
-from identify import core, fit, initial, jacobian, verdict
+from identify import core, fit, initial, jacobian, model, verdict
 from identify.fit import parse_free
 from pneuleg.cli import main
 from pneuleg_jax import Params, Scenario
@@ -221,6 +222,56 @@ def test_the_segments_laid_out_once_serve_only_their_own_calls(tmp_path, tiny_lo
         np.testing.assert_array_equal(q[name], q[fresh])
     assert 3 <= jacobian.ONE_AT_A_TIME < 5  # three run one at a time, five batched
     np.testing.assert_allclose(q["b_three"], q["b_fresh"][:3], rtol=0, atol=1e-9)
+
+
+def test_spool_columns_come_from_the_first_segments_alone(tiny_log):
+    """The Jacobians' columns in a log's initial spools (the locals only its first segment
+    has) from those segments' own rollouts: the same as every segment's rollouts give, to
+    rounding, and exactly zero on the other segments."""
+    logs = [read_log(tiny_log), read_log(tiny_log)]
+    segs = core.make_segments(logs, 50, pad_to=4)  # 10 segments and 2 of padding
+    free = core.DEFAULT_FREE
+    cfg = core.Config(free=free, Tc=logs[0].Tc)
+    w = core.w_of(core.initial_values(Params(), free), free)
+    ws = np.stack([w, w + 0.01])
+    S = segs.z.shape[0]
+    deltas = np.zeros((2, S, core.N_LOCAL))
+    deltas[1, :, 4] = 0.3  # the second start's spools off rest
+    rest = np.repeat(np.asarray(segs.rest)[None], 2, 0)
+    arrs = core._arrays(segs)
+    _, Jg, Jl = (np.asarray(a) for a in core.jacobian_b(ws, deltas, rest, arrs, Params(), cfg))
+    _, Jl_local = (np.asarray(a) for a in core.local_jacobian_b(ws, deltas, rest, arrs,
+                                                                Params(), cfg))  # fmt: skip
+
+    def every_segment(w, d, m):  # the locals' columns from rollouts of every segment
+        el = core.FD_STEP_LOCAL * jnp.eye(core.N_LOCAL)
+        ds = jnp.concatenate([d[None], d[None] + el[:, None, :]])
+        res = jax.vmap(model._residuals, (None, 0, None, None, None))(
+            w, ds, arrs._replace(rest=m), Params(), cfg
+        )
+        return jnp.moveaxis((res[1:] - res[0]) / core.FD_STEP_LOCAL, 0, -1)
+
+    ref = np.asarray(jax.vmap(every_segment)(jnp.asarray(ws), jnp.asarray(deltas), rest))
+    first = np.asarray(segs.first) > 0
+    assert first.sum() == 2 and np.all(np.abs(ref[:, first, :, 4:]).max(axis=(1, 2)) > 1.0)
+    assert np.all(ref[:, ~first, :, 4:] == 0) and np.all(Jl[:, ~first, :, 4:] == 0)
+    tol = 2e-9 / core.FD_STEP_LOCAL  # rounding of the residuals (in noise units) over the step
+    for J in (Jl, Jl_local):
+        np.testing.assert_allclose(J, ref, rtol=0, atol=tol)
+    assert Jg.shape == (2, S, ref.shape[2], len(free))
+
+
+def test_firsts_are_each_devices_own_padded_to_a_common_count():
+    first = np.array([1, 0, 0, 1, 0, 0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(jacobian._firsts(first, 1), [0, 3, 8, 0])
+    # two devices of five: 0 and 3 on the first, the second's own 3 (its 8); padded by repeats
+    np.testing.assert_array_equal(jacobian._firsts(first, 2), [0, 3, 0, 0, 3, 3, 3, 3])
+    # a device without a log's first segment gets its segment 0 (whose columns are zero)
+    np.testing.assert_array_equal(
+        jacobian._firsts(np.array([1, 1, 0, 0]), 2), [0, 1, 0, 0, 0, 0, 0, 0]
+    )
+    many = np.ones(6)
+    assert len(jacobian._firsts(many, 1)) == 8  # six, padded to a multiple of FIRSTS_ROUND
 
 
 def test_cli_refuses_a_bad_log(tmp_path, capsys):
