@@ -17,9 +17,9 @@ from .starts import MultiStart
 INTERVAL_SCOPE = (
     "the noise at this optimum only. The stick-slip events give the cost several local optima"
     " close in cost, and which one a fit reaches is not in the intervals: on the bundled logs,"
-    " ten random starts ended within 1.5 % of each other's cost with parameters up to 0.5 %"
-    " apart (Bv's spread four times its interval's half-width; python -m"
-    " bench.identify_starts)"
+    " ten random starting guesses all ended ok, within 2.9 % of each other's cost, Fc Bv tau_v"
+    " and Cd up to 1.0 % apart and Fs 5.5 % (-5.0 % to +0.4 % of the truth, against its"
+    " interval's +-1.7 %; python -m bench.identify_starts, 2026-12-24)"
 )
 """What the 95 % intervals describe (``identification.json``, the demo report)."""
 
