@@ -19,7 +19,8 @@ def flop_per_cycle_f64(cpuinfo: str | None = None) -> int:
     /proc/cpuinfo (an estimate, for the peak figures only): two FMA units x the vector width
     in doubles x 2. Intel with AVX-512: 32; AMD family 25 (Zen 3 and 4: Zen 4's AVX-512 runs
     on 256-bit units): 16; a later AMD with AVX-512 (Zen 5): 32; AVX2 and FMA: 16; else 8.
-    The project's machine was a Xeon (32) until 2026-12-21, an EPYC of family 25 (16) since."""
+    The project's machine was a Xeon (32) until 2026-12-21, an EPYC of family 25 (16) until
+    2026-12-24, an EPYC of family 26 (Zen 5, 32) since."""
     if cpuinfo is None:
         try:
             cpuinfo = Path("/proc/cpuinfo").read_text()

@@ -18,8 +18,9 @@ INTERVAL_SCOPE = (
     "the noise at this optimum only. The stick-slip events give the cost several local optima"
     " close in cost, and which one a fit reaches is not in the intervals: on the bundled logs,"
     " ten random starting guesses all ended ok, within 2.9 % of each other's cost, Fc Bv tau_v"
-    " and Cd up to 1.0 % apart and Fs 5.5 % (-5.0 % to +0.4 % of the truth, against its"
-    " interval's +-1.7 %; python -m bench.identify_starts, 2026-12-24)"
+    " and Cd up to 1.0 % apart and Fs 2.3 % (-1.9 % to +0.4 % of the truth, against its"
+    " interval's +-1.5 %; on the project's earlier machine 5.5 %, -5.0 % to +0.4 %; python -m"
+    " bench.identify_starts, 2026-12-24)"
 )
 """What the 95 % intervals describe (``identification.json``, the demo report)."""
 
