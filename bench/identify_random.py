@@ -285,6 +285,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--starts", type=int, default=2)
     ap.add_argument("--search-iters", type=int, default=3)
     ap.add_argument("--iters", type=int, default=60)
+    ap.add_argument(
+        "--retry-starts",
+        type=int,
+        default=None,
+        help="random starts a refused fit's second attempt adds (default: the identifier's"
+        " own, identify.fit.RETRY_STARTS; 0: no second attempt)",
+    )
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--only", metavar="LIST", help="plant indices to run (comma separated)")
     ap.add_argument(
@@ -328,6 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     from identify import core, fit
     from pneuleg_jax import Params, Settings
 
+    if args.retry_starts is None:
+        args.retry_starts = fit.RETRY_STARTS
+
     st = Settings() if args.n_sub is None else Settings(n_sub=args.n_sub)
     if args.calibrate:
         cal = identify_calibrate.calibrate(args, st)
@@ -366,13 +376,19 @@ def main(argv: list[str] | None = None) -> int:
         }
         try:
             res = fit.identify(
-                logs, Params(), starts=args.starts, search_iters=args.search_iters, **kw
+                logs,
+                Params(),
+                starts=args.starts,
+                search_iters=args.search_iters,
+                retry_starts=args.retry_starts,
+                **kw,
             )
             rec = judge(rig, res, held, st)
+            rec["retry"] = res.report.optimizer.get("retry")
             if args.from_truth:
                 truth = rig.truth()
                 base = rig.p._replace(u0=0.5 * (truth["u0_1"] + truth["u0_2"]))
-                res = fit.identify(logs, base, starts=1, search_iters=0, **kw)
+                res = fit.identify(logs, base, starts=1, search_iters=0, retry_starts=0, **kw)
                 rec["from_truth"] = from_truth(rec, judge(rig, res, held, st))
         except Exception as exc:  # a crash is a result too: recorded, not hidden
             rec = {

@@ -137,6 +137,24 @@ def _check_start(base: Params, free: tuple[str, ...]) -> None:
             )
 
 
+RETRY_STARTS = 4
+"""Random starts a refused fit's second attempt adds (:func:`identify`), with a new seed and
+one more start finished by Levenberg-Marquardt. A fit in a poorer local optimum fails every
+adequacy test as a model that does not explain the logs would. Measured on seed 13's
+``bench.identify_random`` (2 starts, 3 search iterations; 2026-12-24): of its 10 refused
+plants the second attempt ended lower in 6, by more than 0.1 % in three (the dead band of
+plant 23 from cost 649731 to 511194; plant 8's sensor lag from 2248.2 to 2245.2; the
+effect-free plant 7 from 2177.4 to 2160.9, the optimum its fit from the truth reaches, at
+Cd's bound: failed instead of inadequate), and made none adequate. The effect-free plant 21,
+refused with a lag its logs do not have, ended at the same cost (1582.18) from 6 starts: a
+search failure this does not find (its equation-error start's fit ends at 10740 whatever the
+starts). The second attempt took 0.6 to 2 times the first's time."""
+RETRY_MAX_S = 120.0
+"""A refused fit is tried again only when its first attempt took at most this [s]: a long
+log's minutes are not doubled (the report says it was not retried)."""
+RETRY_STATUSES = ("inadequate", "failed")
+
+
 def identify(
     logs: list[RigLog],
     base: Params = _DEFAULT_PARAMS,
@@ -157,8 +175,85 @@ def identify(
     names: list[str] | None = None,
     heldout_names: list[str] | None = None,
     max_fit_s: float | None = stretches.MAX_FIT_S,
+    retry_starts: int = RETRY_STARTS,
 ) -> Identification:
-    """Fit the ``free`` parameters of ``base`` to ``logs`` (see ``identify.core``).
+    """Fit the ``free`` parameters of ``base`` to ``logs`` (see ``identify.core``); a fit
+    refused as inadequate or failed is tried once more, from ``retry_starts`` more random
+    starts (0: never), and the attempt of lower cost is the result.
+
+    A search that ends in a poorer optimum is refused by the same tests as a model that does
+    not explain the logs (:data:`RETRY_STARTS`); the second attempt tells them apart where the
+    first start's basin was the trouble. ``identification.json``'s ``optimizer.retry`` says
+    whether it ran, both attempts' costs and statuses, and which was kept. The other arguments:
+    :func:`_attempt`.
+    """
+    if retry_starts < 0:
+        raise ValueError(f"retry_starts = {retry_starts}: must be >= 0")
+    kw = dict(free=free, search_iters=search_iters, iters=iters, segment=segment,
+              segment_pad=segment_pad, heldout=heldout, second_opinion=second_opinion,
+              second_nfev=second_nfev, st=st, stream=stream, names=names,
+              heldout_names=heldout_names, max_fit_s=max_fit_s)  # fmt: skip
+    t = time.perf_counter()
+    first = _attempt(logs, base, starts=starts, seed=seed, refine_starts=refine_starts, **kw)
+    took = time.perf_counter() - t
+    status = first.report.status
+    if status not in RETRY_STATUSES or retry_starts == 0:
+        return first
+    cost = first.report.optimizer["fit"]["cost"]
+    retry: dict = {"first_attempt": {"status": status, "cost": cost, "starts": starts,
+                                     "seed": seed, "seconds": took}}  # fmt: skip
+    if took > RETRY_MAX_S:
+        retry["ran"] = False
+        retry["why_not"] = f"the first attempt took {took:.0f} s (> {RETRY_MAX_S:g} s)"
+        first.report.optimizer["retry"] = retry
+        return first
+    more = dict(starts=starts + retry_starts, seed=seed + 1, refine_starts=refine_starts + 1)
+    if stream is not None:
+        print(
+            f"identify: the fit was refused ({status}, cost {cost:.6g}); a second attempt from"
+            f" {more['starts']} starts (seed {more['seed']}) before saying so",
+            file=stream,
+            flush=True,
+        )
+    t = time.perf_counter()
+    second = _attempt(logs, base, **more, **kw)
+    took2 = time.perf_counter() - t
+    cost2 = second.report.optimizer["fit"]["cost"]
+    kept = second if cost2 < cost else first
+    retry.update(
+        ran=True,
+        second_attempt={"status": second.report.status, "cost": cost2, **more, "seconds": took2},
+        kept="second" if kept is second else "first",
+        method="a fit refused as inadequate or failed is tried once more from more random"
+        " starts (identify.fit.RETRY_STARTS); the attempt of lower cost is the result",
+    )
+    kept.report.optimizer["retry"] = retry
+    kept.report.timing_s["total_both_attempts"] = took + took2
+    return kept
+
+
+def _attempt(
+    logs: list[RigLog],
+    base: Params = _DEFAULT_PARAMS,
+    *,
+    free: tuple[str, ...] = core.DEFAULT_FREE,
+    starts: int = 4,
+    search_iters: int = 8,
+    iters: int = 60,
+    segment: int = SEGMENT,
+    segment_pad: int = SEGMENT_PAD,
+    seed: int = 0,
+    heldout: list[RigLog] | None = None,
+    second_opinion: bool = True,
+    second_nfev: int = 200,
+    refine_starts: int = 2,
+    st: Settings = _DEFAULT_SETTINGS,
+    stream: TextIO | None = sys.stderr,
+    names: list[str] | None = None,
+    heldout_names: list[str] | None = None,
+    max_fit_s: float | None = stretches.MAX_FIT_S,
+) -> Identification:
+    """One attempt of :func:`identify`: fit the ``free`` parameters of ``base`` to ``logs``.
 
     Args:
         logs: rig logs (SI), all with the same sample period.

@@ -298,7 +298,18 @@ def refine(
     longer, :func:`refit_stalled`) and the fit repeated while any segment changes (at most
     ``rounds`` fits; the last is not re-seated). Once, segments far above the noise after that
     are set aside for one fit (:func:`_set_aside`), and the next fit has them back. Each start
-    keeps its lowest-cost fit of every segment; iterations add up over the rounds."""
+    keeps its lowest-cost fit of every segment; iterations add up over the rounds.
+
+    Each start is refined on its own: the rounds' and the set-aside's decisions are a start's
+    own, so that its fit does not depend on which others are refined with it. Batched, they
+    were shared (the rounds went on while any start changed, a segment was set aside for all
+    where it dominated one): on seed 13's plant 21 of ``bench.identify_random`` the
+    equation-error start ended at cost 1171 beside one partner and 10740 beside another. The
+    Jacobians ran one start at a time anyway (``identify.jacobian.ONE_AT_A_TIME``)."""
+    if w0.shape[0] > 1:
+        return [f for k in range(w0.shape[0])
+                for f in refine(w0[k : k + 1], segs, base, cfg, max_iter=max_iter,
+                                rounds=rounds, stream=stream)]  # fmt: skip
     B = w0.shape[0]
     S = segs.z.shape[0]
     w = jnp.asarray(w0)

@@ -17,10 +17,9 @@ from .starts import MultiStart
 INTERVAL_SCOPE = (
     "the noise at this optimum only. The stick-slip events give the cost several local optima"
     " close in cost, and which one a fit reaches is not in the intervals: on the bundled logs,"
-    " ten random starting guesses all ended ok, within 2.9 % of each other's cost, Fc Bv tau_v"
-    " and Cd up to 1.0 % apart and Fs 2.3 % (-1.9 % to +0.4 % of the truth, against its"
-    " interval's +-1.5 %; on the project's earlier machine 5.5 %, -5.0 % to +0.4 %; python -m"
-    " bench.identify_starts, 2026-12-24)"
+    " ten random starting guesses all ended ok, within 1.8 % of each other's cost, Fc Bv tau_v"
+    " and Cd up to 0.6 % apart and Fs 1.7 % (-1.3 % to +0.4 % of the truth, against its"
+    " interval's +-1.5 %; python -m bench.identify_starts, 2026-12-24)"
 )
 """What the 95 % intervals describe (``identification.json``, the demo report)."""
 
@@ -178,8 +177,8 @@ def optimizer(ms: MultiStart, fr: core.FitResult, scans, segs: core.Segments,
         "fit": {
             "method": "Levenberg-Marquardt (More's scaling, block normal equations with the"
             " locals eliminated by the Schur complement) from the equation-error start"
-            f" and the search's best, {len(ms.ranked)} starts together, vmapped; the lowest"
-            " final cost kept",
+            f" and the search's best, {len(ms.ranked)} starts, each refined on its own; the"
+            " lowest final cost kept",
             # Summed over the runs that led to the result (the refine rounds and the
             # scans' runs); the limit holds for each run.
             "iterations": fr.iterations,

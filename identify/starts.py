@@ -81,9 +81,9 @@ def multistart(
     progress.start("Levenberg-Marquardt")
     t = time.perf_counter()
     # The search ranks its starts; the equation-error start and the best of the others
-    # (``refine_starts`` in all) are refined together (vmapped) and the lowest final cost is
-    # kept: the stick-slip segments give the fit local optima that a few Adam steps do not
-    # tell apart.
+    # (``refine_starts`` in all) are refined, each on its own (identify.lm.refine), and the
+    # lowest final cost is kept: the stick-slip segments give the fit local optima that a few
+    # Adam steps do not tell apart.
     order = [searched[i] for i in np.argsort(np.where(np.isfinite(c_s), c_s, np.inf))]
     ranked = np.array(([1] if len(w_starts) > 1 else []) + order)[: max(1, refine_starts)]
     w_all = np.array(w_starts)

@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +20,7 @@ import pytest
 
 from data import generate_logs as gen
 from data import make_log, read_log, write_log
-from identify import core, fit, initial, jacobian, model, verdict
+from identify import core, fit, initial, jacobian, lm, model, verdict
 from identify.fit import parse_free
 from pneuleg.cli import main
 from pneuleg_jax import Params, Scenario
@@ -272,6 +273,82 @@ def test_firsts_are_each_devices_own_padded_to_a_common_count():
     )
     many = np.ones(6)
     assert len(jacobian._firsts(many, 1)) == 8  # six, padded to a multiple of FIRSTS_ROUND
+
+
+def _attempt_of(status: str, cost: float) -> fit.Identification:
+    """A stand-in for one attempt's result: what :func:`identify.fit.identify` reads of it."""
+    report = SimpleNamespace(status=status, optimizer={"fit": {"cost": cost}}, timing_s={})
+    return fit.Identification(Params(), report)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("first", "second", "kept"),
+    [
+        (("inadequate", 1581.4), ("not_determined", 1167.6), "second"),
+        (("failed", 552.4), ("failed", 560.0), "first"),
+        (("inadequate", 7880.6), ("ok", 7880.6), "first"),  # not lower: the first stands
+    ],
+)
+def test_a_refused_fit_is_tried_again_from_more_starts(monkeypatch, first, second, kept):
+    calls = []
+
+    def attempt(logs, base, **kw):
+        calls.append(kw)
+        return _attempt_of(*(first if len(calls) == 1 else second))
+
+    monkeypatch.setattr(fit, "_attempt", attempt)
+    res = fit.identify([], starts=2, seed=21, refine_starts=2, stream=None)
+    assert [(c["starts"], c["seed"], c["refine_starts"]) for c in calls] == [
+        (2, 21, 2),
+        (2 + fit.RETRY_STARTS, 22, 3),
+    ]
+    retry = res.report.optimizer["retry"]
+    assert retry["ran"] and retry["kept"] == kept
+    assert res.report.status == (first if kept == "first" else second)[0]
+    assert retry["first_attempt"]["cost"] == first[1]
+    assert retry["second_attempt"]["cost"] == second[1]
+    assert "total_both_attempts" in res.report.timing_s
+
+
+@pytest.mark.parametrize("status", ["ok", "not_determined"])
+def test_an_accepted_or_undetermined_fit_is_not_tried_again(monkeypatch, status):
+    calls = []
+    monkeypatch.setattr(fit, "_attempt", lambda logs, base, **kw: calls.append(kw) or
+                        _attempt_of(status, 1.0))  # fmt: skip
+    res = fit.identify([], stream=None)
+    assert len(calls) == 1 and "retry" not in res.report.optimizer
+
+
+def test_no_second_attempt_when_asked_for_none_or_the_first_was_long(monkeypatch):
+    calls = []
+    monkeypatch.setattr(fit, "_attempt", lambda logs, base, **kw: calls.append(kw) or
+                        _attempt_of("inadequate", 1.0))  # fmt: skip
+    assert "retry" not in fit.identify([], retry_starts=0, stream=None).report.optimizer
+    monkeypatch.setattr(fit, "RETRY_MAX_S", -1.0)  # every first attempt "too long"
+    retry = fit.identify([], stream=None).report.optimizer["retry"]
+    assert len(calls) == 2 and not retry["ran"] and "took" in retry["why_not"]
+    with pytest.raises(ValueError, match="retry_starts"):
+        fit.identify([], retry_starts=-1, stream=None)
+
+
+def test_refine_gives_each_start_the_fit_it_gets_alone(small_logs, monkeypatch):
+    """Refined together, each start ends where it ends refined alone, to the bit: the rounds'
+    and set-aside's decisions are each start's own (each sees one start's costs)."""
+    logs = [read_log(small_logs[1])]
+    segs = core.make_segments(logs, fit.SEGMENT)
+    cfg = core.Config(free=core.DEFAULT_FREE, Tc=logs[0].Tc)
+    w = core.w_of(core.initial_values(Params(), cfg.free), cfg.free)
+    ws = np.stack([w, w + 0.3])
+    seen = []
+    aside = lm._set_aside
+    monkeypatch.setattr(lm, "_set_aside", lambda chi2, *a: seen.append(chi2.shape[0]) or
+                        aside(chi2, *a))  # fmt: skip
+    both = core.refine(ws, segs, Params(), cfg, max_iter=3, rounds=2)
+    assert seen and set(seen) == {1}
+    for k in range(2):
+        alone = core.refine(ws[k : k + 1], segs, Params(), cfg, max_iter=3, rounds=2)[0]
+        np.testing.assert_array_equal(both[k].w, alone.w)
+        assert both[k].cost == alone.cost and both[k].iterations == alone.iterations
 
 
 def test_cli_refuses_a_bad_log(tmp_path, capsys):
