@@ -13,10 +13,11 @@ the data's verdicts in :mod:`identify.verdict`, the free runs in :mod:`identify.
 
 from __future__ import annotations
 
+import inspect
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import TextIO
+from typing import Any, TextIO
 
 import jax.numpy as jnp
 import numpy as np
@@ -159,42 +160,27 @@ def identify(
     logs: list[RigLog],
     base: Params = _DEFAULT_PARAMS,
     *,
-    free: tuple[str, ...] = core.DEFAULT_FREE,
-    starts: int = 4,
-    search_iters: int = 8,
-    iters: int = 60,
-    segment: int = SEGMENT,
-    segment_pad: int = SEGMENT_PAD,
-    seed: int = 0,
-    heldout: list[RigLog] | None = None,
-    second_opinion: bool = True,
-    second_nfev: int = 200,
-    refine_starts: int = 2,
-    st: Settings = _DEFAULT_SETTINGS,
-    stream: TextIO | None = sys.stderr,
-    names: list[str] | None = None,
-    heldout_names: list[str] | None = None,
-    max_fit_s: float | None = stretches.MAX_FIT_S,
     retry_starts: int = RETRY_STARTS,
+    **kw: Any,
 ) -> Identification:
-    """Fit the ``free`` parameters of ``base`` to ``logs`` (see ``identify.core``); a fit
-    refused as inadequate or failed is tried once more, from ``retry_starts`` more random
-    starts (0: never), and the attempt of lower cost is the result.
+    """Fit the free parameters of ``base`` to ``logs`` (see ``identify.core``; the keyword
+    arguments and their defaults: :func:`_attempt`'s); a fit refused as inadequate or failed
+    is tried once more, from ``retry_starts`` more random starts (0: never), and the attempt
+    of lower cost is the result.
 
     A search that ends in a poorer optimum is refused by the same tests as a model that does
     not explain the logs (:data:`RETRY_STARTS`); the second attempt tells them apart where the
     first start's basin was the trouble. ``identification.json``'s ``optimizer.retry`` says
-    whether it ran, both attempts' costs and statuses, and which was kept. The other arguments:
-    :func:`_attempt`.
+    whether it ran, both attempts' costs and statuses, and which was kept.
     """
     if retry_starts < 0:
         raise ValueError(f"retry_starts = {retry_starts}: must be >= 0")
-    kw = dict(free=free, search_iters=search_iters, iters=iters, segment=segment,
-              segment_pad=segment_pad, heldout=heldout, second_opinion=second_opinion,
-              second_nfev=second_nfev, st=st, stream=stream, names=names,
-              heldout_names=heldout_names, max_fit_s=max_fit_s)  # fmt: skip
+    bound = _ATTEMPT.bind(logs, base, **kw)  # a TypeError names an unknown argument
+    bound.apply_defaults()
+    a = bound.arguments
+    starts, seed, refine_starts, stream = a["starts"], a["seed"], a["refine_starts"], a["stream"]
     t = time.perf_counter()
-    first = _attempt(logs, base, starts=starts, seed=seed, refine_starts=refine_starts, **kw)
+    first = _attempt(**a)
     took = time.perf_counter() - t
     status = first.report.status
     if status not in RETRY_STATUSES or retry_starts == 0:
@@ -216,7 +202,7 @@ def identify(
             flush=True,
         )
     t = time.perf_counter()
-    second = _attempt(logs, base, **more, **kw)
+    second = _attempt(**(a | more))
     took2 = time.perf_counter() - t
     cost2 = second.report.optimizer["fit"]["cost"]
     kept = second if cost2 < cost else first
@@ -491,3 +477,14 @@ def _attempt(
         )
         report.params = as_dict(p_fit)
     return Identification(p_fit, report, traces_, ok=not problems, problems=problems)
+
+
+_ATTEMPT = inspect.signature(_attempt)
+identify.__signature__ = _ATTEMPT.replace(  # type: ignore[attr-defined]
+    parameters=[
+        *_ATTEMPT.parameters.values(),
+        inspect.Parameter(
+            "retry_starts", inspect.Parameter.KEYWORD_ONLY, default=RETRY_STARTS, annotation="int"
+        ),
+    ]
+)

@@ -329,6 +329,8 @@ def test_no_second_attempt_when_asked_for_none_or_the_first_was_long(monkeypatch
     assert len(calls) == 2 and not retry["ran"] and "took" in retry["why_not"]
     with pytest.raises(ValueError, match="retry_starts"):
         fit.identify([], retry_starts=-1, stream=None)
+    with pytest.raises(TypeError, match="startz"):  # the one attempt's signature checks them
+        fit.identify([], startz=2)
 
 
 def test_refine_gives_each_start_the_fit_it_gets_alone(small_logs, monkeypatch):
