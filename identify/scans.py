@@ -31,10 +31,11 @@ every pressure trace and are known to 0.1 %, so they get the fine ones. Every li
 same length: one compiled batch for all. Nine: without the steps 0.97 and 0.985 the fit from
 the equation-error start ended in a poorer optimum on the bundled logs, and more entries gave
 the same results on all ten random guesses of ``bench.identify_starts`` at more cost a scan
-(2026-12-16, on the logs and cost of then). Rerun on 2026-12-24 (``identify_starts.json``):
-the ten ended at half chi-square 7175 to 7381, two of them at the 7381 the equation-error
-start's fit (8120) reaches through three sweeps here; more sweeps do not lower it (a fourth
-finds no move worth :data:`SWITCH_GAIN`). Its z residuals are larger on every log, with Fs
+(2026-12-16, on the logs and cost of then). Rerun on 2026-12-24 (``identify_starts.json``,
+each start refined on its own): the ten ended at half chi-square 7170 to 7299, four of them at
+7299.32, the equation-error start's own optimum. Before each start was refined on its own, two
+ended at 7381, where the equation-error start's fit (8120) went through three sweeps; a fourth
+found no move worth :data:`SWITCH_GAIN`. Its z residuals were larger on every log, with Fs
 -1.9 %, Fc +0.6 %, Bv -0.4 % and tau_v +0.7 % off the truth together: a valley across the
 parameters that moves of one at a time do not follow."""
 
