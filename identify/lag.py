@@ -12,20 +12,19 @@ alone cannot tell such a lag from an exact model: the fit's other directions abs
 So the test adds the one parameter the alternative needs, a delay ``tau_p`` of both pressure
 readings: measured ``p(t - tau_p) ~ p(t) - tau_p dp/dt``, whose Jacobian column at the optimum
 is ``-w dp/dt`` of the model's pressures (``w`` the channel's weight; ``dp/dt`` by differences
-of the fitted segments' pressures). Beside the fitted globals and every segment's locals (all
-eliminated as in :mod:`identify.curvature`), one Gauss-Newton step from ``tau_p = 0`` estimates
-the lag with everything else refitted, and the cluster-robust variance over segments (at least
-the Gauss-Newton one) its standard error. The logs show a lag the model lacks when the estimate
-is both significant (``|t| > T_LAG``) and large enough to matter (``|tau_p| > LAG_MIN``).
+of the fitted segments' pressures). One Gauss-Newton step from ``tau_p = 0``
+(:func:`identify.added.step`) estimates the lag with everything else refitted, and gives its
+standard error. The logs show a lag the model lacks when the estimate is both significant
+(``|t| > T_LAG``) and large enough to matter (``|tau_p| > LAG_MIN``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .curvature import Curvature, schur
-from .normal import local_gn_step
-from .segments import Segments, n_real_segments
+from . import added
+from .curvature import Curvature
+from .segments import Segments
 
 T_LAG = 4.0
 """|estimate| / standard error above which the lag is significant. Without a lag the ratio is
@@ -55,38 +54,23 @@ def pressure_rate(p: np.ndarray, mask: np.ndarray, Tc: float) -> np.ndarray:
     return np.where(m & (n > 0), (fwd + bwd) / np.maximum(n, 1.0), 0.0) / Tc
 
 
-def after_step(r, Jg, Jl, step: np.ndarray) -> np.ndarray:
-    """The linearised residuals (S, R) after the globals' step ``step`` (n,), each segment's
-    locals refitted to it (:func:`identify.normal.local_gn_step` with the globals held)."""
-    r1 = r + np.einsum("sri,i->sr", Jg, step)
-    return r1 + np.einsum("sri,si->sr", Jl, np.asarray(local_gn_step(r1, Jl)))
-
-
 def test(cv: Curvature, segs: Segments, Tc: float) -> dict:
     """The pressure readings' lag against the model at the fit ``cv`` (its residuals and
     Jacobians): estimate [s], standard error, ``t`` and whether the logs show it (module
     docstring)."""
-    r, Jg, Jl = cv.r, cv.Jg, cv.Jl
-    assert r is not None and Jg is not None and Jl is not None
+    assert cv.r is not None
     L = segs.z.shape[1]
     mask = np.asarray(segs.mask)
     weight = np.asarray(segs.weight)
-    col = np.zeros(r.shape)
+    col = np.zeros(cv.r.shape)
     for k, c in ((1, "p1"), (2, "p2")):
         rows = slice(k * L, (k + 1) * L)
         w = weight[:, k : k + 1]
-        model = np.asarray(getattr(segs, c)) + r[:, rows] / w  # the fitted pressures, Pa
+        model = np.asarray(getattr(segs, c)) + cv.r[:, rows] / w  # the fitted pressures, Pa
         col[:, rows] = -w * pressure_rate(model, mask, Tc) * mask
-    J = np.concatenate([Jg, col[..., None]], axis=-1)
-    n_seg = n_real_segments(segs)
-    S, g, _ = schur(r, J, Jl, n_seg)
-    S_inv = np.linalg.pinv(S)
-    step = -S_inv @ g.sum(axis=0)
-    # The robust variance from the scores after the step: at tau_p = 0 a real lag gives every
-    # segment's score a share of the signal, and the variance would grow with the lag itself.
-    _, _, meat = schur(after_step(r, J, Jl, step), J, Jl, n_seg)
-    var = max(float((S_inv @ meat @ S_inv)[-1, -1]), cv.s2 * float(S_inv[-1, -1]))
-    tau = float(step[-1])
+    dx, cov, _ = added.step(cv, segs, col[..., None])
+    var = float(cov[0, 0])
+    tau = float(dx[-1])
     se = float(np.sqrt(max(var, 0.0)))
     t = tau / se if se > 0 else 0.0
     shown = abs(t) > T_LAG and abs(tau) > LAG_MIN

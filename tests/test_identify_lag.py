@@ -8,8 +8,9 @@ complement the module uses) onto per-segment offsets and a gain per channel.
 
 import numpy as np
 import pytest
+from stand_ins import SegmentFields, dense_fit, sinusoids
 
-from identify import lag
+from identify import added, lag
 from identify.curvature import Curvature
 from identify.segments import N_LOCAL
 
@@ -18,20 +19,9 @@ S, L = 40, 50
 SIGMA_P = 1e3  # Pa
 
 
-class _Segs:
-    """The fields of ``identify.segments.Segments`` that the test reads."""
-
-    def __init__(self, z, p1, p2, mask, weight):
-        self.z, self.p1, self.p2, self.mask, self.weight = z, p1, p2, mask, weight
-        self.log_index = np.zeros(len(z), int)
-
-
 def _signal(rng, t):
     """A random smooth pressure [Pa]: four sinusoids of 2..40 Hz about 0.3 MPa."""
-    f = rng.uniform(2.0, 40.0, 4)
-    a = rng.uniform(2e3, 2e4, 4)
-    ph = rng.uniform(0, 2 * np.pi, 4)
-    return 3e5 + np.sum(a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]), 0)
+    return 3e5 + sinusoids(rng, t, (2.0, 40.0), (2e3, 2e4))
 
 
 def _lagged(p_fine, dt, tau):
@@ -74,16 +64,11 @@ def _problem(seed: int, tau: float):
         Jl[:, rows, 2 + c] = w[:, c + 1 : c + 2] * mask
         r0[:, rows] = (model[c] - meas[c]) * w[:, c + 1 : c + 2] * mask
     # The fit of the no-lag model: a dense least-squares projection.
-    A = np.zeros((S * R, 2 + S * N_LOCAL))
-    A[:, :2] = Jg.reshape(S * R, 2)
-    for s in range(S):
-        A[s * R : (s + 1) * R, 2 + s * N_LOCAL : 2 + (s + 1) * N_LOCAL] = Jl[s]
-    x, *_ = np.linalg.lstsq(A, -r0.ravel(), rcond=None)
-    r = (r0.ravel() + A @ x).reshape(S, R)
+    r, _, _ = dense_fit(r0, Jg, Jl)
     fitted = model.copy()  # the fitted model's pressures: measured + residual / weight
     fitted[0] = meas[0] + r[:, L : 2 * L] / w[:, 1:2]
     fitted[1] = meas[1] + r[:, 2 * L : 3 * L] / w[:, 2:3]
-    segs = _Segs(np.zeros((S, L)), meas[0], meas[1], mask, w)
+    segs = SegmentFields(np.zeros((S, L)), meas[0], meas[1], mask, w)
     dof = int(2 * mask.sum()) - 2 - 2 * S
     cv = Curvature(np.eye(2), np.eye(2), float(np.sum(r**2)) / dof, dof, 0, r, Jg, Jl)
     return cv, segs
@@ -102,7 +87,7 @@ def test_pressure_rate_is_exact_for_a_ramp_and_zero_on_padding():
 def test_the_step_leaves_residuals_orthogonal_to_every_column():
     cv, segs = _problem(0, 2e-3)
     step = np.array([0.3, -0.2])
-    r1 = lag.after_step(cv.r, cv.Jg, cv.Jl, step)
+    r1 = added.after_step(cv.r, cv.Jg, cv.Jl, step)
     # the locals refitted: each segment's residuals orthogonal to its locals' columns, to the
     # 1e-9 ridge on their normal matrix (a relative 2e-5 of its diagonal here)
     scale = np.linalg.norm(cv.Jl, axis=1) * np.linalg.norm(r1, axis=1)[:, None] + 1e-300
