@@ -9,7 +9,7 @@ that every run pays its compilations as a first run does; ``--max-fit-s`` and ``
 passed on when given) under a wall-clock limit, samples the child's CPU time every 10 s (a run
 that stops using CPU without finishing is the hang of issue 13), and writes
 ``bench/identify_long_results.json``: wall time, exit status, peak memory, the CPU samples, the
-stretches fitted.
+stretches fitted, the leak test and the second attempt (``identify.leak``, ``identify.fit``).
 
 The log is the bundled open-loop PRBS log repeated (time running on; the piston jumps where the
 copies meet, which no model explains), or with ``--rig SEED`` an open-loop PRBS of that length
@@ -163,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             for n, q in result.get("parameters", {}).items()
         },
         "stretches": result.get("stretches"),
+        "leak": result.get("adequacy", {}).get("leak"),  # identify.leak's test
+        "retry": result.get("optimizer", {}).get("retry"),
         "timing_s": result.get("timing_s"),
         "stderr_tail": err[-1500:],
         "load_average_end": os.getloadavg(),

@@ -108,6 +108,7 @@ def judge(rig, res, held, st) -> dict:
         "params": params,
         "free_run": rep["adequacy"]["free_run"],
         "pressure_lag": rep["adequacy"]["pressure_lag"],
+        "leak": rep["adequacy"].get("leak"),
         "status_without_free_run": _without_free_run(rep),
         "adequate_without_free_run": rep["adequacy"]["adequate_without_free_run"],
         "heldout_rms_z_m": {
@@ -233,20 +234,23 @@ def summarize(records: list[dict]) -> dict:
         ),
         "seconds_per_plant_median": float(np.median([r["seconds"] for r in records])),
         "pressure_lag_shown": {
-            "with_sensor_lag": _lag_shown(records, True),
-            "without_sensor_lag": _lag_shown(records, False),
+            "with_sensor_lag": _shown(records, "pressure_lag", "sensor_lag", True),
+            "without_sensor_lag": _shown(records, "pressure_lag", "sensor_lag", False),
+        },
+        "leak_shown": {
+            "with_leak": _shown(records, "leak", "leak", True),
+            "without_leak": _shown(records, "leak", "leak", False),
         },
         "free_run_test": {f"T_MAX={t:g}": _at(records, t) for t in (3.0, 5.0, 12.0)},
     }
 
 
-def _lag_shown(records: list[dict], lagged: bool) -> str:
-    """``"k of n"``: of the plants with (or without) a pressure sensor lag, those whose report
-    shows one (``identify.lag``; runs before the test: none)."""
-    mine = [
-        r for r in records if (r["effect"] == "sensor_lag") == lagged and r["status"] != "crashed"
-    ]
-    shown = sum(bool((r.get("pressure_lag") or {}).get("shown")) for r in mine)
+def _shown(records: list[dict], test: str, effect: str, has: bool) -> str:
+    """``"k of n"``: of the plants with (``has``) or without the ``effect``, those whose report's
+    adequacy ``test`` (``pressure_lag``: ``identify.lag``; ``leak``: ``identify.leak``) shows
+    it (runs before the test: none)."""
+    mine = [r for r in records if (r["effect"] == effect) == has and r["status"] != "crashed"]
+    shown = sum(bool((r.get(test) or {}).get("shown")) for r in mine)
     return f"{shown} of {len(mine)}"
 
 

@@ -26,7 +26,7 @@ from data.logs import RigLog
 from pneuleg_jax import Params, Settings
 from pneuleg_jax.params import as_dict, check_params
 
-from . import core, freerun, lag, noise, prediction, profile, record, stretches, traces
+from . import core, freerun, lag, leak, noise, prediction, profile, record, stretches, traces
 from .progress import STAGES as STAGES
 from .progress import Progress
 from .record import INTERVAL_SCOPE as INTERVAL_SCOPE
@@ -359,6 +359,7 @@ def _attempt(
     t = time.perf_counter()
     cv = core.curvature(fr.w, fr.deltas, segs, base, cfg)
     lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
+    leak_q = leak.test(cv, segs, p_fit, cfg.Tc, free)  # the chambers' leaks (identify.leak)
     timing["curvature"] = time.perf_counter() - t
 
     rest_q = None  # what the rows left out of the fit would change (identify.stretches)
@@ -422,7 +423,7 @@ def _attempt(
         if not q["determined"]:
             heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])
     traces_.update(h_traces)
-    adequate = adequacy(stats, cv.s2, runs_, lag_q, rest_q)
+    adequate = adequacy(stats, cv.s2, runs_, lag_q, rest_q, leak_q)
     verdicts = data_verdicts(adequate, not_determined, cv.s2)  # apart from the fit's problems
     timing["fit_quality"] = time.perf_counter() - t
     progress.finish("curvature and fit quality")

@@ -17,6 +17,8 @@ from matplotlib.figure import Figure
 from data import io
 from pneuleg_jax.params import as_dict
 
+from . import leak
+
 _CHANNELS = (("z", 1e3, "z [mm]"), ("p1", 1e-6, "p1 [MPa gauge]"), ("p2", 1e-6, "p2 [MPa gauge]"))
 
 
@@ -83,6 +85,9 @@ def value_lines(report: Mapping[str, Any]) -> list[str]:
         )
         out.append(f"  {n} = {r['value']:.5g} {r['unit']}  {tail}")
     out += [f"  note: {q['note']}" for q in report.get("heldout_fit", {}).values() if "note" in q]
+    q = report.get("adequacy", {}).get("leak")
+    if q and q["chi2"] > leak.CHI2_LEAK and not q["shown"]:  # a refusal gives it as a reason
+        out.append("  " + leak.summary(q, tuple(report["free"])))
     st = report.get("stretches") or {}
     if st.get("used"):
         q = st["rest"]
@@ -135,6 +140,8 @@ def markdown(report: Mapping[str, Any], figures: dict[str, str], truth: dict | N
     lines += ["", f"Identifiability: {report['identifiability']['verdict']}", ""]
     if "adequacy" in report:
         lines += [f"Adequacy: {report['adequacy']['verdict']}.", ""]
+        if report["adequacy"].get("leak"):
+            lines += [leak.summary(report["adequacy"]["leak"], tuple(report["free"])), ""]
     so = report["second_opinion"]
     if "values" in so:
         lines.append(

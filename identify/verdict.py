@@ -13,7 +13,7 @@ import numpy as np
 from data.logs import RigLog
 from pneuleg_jax import Params
 
-from . import core, freerun, lag, noise
+from . import core, freerun, lag, leak, noise
 from .lm import FitResult
 
 CHI2_ADEQUATE = 2.0
@@ -121,10 +121,12 @@ def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: in
 
 
 def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
-             lag_test: dict | None = None, rest: dict | None = None) -> dict:  # fmt: skip
+             lag_test: dict | None = None, rest: dict | None = None,
+             leak_test: dict | None = None) -> dict:  # fmt: skip
     """Whether the model explains the logs: chi^2/dof overall and per log and channel against
     the noise, the pressure residuals' correlation in time (see the thresholds), the pressure
-    readings' lag against the model (``lag_test``: :func:`identify.lag.test`'s result), and
+    readings' lag against the model (``lag_test``: :func:`identify.lag.test`'s result), the
+    chambers' leaks (``leak_test``: :func:`identify.leak.test`'s result), and
     each log's free run (``free_runs``: :func:`identify.freerun.check_logs`' results, the
     held-out logs' included) against what noise and an uncertain start allow
     (``freerun.T_MAX``), and for logs fitted on stretches the rows left out (``rest``:
@@ -159,6 +161,9 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
     if lag_test is not None and lag_test["shown"]:
         reasons.append(lag.line(lag_test))
         worst_channels.append("p1 p2 (lag)")
+    if leak_test is not None and leak_test["shown"]:
+        reasons.append(leak.line(leak_test))
+        worst_channels.append("p1 p2 (leak)")
     for name, q in free_runs.items():
         if freerun.failed(q):
             c = max(q["T"], key=q["T"].get)
@@ -180,8 +185,8 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
         "adequate": ok,
         "verdict": (
             "the model explains these logs: residuals at the noise level, pressure residuals"
-            " uncorrelated in time and not lagging the model, free runs within what the noise"
-            " and the start allow"
+            " uncorrelated in time, not lagging the model and showing no leak, free runs within"
+            " what the noise and the start allow"
             if ok
             else "the model does NOT explain these logs: " + "; ".join(reasons)
         ),
@@ -196,8 +201,11 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
             "free_run_T": freerun.T_MAX,
             "pressure_lag_t": lag.T_LAG,
             "pressure_lag_s": lag.LAG_MIN,
+            "leak_chi2": leak.CHI2_LEAK,
+            "leak_move_standard_errors": leak.MOVE_MIN,
         },
         "pressure_lag": lag_test,
+        "leak": leak_test,
         "free_run": freerun.report(free_runs),
         "free_run_reasons": free_reasons,
         "adequate_without_free_run": len(reasons) == len(free_reasons),

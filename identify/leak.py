@@ -1,0 +1,159 @@
+"""The leak test of the adequacy verdict: do the chambers lose (or gain) gas the model does not?
+
+The model's chambers are sealed (MODEL.md, :mod:`pneuleg_jax.chamber`). A real cylinder leaks
+past its rod and piston seals and its fittings, and a worn valve passes gas at its null. The
+fit absorbs most of a leak into the valves' nulls (a null offset towards the exhaust port is
+an outflow too, growing with the chamber's pressure), with residuals at the noise: on the
+fresh plants of ``bench/identify_random_seed2013.json`` the two ok plants with a leak had every
+value within tolerance and 6 of their 14 intervals off the truth.
+
+So the test adds the parameters the alternative needs, a laminar leak of each chamber to the
+atmosphere, mass flow ``q_out,i = G_i (p_i - p_atm)`` (the bundled logs' and the randomized
+benchmark's leak; its pressure rate is eq. 3 with ``q_out`` alone,
+:func:`pneuleg_jax.chamber.pressure_rate`). Its Jacobian column at ``G_i = 0`` is the pressure
+change the leak would make from the segment's start, the rate integrated along the fitted
+segment (trapezoids; the change of the valve flows that the lower pressure brings within the
+50 ms segment is left out: a column that is only approximate loses power, not the test's
+size, :mod:`identify.added`). One Gauss-Newton step estimates both ``G_i`` with everything else
+refitted. The logs show a flow the model lacks when the two are jointly significant
+(chi^2 with 2 degrees of freedom above :data:`CHI2_LEAK`) and refitting with them moves some
+fitted parameter by more than :data:`MOVE_MIN` of its standard error (the step's difference
+from the globals' own step without them): a leak that would change no interval does not
+matter to the result.
+
+What it found (``tests/test_identify_leak.py`` has problems built there):
+- the bundled logs (nulls known, their leak ``G = 1.7e-11`` in both chambers): ``G_1 = 1.61e-11
+  +- 0.23e-11``, ``G_2 = 2.58e-11 +- 0.73e-11``, chi^2 65; refitting would move ``Cd`` by 0.25
+  of its standard error, so the fit stands;
+- the same plant on 10 minutes of PRBS (the bundled log repeated,
+  ``bench/identify_long_10min_results.json``): 10 minutes make the intervals narrower than the
+  leak's bias, and before the test the run was reported ok with four of five intervals off the
+  truth. Now ``G_1 = 3.2e-11 +- 0.57e-11``, ``G_2 = 2.1e-11 +- 0.49e-11``, chi^2 33, ``Cd``
+  moved by 2.3 standard errors: shown, the fit refused. The moves say that the leak matters,
+  not each parameter's bias: ``Cd`` moves up, where the fit of the same log without the leak
+  lies below (``..._model_10min_results.json``: 0.51996 against 0.52024; the column leaves
+  out the valve flows' answer to the lower pressure). Without the leak (``--model``) and on
+  random rig 5 (nulls fitted) the 10-minute logs show none (chi^2 1.6 and 0.27, every
+  interval holding the truth);
+- the randomized benchmark (nulls fitted): no leak shown on 34 effect-free plants but one
+  refused already (seed 13's plant 21, chi^2 120 at its poor optimum); chi^2 <= 5.99 on 30
+  of them, at most 6.5. None of the 6 leak plants (``G`` 1.0e-10 to 2.3e-10) shown: a null
+  offset is an outflow (or inflow) too, and with the nulls fitted they take the leak, the one
+  step then a poor estimate of it (plant 29 of seed 13: ``G_2 = -0.9e-11 +- 0.7e-11`` against
+  1.6e-10). Seed 13's plant 2 (1.7e-10) came out at 2.2e-10 and 1.3e-10, chi^2 12, with every
+  interval holding the truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pneuleg_jax import Params, chamber
+from pneuleg_jax.constants import P_ATM
+
+from . import added
+from .curvature import Curvature
+from .segments import Segments
+
+G_UNIT = 1e-11  # kg/(s Pa): the columns' unit (the bundled logs' leak is 1.7 of it)
+CHI2_LEAK = 19.33
+"""The joint estimate's chi^2 (2 degrees of freedom) above which the leak is significant: the
+probability of |t| > 4 for one standard normal, 6.3e-5, as :data:`identify.lag.T_LAG`."""
+MOVE_MIN = 1.0
+"""The leak matters when refitting with it moves a fitted parameter by more than this many of
+its standard errors (a bias of one standard error takes a 95 % interval's coverage to 83 %)."""
+
+
+def columns(cv: Curvature, segs: Segments, p: Params, Tc: float) -> np.ndarray:
+    """The residuals' Jacobian (S, R, 2) in ``G_1, G_2`` (units of :data:`G_UNIT`) at zero
+    along the fitted segments of ``cv`` (module docstring)."""
+    assert cv.r is not None
+    L = segs.z.shape[1]
+    mask = np.asarray(segs.mask)
+    weight = np.asarray(segs.weight)
+    fitted = [np.asarray(getattr(segs, c)) + cv.r[:, k * L : (k + 1) * L] / weight[:, k : k + 1]
+              for k, c in enumerate(("z", "p1", "p2"))]  # fmt: skip
+    volumes = chamber.volumes(fitted[0], p)
+    cols = np.zeros((*cv.r.shape, 2))
+    for i in range(2):
+        gauge = fitted[1 + i]
+        p_abs = gauge + P_ATM
+        sT = chamber.sqrt_temperature(p_abs, p, xp=np)
+        rate = np.asarray(chamber.pressure_rate(p_abs, volumes[i], 0.0, 0.0, G_UNIT * gauge, sT, p))
+        rate = rate * mask
+        both = mask[:, 1:] * mask[:, :-1]
+        change = np.zeros_like(rate)
+        change[:, 1:] = np.cumsum(0.5 * Tc * (rate[:, 1:] + rate[:, :-1]) * both, axis=1)
+        rows = slice((1 + i) * L, (2 + i) * L)
+        cols[:, rows, i] = weight[:, 1 + i : 2 + i] * change * mask
+    return cols
+
+
+def test(cv: Curvature, segs: Segments, p: Params, Tc: float, free: tuple[str, ...]) -> dict:
+    """The chambers' leaks at the fit ``cv`` of the parameters ``p`` (``free`` fitted): each
+    estimate [kg/(s Pa)] with its standard error, the joint chi^2, how far refitting with them
+    moves each fitted parameter (in its standard errors) and whether the logs show a leak that
+    matters (module docstring)."""
+    dx, cov, dx0 = added.step(cv, segs, columns(cv, segs, p, Tc))
+    G = dx[-2:]
+    chi2 = float(G @ np.linalg.solve(cov, G))
+    se_globals = np.sqrt(np.diag(cv.cov_xi))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        moves = np.where(np.isfinite(se_globals) & (se_globals > 0), (dx[:-2] - dx0) / se_globals,
+                         0.0)  # fmt: skip
+    worst = int(np.argmax(np.abs(moves))) if len(moves) else 0
+    move = float(abs(moves[worst])) if len(moves) else 0.0
+    shown = chi2 > CHI2_LEAK and move > MOVE_MIN
+    return {
+        "G_kg_per_s_Pa": [float(g) * G_UNIT for g in G],
+        "standard_error_kg_per_s_Pa": [float(np.sqrt(cov[i, i])) * G_UNIT for i in range(2)],
+        "t": [float(G[i] / np.sqrt(cov[i, i])) for i in range(2)],
+        "chi2": chi2,
+        "moves_in_standard_errors": {n: float(m) for n, m in zip(free, moves, strict=True)},
+        "largest_move": {"parameter": free[worst] if free else None, "standard_errors": move},
+        "shown": bool(shown),
+        "thresholds": {"chi2": CHI2_LEAK, "move_standard_errors": MOVE_MIN},
+    }
+
+
+def _estimates(q: dict) -> str:
+    return (
+        ", ".join(
+            f"G_{i} = {g:.2g} +- {se:.2g} kg/(s Pa)"
+            for i, (g, se) in enumerate(
+                zip(q["G_kg_per_s_Pa"], q["standard_error_kg_per_s_Pa"], strict=True), start=1
+            )
+        )
+        + f" (chi^2 = {q['chi2']:.3g})"
+    )
+
+
+def line(q: dict) -> str:
+    """The verdict's sentence for a leak the logs show."""
+    mv = q["largest_move"]
+    return (
+        f"the chambers leak as through {_estimates(q)}, and refitting with the leak moves"
+        f" {mv['parameter']} by {mv['standard_errors']:.2g} standard errors: a leak the model"
+        " does not have"
+    )
+
+
+def summary(q: dict, free: tuple[str, ...]) -> str:
+    """The report's sentence on the leak test, whatever it found."""
+    if q["shown"]:
+        return "Leak: " + line(q) + "."
+    if q["chi2"] > CHI2_LEAK:
+        mv = q["largest_move"]
+        text = (
+            f"Leak: the chambers leak as through {_estimates(q)}; refitting with the leak would"
+            f" move no parameter by more than {mv['standard_errors']:.2g} standard errors"
+            f" ({mv['parameter']}), so the result stands."
+        )
+    else:
+        text = f"Leak: none seen, {_estimates(q)}."
+    if any(n.startswith("u0_") for n in free):
+        text += (
+            " With the valve nulls fitted the test sees little of a leak: a null offset is a"
+            " flow too, and the fitted nulls are those that hold the pressures, leak included."
+        )
+    return text
