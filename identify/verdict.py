@@ -185,8 +185,8 @@ def adequacy(stats: dict, s2: float, free_runs: dict[str, dict] | None = None,
         "adequate": ok,
         "verdict": (
             "the model explains these logs: residuals at the noise level, pressure residuals"
-            " uncorrelated in time, not lagging the model and showing no leak, free runs within"
-            " what the noise and the start allow"
+            " uncorrelated in time and not lagging the model, no leak that would move a parameter,"
+            " free runs within what the noise and the start allow"
             if ok
             else "the model does NOT explain these logs: " + "; ".join(reasons)
         ),
