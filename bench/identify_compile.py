@@ -44,6 +44,7 @@ from identify.segments import N_LOCAL  # noqa: E402
 OUT = Path(__file__).with_name("identify_compile.json")
 PROGRAMS = {"residuals": J._residuals, "fd_jacobian": J._jacobian,
             "local_jacobian": J._local_jacobian, "ad_jacobian": J._jacobian_ad}  # fmt: skip
+SPOOLS = ("fd_jacobian", "local_jacobian")  # these take the logs' first segments (firsts)
 
 
 def problem(seconds: float, free: tuple[str, ...]):
@@ -60,11 +61,14 @@ def problem(seconds: float, free: tuple[str, ...]):
     return (w, d, rest, _arrays(segs)), cfg
 
 
-def measure(fn, args, cfg, options: dict | None, repeats: int):
-    """Compilation time, median later call and the outputs of ``fn`` batched over one start."""
+def measure(fn, args, cfg, options: dict | None, repeats: int, spools: bool):
+    """Compilation time, median later call and the outputs of ``fn`` batched over one start
+    (``spools``: ``fn`` takes the logs' first segments, on one device as ``identify.jacobian``
+    gives them)."""
+    firsts = (jnp.asarray(J._firsts(np.asarray(args[3].first), 1)),) if spools else ()
 
     def batch(w, deltas, rest, segs):
-        one = lambda w, d, m: fn(w, d, segs._replace(rest=m), TRUTH, cfg)  # noqa: E731
+        one = lambda w, d, m: fn(w, d, segs._replace(rest=m), TRUTH, cfg, *firsts)  # noqa: E731
         return jax.vmap(one)(w, deltas, rest)
 
     t = time.perf_counter()
@@ -93,8 +97,9 @@ def main(argv=None) -> dict:
     for seconds in args.seconds:
         xs, cfg = problem(seconds, tuple(args.free))
         for name in args.programs:
-            fused, a = measure(PROGRAMS[name], xs, cfg, None, args.repeats)
-            unfused, b = measure(PROGRAMS[name], xs, cfg, J.UNFUSED, args.repeats)
+            sp = name in SPOOLS
+            fused, a = measure(PROGRAMS[name], xs, cfg, None, args.repeats, sp)
+            unfused, b = measure(PROGRAMS[name], xs, cfg, J.UNFUSED, args.repeats, sp)
             pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
             diff = max(float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(x))), 1e-300))
                        for x, y in pairs)  # fmt: skip
