@@ -10,7 +10,7 @@ import numpy as np
 from pneuleg_jax import Params
 
 from .coords import dxi_dw
-from .jacobian import jacobian_ad_b
+from .jacobian import jacobian_ad_b, jacobian_ad_fused_b
 from .model import _arrays
 from .normal import _blocks
 from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, n_real_segments
@@ -102,11 +102,13 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
     return cov
 
 
-def jacobians_xi(w, deltas, segs: Segments, base: Params, cfg: Config):
+def jacobians_xi(w, deltas, segs: Segments, base: Params, cfg: Config, fused: bool = False):
     """``(r, Jg, Jl)`` of every segment at the globals ``w`` and locals ``deltas`` (S, 6), by
     forward-mode AD through the segments' integration passes, ``Jg`` in the globals'
-    coordinates ``xi`` (the chain rule through ``dxi/dw``)."""
-    r, Jg, Jl = (x[0] for x in jacobian_ad_b(*_one(w, deltas, segs), _arrays(segs), base, cfg))
+    coordinates ``xi`` (the chain rule through ``dxi/dw``); ``fused``: the program compiled
+    with XLA's instruction fusion, for many calls (:data:`identify.jacobian.UNFUSED`)."""
+    program = jacobian_ad_fused_b if fused else jacobian_ad_b
+    r, Jg, Jl = (x[0] for x in program(*_one(w, deltas, segs), _arrays(segs), base, cfg))
     return r, Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free))), Jl
 
 
@@ -119,11 +121,14 @@ def data_and_dof(segs: Segments, n_free: int) -> tuple[int, int]:
     return n_data, n_data - n_free - N_SEGMENT_LOCAL * n_seg - 2 * int(np.sum(segs.first))
 
 
-def curvature(w, deltas, segs: Segments, base: Params, cfg: Config) -> Curvature:
+def curvature(
+    w, deltas, segs: Segments, base: Params, cfg: Config, fused: bool = False
+) -> Curvature:
     """Covariance of the globals' coordinates ``xi`` at the optimum, locals eliminated: the
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
-    dof``) and the cluster-robust one, the delete-one-segment jackknife (:func:`jackknife`)."""
-    r, Jg, Jl = jacobians_xi(w, deltas, segs, base, cfg)
+    dof``) and the cluster-robust one, the delete-one-segment jackknife (:func:`jackknife`);
+    ``fused`` as :func:`jacobians_xi`'s."""
+    r, Jg, Jl = jacobians_xi(w, deltas, segs, base, cfg, fused)
     n_data, dof = data_and_dof(segs, len(cfg.free))
     s2 = float(jnp.sum(r**2)) / dof
     # Cluster-robust covariance, one cluster per segment: the residuals of a segment are

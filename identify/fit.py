@@ -357,7 +357,8 @@ def _attempt(
     p_fit = Params(*(float(x) for x in p_fit))
     values = core.values_of(fr.w, free)
     t = time.perf_counter()
-    cv = core.curvature(fr.w, fr.deltas, segs, base, cfg)
+    # on stretches the rest check compiled the AD Jacobian fused (identify.jacobian.UNFUSED)
+    cv = core.curvature(fr.w, fr.deltas, segs, base, cfg, fused=chosen is not None)
     lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
     leak_q = leak.test(cv, segs, p_fit, cfg.Tc, free)  # the chambers' leaks (identify.leak)
     timing["curvature"] = time.perf_counter() - t

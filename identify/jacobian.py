@@ -271,9 +271,20 @@ to 2.5 times longer (the same benchmark). Measured again with the segments repla
 14.6 s not on 16 segments (0.057 s against 0.11 s a later call), 16.8 s against 13.8 s on 104
 (0.069 s against 0.21 s). One call in a bundled identification still favours no fusion by
 about 3 s; a 10-minute log's rest check (39 calls on larger chunks) would now likely favour
-fusion: not re-measured."""
+fusion: not re-measured. On the Zen 5 machine (2026-12-24, 09:24, ``bench/identify_compile.json``):
+8.1 s fused against 5.5 s not on 16 segments (0.009 s against 0.044 s a later call), 7.1 s
+against 5.4 s on 104 (0.026 s against 0.068 s). Alternately, two runs each: the bundled
+identification's first run (one call) 41.1 and 43.3 s fused against 38.7 and 39.1 s not; the
+10-minute rig-5 log (``python -m bench.identify_long --minutes 10 --rig 5``) 78 and 80 s fused
+against 82 and 87 s not, its rest check 20.6 and 21.3 s against 24.2 and 25.8 s; again at
+09:42 to 09:50, as it is now against all unfused, on a noisier machine: 88 and 95 s against 88
+and 102 s, the rest check 22.5 and 24.4 s against 25.5 and 29.1 s, the peak memory 1.9 GB
+against 1.6 to 1.7 GB. So a fit on stretches, whose rest check calls the program once per
+chunk of segments of the fit's own shape, takes it fused (:data:`jacobian_ad_fused_b`), the
+curvature then too (one program); other fits take it without fusion."""
 
 jacobian_b = _batched(_jacobian, spools=True)
 jacobian_ad_b = _batched(_jacobian_ad, UNFUSED)
+jacobian_ad_fused_b = _batched(_jacobian_ad)  # for many calls (:data:`UNFUSED`)
 local_jacobian_b = _batched(_local_jacobian, spools=True)
 residuals_b = _batched(_residuals)
