@@ -1,11 +1,14 @@
 """The leak test of the adequacy verdict: do the chambers lose (or gain) gas the model does not?
 
 The model's chambers are sealed (MODEL.md, :mod:`pneuleg_jax.chamber`). A real cylinder leaks
-past its rod and piston seals and its fittings, and a worn valve passes gas at its null. The
-fit absorbs most of a leak into the valves' nulls (a null offset towards the exhaust port is
-an outflow too, growing with the chamber's pressure), with residuals at the noise: on the
+past its rod and piston seals and its fittings, and a worn valve passes gas at its null. Where
+the valves' nulls are fitted, they take most of a leak (a null offset towards the exhaust
+port is an outflow too, growing with the chamber's pressure), with residuals at the noise: on the
 fresh plants of ``bench/identify_random_seed2013.json`` the two ok plants with a leak had every
 value within tolerance and 6 of their 14 intervals off the truth.
+
+A chamber's heat exchange with its walls, which the adiabatic model also lacks, can look
+alike (the pressure of a chamber just filled falls as its gas cools), and the sentence says so.
 
 So the test adds the parameters the alternative needs, a laminar leak of each chamber to the
 atmosphere, mass flow ``q_out,i = G_i (p_i - p_atm)`` (the bundled logs' and the randomized
@@ -134,7 +137,8 @@ def line(q: dict) -> str:
     return (
         f"the chambers leak as through {_estimates(q)}, and refitting with the leak moves"
         f" {mv['parameter']} by {mv['standard_errors']:.2g} standard errors: a leak the model"
-        " does not have"
+        " does not have (or heat exchange with the walls, which the adiabatic chambers lack and"
+        " which can look alike: a filled chamber's pressure falls as its gas cools)"
     )
 
 
