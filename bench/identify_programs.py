@@ -1,7 +1,8 @@
 """The segments' forward-difference Jacobians alone, timed on the bundled logs' segments.
 
-Run ``.venv/bin/python -m bench.identify_programs`` (about 1.5 min). Cuts the bundled fit logs
-into the identification's segments (``identify.fit.SEGMENT`` periods, 128 segments), and times
+Run ``.venv/bin/python -m bench.identify_programs`` (20 s on the Zen 5 machine, 2026-12-24;
+about 1.5 min on the family-25 EPYC). Cuts the bundled fit logs into the identification's
+segments (``identify.fit.SEGMENT`` periods, 128 segments), and times
 ``identify.core.local_jacobian_b`` and ``jacobian_b`` at the MODEL.md defaults for a batch of
 9 starts (the scans' batch) and of 1 (the Levenberg-Marquardt fit's): the median of 15 calls
 after the first (which compiles), in ms. Every device JAX sees is used, as by the console
