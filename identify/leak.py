@@ -97,9 +97,13 @@ def test(cv: Curvature, segs: Segments, p: Params, Tc: float, free: tuple[str, .
     estimate [kg/(s Pa)] with its standard error, the joint chi^2, how far refitting with them
     moves each fitted parameter (in its standard errors) and whether the logs show a leak that
     matters (module docstring)."""
-    dx, cov, dx0 = added.step(cv, segs, columns(cv, segs, p, Tc))
+    cols = columns(cv, segs, p, Tc)
+    dx, cov, dx0 = added.step(cv, segs, cols)
     G = dx[-2:]
-    chi2 = float(G @ np.linalg.solve(cov, G))
+    # a chamber always at the atmosphere tells nothing of its leak: no estimate, no share of chi^2
+    seen = np.flatnonzero(np.any(cols != 0.0, axis=(0, 1)))
+    var = np.where(np.isin(np.arange(2), seen), np.diag(cov), np.inf)
+    chi2 = float(G[seen] @ np.linalg.solve(cov[np.ix_(seen, seen)], G[seen])) if len(seen) else 0.0
     se_globals = np.sqrt(np.diag(cv.cov_xi))
     with np.errstate(divide="ignore", invalid="ignore"):
         moves = np.where(np.isfinite(se_globals) & (se_globals > 0), (dx[:-2] - dx0) / se_globals,
@@ -109,8 +113,8 @@ def test(cv: Curvature, segs: Segments, p: Params, Tc: float, free: tuple[str, .
     shown = chi2 > CHI2_LEAK and move > MOVE_MIN
     return {
         "G_kg_per_s_Pa": [float(g) * G_UNIT for g in G],
-        "standard_error_kg_per_s_Pa": [float(np.sqrt(cov[i, i])) * G_UNIT for i in range(2)],
-        "t": [float(G[i] / np.sqrt(cov[i, i])) for i in range(2)],
+        "standard_error_kg_per_s_Pa": [float(np.sqrt(v)) * G_UNIT for v in var],
+        "t": [float(g / np.sqrt(v)) for g, v in zip(G, var, strict=True)],
         "chi2": chi2,
         "moves_in_standard_errors": {n: float(m) for n, m in zip(free, moves, strict=True)},
         "largest_move": {"parameter": free[worst] if free else None, "standard_errors": move},
@@ -120,15 +124,14 @@ def test(cv: Curvature, segs: Segments, p: Params, Tc: float, free: tuple[str, .
 
 
 def _estimates(q: dict) -> str:
-    return (
-        ", ".join(
-            f"G_{i} = {g:.2g} +- {se:.2g} kg/(s Pa)"
-            for i, (g, se) in enumerate(
-                zip(q["G_kg_per_s_Pa"], q["standard_error_kg_per_s_Pa"], strict=True), start=1
-            )
-        )
-        + f" (chi^2 = {q['chi2']:.3g})"
-    )
+    def one(i: int, g: float, se: float | None) -> str:
+        if se is None or not np.isfinite(se):  # null in identification.json
+            return f"G_{i} not seen (chamber {i} stays at the atmosphere)"
+        return f"G_{i} = {g:.2g} +- {se:.2g} kg/(s Pa)"
+
+    pairs = zip(q["G_kg_per_s_Pa"], q["standard_error_kg_per_s_Pa"], strict=True)
+    text = ", ".join(one(i, g, se) for i, (g, se) in enumerate(pairs, start=1))
+    return text + f" (chi^2 = {q['chi2']:.3g})"
 
 
 def line(q: dict) -> str:

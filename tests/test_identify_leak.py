@@ -158,3 +158,17 @@ def test_the_report_says_what_the_leak_test_found():
     assert leak.summary(none, ("Cd", "u0_1")).startswith("Leak: none seen")
     assert "nulls" in leak.summary(none, ("Cd", "u0_1"))
     assert value_lines({"parameters": {}, "adequacy": {"leak": none}, "free": ["Cd"]}) == []
+
+
+def test_a_chamber_at_the_atmosphere_gets_no_estimate():
+    cv, segs, _ = _problem(1, 1e-10)
+    segs.p2 = np.zeros_like(segs.p2)  # chamber 2 never pressurised: its leak has no effect
+    r = cv.r.copy()
+    r[:, 2 * L : 3 * L] = 0.0
+    q = leak.test(cv._replace(r=r), segs, PAR, TC, ("c1", "c2"))
+    assert q["standard_error_kg_per_s_Pa"][1] == np.inf and q["t"][1] == 0.0
+    se = q["standard_error_kg_per_s_Pa"][0]
+    assert q["shown"] and abs(q["G_kg_per_s_Pa"][0] - 1e-10) < 3.5 * se
+    assert "G_2 not seen" in leak.line(q)
+    q["standard_error_kg_per_s_Pa"][1] = None  # as identification.json holds it
+    assert "G_2 not seen" in leak.summary(q, ())
