@@ -36,6 +36,11 @@ plants at |t| 12 to 35, each a fit refused on other grounds too (wrong parameter
 fresh plants (``bench/identify_random_seed2013.json``): both lags (2.4, 2.7 ms) at t = 40 and
 18.5 (estimates 1.9, 2.1 ms), one dead band read as a lead (t = -4.2), no effect-free plant."""
 LAG_MIN = 0.5e-3  # s: a smaller lag is not flagged, however significant
+LAG_LARGE = 5e-3
+"""A lag above this [s] is said to be more likely a fit that is off than a sensor's: on the
+randomized benchmarks the sensor lags of 1.2 to 2.7 ms read 0.76 to 2.1 ms, and the two
+effect-free plants whose poor fits the test refused (seed 13's 7 and 12, 2026-12-24) read 11
+and 8.8 ms."""
 
 
 def pressure_rate(p: np.ndarray, mask: np.ndarray, Tc: float) -> np.ndarray:
@@ -86,8 +91,14 @@ def test(cv: Curvature, segs: Segments, Tc: float) -> dict:
 def line(q: dict) -> str:
     """The verdict's sentence for a lag the logs show."""
     how = "lag" if q["lag_s"] > 0 else "lead"
-    return (
+    text = (
         f"the pressure readings {how} the model's by {abs(q['lag_s']) * 1e3:.2g} ms"
         f" (+-{q['standard_error_s'] * 1e3:.2g} ms, t = {q['t']:.3g}): a sensor or filter lag"
         " the model does not have"
     )
+    if abs(q["lag_s"]) > LAG_LARGE:
+        text += (
+            f", or, beyond {LAG_LARGE * 1e3:g} ms, more likely a fit that is off (the valve's lag"
+            " or flow gain: compare them with the valve's datasheet)"
+        )
+    return text

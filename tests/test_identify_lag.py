@@ -115,3 +115,10 @@ def test_no_lag_is_shown_where_there_is_none_and_the_errors_are_honest():
     assert not any(abs(t) > lag.T_LAG for t in ts), ts
     # about 95 % within +-1.96 if the standard error is right (binomial: 34..40 of 40)
     assert 34 <= sum(abs(t) <= 1.96 for t in ts) <= 40, ts
+
+
+def test_a_lag_too_large_for_a_sensor_is_said_to_be_more_likely_the_fit():
+    q = {"lag_s": 2e-3, "standard_error_s": 1e-4, "t": 20.0}
+    assert "sensor or filter lag" in lag.line(q) and "fit that is off" not in lag.line(q)
+    big = q | {"lag_s": 2.0 * lag.LAG_LARGE}
+    assert "more likely a fit that is off" in lag.line(big)
