@@ -19,6 +19,16 @@ from .normal import local_gn_step
 from .segments import Segments, n_real_segments
 
 
+def fitted(cv: Curvature, segs: Segments) -> list[np.ndarray]:
+    """The fitted segments' ``z p1 p2`` (S, L) each [m, Pa gauge] at the optimum of ``cv``:
+    measured plus residual over weight (the measured values on padded rows)."""
+    assert cv.r is not None
+    L = segs.z.shape[1]
+    weight = np.asarray(segs.weight)
+    return [np.asarray(getattr(segs, c)) + cv.r[:, k * L : (k + 1) * L] / weight[:, k : k + 1]
+            for k, c in enumerate(("z", "p1", "p2"))]  # fmt: skip
+
+
 def after_step(r, Jg, Jl, step: np.ndarray) -> np.ndarray:
     """The linearised residuals (S, R) after the globals' step ``step`` (n,), each segment's
     locals refitted to it (:func:`identify.normal.local_gn_step` with the globals held)."""

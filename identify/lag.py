@@ -67,12 +67,11 @@ def test(cv: Curvature, segs: Segments, Tc: float) -> dict:
     L = segs.z.shape[1]
     mask = np.asarray(segs.mask)
     weight = np.asarray(segs.weight)
+    model = added.fitted(cv, segs)  # the fitted z [m] and pressures [Pa]
     col = np.zeros(cv.r.shape)
-    for k, c in ((1, "p1"), (2, "p2")):
-        rows = slice(k * L, (k + 1) * L)
+    for k in (1, 2):
         w = weight[:, k : k + 1]
-        model = np.asarray(getattr(segs, c)) + cv.r[:, rows] / w  # the fitted pressures, Pa
-        col[:, rows] = -w * pressure_rate(model, mask, Tc) * mask
+        col[:, k * L : (k + 1) * L] = -w * pressure_rate(model[k], mask, Tc) * mask
     dx, cov, _ = added.step(cv, segs, col[..., None])
     var = float(cov[0, 0])
     tau = float(dx[-1])

@@ -74,8 +74,7 @@ def columns(cv: Curvature, segs: Segments, p: Params, Tc: float) -> np.ndarray:
     L = segs.z.shape[1]
     mask = np.asarray(segs.mask)
     weight = np.asarray(segs.weight)
-    fitted = [np.asarray(getattr(segs, c)) + cv.r[:, k * L : (k + 1) * L] / weight[:, k : k + 1]
-              for k, c in enumerate(("z", "p1", "p2"))]  # fmt: skip
+    fitted = added.fitted(cv, segs)
     volumes = chamber.volumes(fitted[0], p)
     cols = np.zeros((*cv.r.shape, 2))
     for i in range(2):
@@ -145,11 +144,16 @@ def line(q: dict) -> str:
     )
 
 
+def significant(q: dict) -> bool:
+    """Whether the test's estimates are jointly significant (shown or not)."""
+    return q["chi2"] > CHI2_LEAK
+
+
 def summary(q: dict, free: tuple[str, ...]) -> str:
     """The report's sentence on the leak test, whatever it found."""
     if q["shown"]:
         return "Leak: " + line(q) + "."
-    if q["chi2"] > CHI2_LEAK:
+    if significant(q):
         mv = q["largest_move"]
         text = (
             f"Leak: the chambers leak as through {_estimates(q)}; refitting with the leak would"

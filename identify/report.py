@@ -86,7 +86,7 @@ def value_lines(report: Mapping[str, Any]) -> list[str]:
         out.append(f"  {n} = {r['value']:.5g} {r['unit']}  {tail}")
     out += [f"  note: {q['note']}" for q in report.get("heldout_fit", {}).values() if "note" in q]
     q = report.get("adequacy", {}).get("leak")
-    if q and q["chi2"] > leak.CHI2_LEAK and not q["shown"]:  # a refusal gives it as a reason
+    if q and leak.significant(q) and not q["shown"]:  # a refusal gives it as a reason
         out.append("  " + leak.summary(q, tuple(report["free"])))
     st = report.get("stretches") or {}
     if st.get("used"):
