@@ -1,7 +1,9 @@
 """The two cylinder chambers: volumes, gas temperature and pressure dynamics (paper eq. 3, 5).
 
 Assumptions (paper section 2): ideal gas, quasi-static, adiabatic chambers (no heat exchange),
-no leakage. Pressures here are absolute [Pa]. Written over an optional array namespace ``xp``
+no leakage (MODEL.md; a laminar leak to the atmosphere, :func:`leak_flow`, is there for the
+identification's leak test and for rigs known to leak, off by default). Pressures here are
+absolute [Pa]. Written over an optional array namespace ``xp``
 (:mod:`pneuleg_jax.xp`, default ``jax.numpy``).
 """
 
@@ -27,6 +29,16 @@ def sqrt_temperature(p_i: jnp.ndarray, p: Params, xp=JNP) -> jnp.ndarray:
     # exp(a log r) rather than r**a: XLA:CPU vectorises exp and log but calls pow per element
     # (about 3x slower under vmap).
     return xp.sqrt(p.Ts) * xp.exp((p.k - 1.0) / (2.0 * p.k) * xp.log(ratio))
+
+
+def leak_flow(p_i: jnp.ndarray, G_i: jnp.ndarray) -> jnp.ndarray:
+    """Mass flow [kg/s] out of a chamber at absolute ``p_i`` through a laminar leak of
+    conductance ``G_i`` [kg/(s Pa)] to the atmosphere: ``G_i (p_i - p_atm)`` (past the rod and
+    piston seals and the fittings; negative below the atmosphere). Not in MODEL.md, whose
+    chambers are sealed: ``Params.G1 = G2 = 0`` by default, and then the flow is exactly 0.
+    Its gas leaves at the chamber's temperature, as the valve's outflow
+    (:func:`pressure_rate`'s ``q_out``)."""
+    return G_i * (p_i - P_ATM)
 
 
 def pressure_rate(

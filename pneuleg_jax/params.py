@@ -42,6 +42,8 @@ class Params(NamedTuple):
     k: float = 1.4  # ratio of specific heats [-]
     b: float = 0.23  # critical pressure ratio of the iso6358 flow form [-]
     g: float = 9.81  # gravitational acceleration [m/s^2]
+    G1: float = 0.0  # leak conductance, upper chamber to the atmosphere [kg/(s Pa)]; 0: sealed
+    G2: float = 0.0  # leak conductance, lower chamber to the atmosphere [kg/(s Pa)]; 0: sealed
 
 
 class Range(NamedTuple):
@@ -87,6 +89,10 @@ PLAUSIBLE: dict[str, Range] = {
     "b": Range(0.0, 0.9, "0 .. 0.9", "", (("%", 1e-2, 0.0),)),
     "g": Range(0.0, 9.9, "0 .. 9.9 m/s^2 (along the axis; 0 lying flat)", "m/s^2",
                (("cm/s^2", 1e-2, 0.0),)),
+    # 1e-8 kg/(s Pa) loses 3 g/s at 3 bar gauge, about 150 l/min (ANR): a cylinder that leaks
+    # more would not hold a pressure.
+    "G1": Range(0.0, 1e-8, "0 .. 1e-8 kg/(s Pa)", "kg/(s Pa)"),
+    "G2": Range(0.0, 1e-8, "0 .. 1e-8 kg/(s Pa)", "kg/(s Pa)"),
 }  # fmt: skip
 
 

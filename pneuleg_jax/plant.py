@@ -93,6 +93,8 @@ def pneumatic_rates(
     sT2 = chamber.sqrt_temperature(x.p2, p)
     qi1, qo1 = valve.port_flows(x.xv1, x.p1, sT1, p, law, st.flow)
     qi2, qo2 = valve.port_flows(x.xv2, x.p2, sT2, p, law, st.flow)
+    qo1 = qo1 + chamber.leak_flow(x.p1, p.G1)
+    qo2 = qo2 + chamber.leak_flow(x.p2, p.G2)
     dp1 = chamber.pressure_rate(x.p1, V1, -p.A * v, qi1, qo1, sT1, p)
     dp2 = chamber.pressure_rate(x.p2, V2, p.A * v, qi2, qo2, sT2, p)
     return dp1, dp2, valve.spool_rate(x.xv1, u1, p), valve.spool_rate(x.xv2, u2, p), qi1, qi2

@@ -66,6 +66,28 @@ def test_exhaust_mass_flow_equals_change_of_gas_mass(x_v):
         np.testing.assert_allclose(float(dm), -float(q_out), rtol=1e-10)
 
 
+@pytest.mark.parametrize("G", [1.7e-11, 2e-10])
+def test_a_leaking_chamber_loses_its_gas_at_the_laminar_rate(G):
+    """Ports closed, the piston moving: each chamber's gas mass pV/(RT) falls at exactly the
+    leak's ``G (p - p_atm)``; sealed (the default), the chambers' pressures are those of
+    MODEL.md's rate to the bit."""
+    p = P._replace(G1=G, G2=2.0 * G)
+    x = plant.Continuous(*map(jnp.asarray, (0.1, 0.05, 3.5e5, 4.2e5, 0.0, 0.0)))
+    f = plant.rhs(x, jnp.asarray(False), jnp.asarray(1.0), 5.0, 5.0, p, LAW, ST)
+    for p_key, side, G_i in (("p1", 0, G), ("p2", 1, 2.0 * G)):
+
+        def mass(xx, p_key=p_key, side=side):
+            return _chamber_mass(getattr(xx, p_key), chamber.volumes(xx.z, P)[side])
+
+        _, dm = jax.jvp(mass, (x,), (f,))
+        np.testing.assert_allclose(float(dm), -G_i * (float(getattr(x, p_key)) - P_ATM),
+                                   rtol=1e-10)  # fmt: skip
+    sealed = plant.rhs(x, jnp.asarray(False), jnp.asarray(1.0), 5.0, 5.0, P, LAW, ST)
+    V1, V2 = chamber.volumes(x.z, P)
+    assert float(sealed.p1) == float(-P.k * x.p1 * (-P.A * x.v) / V1)  # eq. 3, no flow
+    assert float(sealed.p2) == float(-P.k * x.p2 * (P.A * x.v) / V2)
+
+
 def test_flow_reverses_above_supply():
     """A chamber compressed above the supply with its port open to the supply discharges into
     the supply line; one drawn below the atmosphere with its port on exhaust draws air in."""

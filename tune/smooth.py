@@ -69,6 +69,8 @@ def rhs(x, u1, u2, p: Params, sm: Smoothing, xp=JNP):
     sT2 = chamber.sqrt_temperature(p2, p, xp)
     qi1, qo1 = valve.port_flows(xv1, p1, sT1, p, law, sm.flow, xp)
     qi2, qo2 = valve.port_flows(xv2, p2, sT2, p, law, sm.flow, xp)
+    qo1 = qo1 + chamber.leak_flow(p1, p.G1)
+    qo2 = qo2 + chamber.leak_flow(p2, p.G2)
     dp1 = chamber.pressure_rate(p1, V1, -p.A * v, qi1, qo1, sT1, p)
     dp2 = chamber.pressure_rate(p2, V2, p.A * v, qi2, qo2, sT2, p)
     # The smoothed friction and stops (module docstring): the one law that is not the exact one.
