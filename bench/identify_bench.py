@@ -79,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             n: {"value": q["value"], "ci95": q["ci95"]} for n, q in last["parameters"].items()
         },
         "cost": last["optimizer"]["fit"]["cost"],
+        "leak_test": last["adequacy"].get("leak"),
         "heldout_fit": last["heldout_fit"],
         "second_opinion_max_relative_difference": last["second_opinion"].get(
             "max_relative_difference"

@@ -33,6 +33,7 @@ class Curvature(NamedTuple):
     r: np.ndarray | None = None  # (S, 3 L + 3) the weighted residuals at the optimum
     Jg: np.ndarray | None = None  # (S, 3 L + 3, n) their Jacobian in the globals' xi
     Jl: np.ndarray | None = None  # (S, 3 L + 3, 6) ... and in the segments' locals
+    Ja: np.ndarray | None = None  # (S, 3 L + 3, 2) ... and in the leaks G1 G2 [per kg/(s Pa)]
     S: np.ndarray | None = None  # (n, n) the globals' Schur complement of J^T J (in xi)
 
 
@@ -103,13 +104,14 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
 
 
 def jacobians_xi(w, deltas, segs: Segments, base: Params, cfg: Config, fused: bool = False):
-    """``(r, Jg, Jl)`` of every segment at the globals ``w`` and locals ``deltas`` (S, 6), by
-    forward-mode AD through the segments' integration passes, ``Jg`` in the globals'
-    coordinates ``xi`` (the chain rule through ``dxi/dw``); ``fused``: the program compiled
-    with XLA's instruction fusion, for many calls (:data:`identify.jacobian.UNFUSED`)."""
+    """``(r, Jg, Jl, Ja)`` of every segment at the globals ``w`` and locals ``deltas`` (S, 6),
+    by forward-mode AD through the segments' integration passes, ``Jg`` in the globals'
+    coordinates ``xi`` (the chain rule through ``dxi/dw``), ``Ja`` in the leaks
+    (:data:`identify.coords.LEAKS`); ``fused``: the program compiled with XLA's
+    instruction fusion, for many calls (:data:`identify.jacobian.UNFUSED`)."""
     program = jacobian_ad_fused_b if fused else jacobian_ad_b
-    r, Jg, Jl = (x[0] for x in program(*_one(w, deltas, segs), _arrays(segs), base, cfg))
-    return r, Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free))), Jl
+    r, Jg, Jl, Ja = (x[0] for x in program(*_one(w, deltas, segs), _arrays(segs), base, cfg))
+    return r, Jg @ jnp.asarray(np.linalg.inv(dxi_dw(w, cfg.free))), Jl, Ja
 
 
 def data_and_dof(segs: Segments, n_free: int) -> tuple[int, int]:
@@ -128,7 +130,7 @@ def curvature(
     Gauss-Newton one ``s^2 S^-1`` (``S`` the Schur complement of ``J^T J``, ``s^2 = chi^2 /
     dof``) and the cluster-robust one, the delete-one-segment jackknife (:func:`jackknife`);
     ``fused`` as :func:`jacobians_xi`'s."""
-    r, Jg, Jl = jacobians_xi(w, deltas, segs, base, cfg, fused)
+    r, Jg, Jl, Ja = jacobians_xi(w, deltas, segs, base, cfg, fused)
     n_data, dof = data_and_dof(segs, len(cfg.free))
     s2 = float(jnp.sum(r**2)) / dof
     # Cluster-robust covariance, one cluster per segment: the residuals of a segment are
@@ -155,4 +157,4 @@ def curvature(
         cov[blind, :] = cov[:, blind] = 0.0
         cov[blind, blind] = np.inf
     return Curvature(cov_robust, cov_gn, s2, dof, n_data, np.asarray(r), np.asarray(Jg),
-                     np.asarray(Jl), S)  # fmt: skip
+                     np.asarray(Jl), np.asarray(Ja), S)  # fmt: skip

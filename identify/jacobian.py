@@ -12,6 +12,7 @@ from jax.sharding import PartitionSpec as P
 
 from pneuleg_jax import Params
 
+from .coords import LEAKS
 from .model import _SEG_AXES, _residuals, segment_residuals
 from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments
 
@@ -229,12 +230,17 @@ def _batched(fn, compiler_options: dict | None = None, spools: bool = False):
 
 
 def _jacobian_ad(w, deltas, segs: Segments, base: Params, cfg: Config):
-    """``(r, Jg, Jl)`` as :func:`_jacobian`, by forward-mode AD (the derivative of the smooth
-    piece the point lies on). For the curvature: a difference step can straddle a stick-slip
-    event of one segment and put a spurious slope in a whole column (measured: the Cd column
-    20 times too large at the bundled logs' optimum, its interval 500 times too narrow).
+    """``(r, Jg, Jl, Ja)`` as :func:`_jacobian`'s ``(r, Jg, Jl)``, by forward-mode AD (the
+    derivative of the smooth piece the point lies on), and ``Ja`` (S, R, 2) the residuals'
+    derivative in the chambers' leaks ``Params.G1 G2`` [per kg/(s Pa)], the locals held, for
+    the leak test (:mod:`identify.leak`; a fitted leak's column is 0, its value replacing the
+    plant's): two more directions of the same pushes (on the bundled logs 13 to 15 of them).
 
-    The columns are pushed forward one direction at a time (``lax.map`` over the ``n + 6``
+    For the curvature: a difference step can straddle a stick-slip event of one segment and
+    put a spurious slope in a whole column (measured: the Cd column 20 times too large at the
+    bundled logs' optimum, its interval 500 times too narrow).
+
+    The columns are pushed forward one direction at a time (``lax.map`` over the ``n + 8``
     directions, each vmapped over the segments), not all at once as ``jax.jacfwd`` does: the
     program batched over segments and directions together is the slower to compile. On the
     bundled logs' 128 segments, first call (tracing and compilation) against each later one:
@@ -242,12 +248,17 @@ def _jacobian_ad(w, deltas, segs: Segments, base: Params, cfg: Config):
     runs); 48 s and 0.17 s against 24 s and 0.28 s on one device (both fused). Compiled
     without instruction fusion (:data:`UNFUSED`), which halves its compilation."""
     n = w.shape[0]
-    E = jnp.eye(n + N_LOCAL)
+    m = n + N_LOCAL
+    E = jnp.eye(m + len(LEAKS))
+    G = jnp.stack([jnp.asarray(getattr(base, k), jnp.result_type(w)) for k in LEAKS])
 
     def one(d, seg):
-        f = lambda w, d: segment_residuals(w, d, seg, base, cfg)  # noqa: E731
-        J = jax.lax.map(lambda e: jax.jvp(f, (w, d), (e[:n], e[n:]))[1], E)  # (n + 6, R)
-        return f(w, d), J[:n].T, J[n:].T
+        def f(w, d, G):
+            leaky = base._replace(**dict(zip(LEAKS, G, strict=True)))
+            return segment_residuals(w, d, seg, leaky, cfg)
+
+        J = jax.lax.map(lambda e: jax.jvp(f, (w, d, G), (e[:n], e[n:m], e[m:]))[1], E)
+        return f(w, d, G), J[:n].T, J[n:m].T, J[m:].T
 
     return jax.vmap(one, (0, _SEG_AXES))(deltas, segs)
 

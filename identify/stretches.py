@@ -225,7 +225,8 @@ def check_rest(w, fit_segs: Segments, rest_logs: list[RigLog], sigmas: np.ndarra
         chunk = take(slice(k, k + n_fit))._replace(rest=jnp.asarray(rest[k : k + n_fit]))
         real = np.asarray(chunk.log_index) >= 0
         # one call per chunk: the program fused (identify.jacobian.UNFUSED)
-        r, Jg, Jl = jacobians_xi(w, jnp.asarray(deltas[k : k + n_fit]), chunk, base, cfg, True)
+        r, Jg, Jl, _ = jacobians_xi(w, jnp.asarray(deltas[k : k + n_fit]), chunk, base, cfg,
+                                    True)  # fmt: skip
         S_s, g = schur_parts(r, Jg, Jl)
         c_k = np.asarray(jnp.sum(r**2, axis=1))
         # The step is first order: a segment whose locals are still far from the noise (a
