@@ -41,6 +41,10 @@ from bench import identify_calibrate
 
 TOL = {"Fs": 0.10, "Fc": 0.10, "Bv": 0.10, "tau_v": 0.05, "Cd": 0.05}
 TOL_NULL_V = 0.02
+TOL_LEAK = 0.25
+"""A fitted leak (``G1 G2``, fitted where the sealed fit's leak test showed one) within this of
+the rig's: the issue names no tolerance for it; this one is ours. A leak fitted on a rig
+without one is an error of any size."""
 RATIO_OK = 1.5
 LOWER_FROM_TRUTH = 1e-3  # a fit from the truth this much lower in cost found another optimum
 FREE = ("Fs", "Fc", "Bv", "tau_v", "Cd", "u0_1", "u0_2")
@@ -57,10 +61,15 @@ def judge(rig, res, held, st) -> dict:
     rep = res.report
     truth = rig.truth()
     params = {}
-    for n in FREE:
+    for n in FREE + tuple(k for k in ("G1", "G2") if k in rep["free"]):
         r = rep["parameters"][n]
-        err = r["value"] - truth[n] if n.startswith("u0_") else r["value"] / truth[n] - 1
-        tol = TOL_NULL_V if n.startswith("u0_") else TOL[n]
+        if n.startswith("u0_"):
+            err, tol = r["value"] - truth[n], TOL_NULL_V
+        elif n in ("G1", "G2"):
+            err = r["value"] / truth[n] - 1 if truth[n] > 0 else float("inf")
+            tol = TOL_LEAK
+        else:
+            err, tol = r["value"] / truth[n] - 1, TOL[n]
         ci = r.get("ci95")
         params[n] = {
             "truth": truth[n],
@@ -389,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             rec = judge(rig, res, held, st)
             rec["retry"] = res.report.optimizer.get("retry")
+            rec["leak_fit"] = res.report.optimizer.get("leak_fit")
             if args.from_truth:
                 truth = rig.truth()
                 base = rig.p._replace(u0=0.5 * (truth["u0_1"] + truth["u0_2"]))

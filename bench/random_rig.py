@@ -64,6 +64,8 @@ class Rig(NamedTuple):
             "Cd": p.Cd,
             "u0_1": self.u0_1,
             "u0_2": self.u0_2,
+            "G1": self.leak,
+            "G2": self.leak,
         }
 
 

@@ -31,8 +31,17 @@ BOUNDS: dict[str, Bound] = {
     "Cd": Bound(0.05, 1.0, True, "-"),
     "u0_1": Bound(4.0, 6.0, False, "V"),
     "u0_2": Bound(4.0, 6.0, False, "V"),
+    # The chambers' leaks (Params.G1 G2, pneuleg_jax.chamber.leak_flow), fitted as logarithms:
+    # a leak the logs show is positive, and 1e-13 kg/(s Pa) loses 0.03 mg/s at 3 bar gauge,
+    # nothing a log of minutes could see.
+    "G1": Bound(1e-13, 1e-8, True, "kg/(s Pa)"),
+    "G2": Bound(1e-13, 1e-8, True, "kg/(s Pa)"),
 }
 DEFAULT_FREE = ("Fs", "Fc", "Bv", "tau_v", "Cd")
+LEAKS = ("G1", "G2")
+LEAK_START = 1e-11
+"""A fitted leak's start [kg/(s Pa)] where the plant given has none (0, sealed: outside its
+logarithm's range); the bundled logs' is 1.7 of it."""
 FS_RATIO = Bound(1.0, 5.0, True, "-")
 """Range of ``Fs / Fc``, the coordinate of ``Fs`` when ``Fc`` is free too. The break-away force
 is ``max(Fs, Fc)`` (MODEL.md), so below ``Fc`` the cost does not depend on ``Fs`` at all: a fit
@@ -115,8 +124,16 @@ def w_of(values: dict[str, float], free: tuple[str, ...]) -> np.ndarray:
 
 
 def initial_values(base: Params, free: tuple[str, ...]) -> dict[str, float]:
-    """The starting values of the free parameters from ``base`` (``u0_i``: ``base.u0``)."""
-    return {n: float(base.u0 if n.startswith("u0_") else getattr(base, n)) for n in free}
+    """The starting values of the free parameters from ``base`` (``u0_i``: ``base.u0``; a leak
+    ``base`` has not: :data:`LEAK_START`)."""
+
+    def start(n: str) -> float:
+        if n.startswith("u0_"):
+            return float(base.u0)
+        v = float(getattr(base, n))
+        return LEAK_START if n in LEAKS and v <= 0.0 else v
+
+    return {n: start(n) for n in free}
 
 
 def model_of(w: jnp.ndarray, base: Params, free: tuple[str, ...]):

@@ -72,6 +72,7 @@ from .coords import AT_BOUND as AT_BOUND
 from .coords import BOUNDS as BOUNDS
 from .coords import DEFAULT_FREE as DEFAULT_FREE
 from .coords import FS_RATIO as FS_RATIO
+from .coords import LEAKS as LEAKS
 from .coords import Bound as Bound
 from .coords import coordinate_bound as coordinate_bound
 from .coords import dxi_dw as dxi_dw

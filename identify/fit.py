@@ -77,6 +77,7 @@ class Identification:
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # per log, SI
     ok: bool = True  # converged, inside the bounds, cost reduced, second opinion agrees
     problems: list[str] = field(default_factory=list)
+    fit: core.FitResult | None = None  # the final fit: globals (w), locals, modes, cost
 
 
 def parse_free(text: str | None) -> tuple[str, ...]:
@@ -154,6 +155,35 @@ RETRY_MAX_S = 120.0
 """A refused fit is tried again only when its first attempt took at most this [s]: a long
 log's minutes are not doubled (the report says it was not retried)."""
 RETRY_STATUSES = ("inadequate", "failed")
+LEAK_T_FIT = 2.0
+"""After a leak test that shows a leak (:mod:`identify.leak`), a chamber's leak is fitted where
+its estimate lies this many standard errors above zero (:func:`_with_leaks`)."""
+
+
+def _with_leaks(first: Identification, base: Params, free: tuple[str, ...]):
+    """``(base, free, added, warm)`` for a fit with the chambers' leaks the first one's leak
+    test showed (``Params.G1 G2``, :data:`LEAK_T_FIT`), from the first fit's values and the
+    test's estimates (``warm``: the first fit with them, :func:`_attempt`'s); None where it
+    showed none, or none positive."""
+    q = first.report.adequacy.get("leak")
+    if not q or not q["shown"]:
+        return None
+    pairs = zip(core.LEAKS, q["G_kg_per_s_Pa"], q["t"], strict=True)
+    added = {k: g for k, g, t in pairs if k not in free and t > LEAK_T_FIT}
+    if not added:
+        return None
+    start = {n: float(getattr(first.params, n)) for n in free if n in Params._fields}
+    leaky = base._replace(**start, **added)
+    values = {} if first.fit is None else core.values_of(first.fit.w, free)
+    more = free + tuple(added)
+    try:
+        _check_start(leaky, more)
+    except ValueError:  # a value the first fit left at its bound: no start for the second
+        return None
+    warm = None
+    if first.fit is not None:  # the first fit's globals (nulls too), locals and modes
+        warm = first.fit._replace(w=core.w_of(values | added, more))
+    return leaky, more, tuple(added), warm
 
 
 def identify(
@@ -161,12 +191,20 @@ def identify(
     base: Params = _DEFAULT_PARAMS,
     *,
     retry_starts: int = RETRY_STARTS,
+    fit_leaks: bool = True,
     **kw: Any,
 ) -> Identification:
     """Fit the free parameters of ``base`` to ``logs`` (see ``identify.core``; the keyword
     arguments and their defaults: :func:`_attempt`'s); a fit refused as inadequate or failed
     is tried once more, from ``retry_starts`` more random starts (0: never), and the attempt
     of lower cost is the result.
+
+    Where the fit's leak test shows a leak that matters (:mod:`identify.leak`) and
+    ``fit_leaks``, the fit is done again with the leaking chambers' ``G1 G2`` free beside the
+    others, from the first fit's values and the test's estimates (:func:`_with_leaks`): the
+    plant has the leak (``pneuleg_jax.chamber.leak_flow``), sealed only by default. That fit
+    (tried again where refused) is the result where it ends lower, as a fit that holds the
+    first (``G = 0``) should; ``optimizer.leak_fit`` says what the sealed fit found.
 
     A search that ends in a poorer optimum is refused by the same tests as a model that does
     not explain the logs (:data:`RETRY_STARTS`); the second attempt tells them apart where the
@@ -178,10 +216,41 @@ def identify(
     bound = _ATTEMPT.bind(logs, base, **kw)  # a TypeError names an unknown argument
     bound.apply_defaults()
     a = bound.arguments
-    starts, seed, refine_starts, stream = a["starts"], a["seed"], a["refine_starts"], a["stream"]
+    stream = a["stream"]
     t = time.perf_counter()
     first = _attempt(**a)
     took = time.perf_counter() - t
+    leaky = _with_leaks(first, a["base"], a["free"]) if fit_leaks else None
+    if leaky is None:
+        return _retried(first, took, a, retry_starts)
+    # A fit refused for its leak is not tried again sealed: more starts do not mend a model.
+    if stream is not None:
+        print(f"identify: the logs show a leak (identify.leak); fitting {' '.join(leaky[2])}"
+              " beside the others", file=stream, flush=True)  # fmt: skip
+    a = a | {"base": leaky[0], "free": leaky[1], "warm": leaky[3]}
+    t = time.perf_counter()
+    second = _retried(_attempt(**a), time.perf_counter() - t, a | {"warm": None}, retry_starts)
+    cost, cost2 = (r.report.optimizer["fit"]["cost"] for r in (first, second))
+    # The fit with the leaks holds the sealed one (G = 0): a higher cost is a search that failed.
+    kept = second if cost2 < cost else first
+    kept.report.optimizer["leak_fit"] = {
+        "fitted": list(leaky[2]),
+        "kept": "with the leaks" if kept is second else "sealed (the fit with the leaks ended"
+        f" higher, at cost {cost2:.8g})",
+        "sealed_fit": {"status": first.report.status, "cost": cost,
+                       "leak_test": first.report.adequacy["leak"]},
+        "method": "the sealed fit's leak test showed a leak that moves a parameter"
+        " (identify.leak); the chambers whose leak it put above"
+        f" {LEAK_T_FIT:g} standard errors are fitted beside the others",
+    }  # fmt: skip
+    kept.report.timing_s["sealed_fit"] = first.report.timing_s["total"]
+    return kept
+
+
+def _retried(first: Identification, took: float, a: dict, retry_starts: int) -> Identification:
+    """``first`` (of the arguments ``a``, ``took`` seconds), or where it was refused and
+    ``retry_starts`` allows, the lower of it and a second attempt (:func:`identify`)."""
+    starts, seed, refine_starts, stream = a["starts"], a["seed"], a["refine_starts"], a["stream"]
     status = first.report.status
     if status not in RETRY_STATUSES or retry_starts == 0:
         return first
@@ -238,6 +307,7 @@ def _attempt(
     names: list[str] | None = None,
     heldout_names: list[str] | None = None,
     max_fit_s: float | None = stretches.MAX_FIT_S,
+    warm: core.FitResult | None = None,
 ) -> Identification:
     """One attempt of :func:`identify`: fit the ``free`` parameters of ``base`` to ``logs``.
 
@@ -265,6 +335,9 @@ def _attempt(
         max_fit_s: logs longer than this in all [s] are fitted on their most informative
             stretches, and what the rest would change is checked (:mod:`identify.stretches`);
             None fits every row.
+        warm: a fit of the same logs' segments to go on from, its globals in ``free``'s
+            coordinates (``starts``, ``search_iters`` and ``refine_starts`` then unused:
+            :func:`identify.starts.multistart`).
 
     Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
     iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees
@@ -305,6 +378,13 @@ def _attempt(
         noise_est = [noise_est[s.log] for s in chosen]
         sigmas = sigmas[[s.log for s in chosen]]
     segs = core.make_segments(logs, segment, sigmas, pad_to=segment_pad)
+    if warm is not None and (np.shape(warm.w) != (len(free),)
+                             or np.shape(warm.deltas)[0] != segs.z.shape[0]):  # fmt: skip
+        raise ValueError(
+            f"warm: a fit of {np.shape(warm.w)[0]} globals and {np.shape(warm.deltas)[0]}"
+            f" segments; these logs have {segs.z.shape[0]} segments and {len(free)} parameters"
+            " are free"
+        )
 
     # The starts, the search, Levenberg-Marquardt from the best (identify.starts).
     skip = () if second_opinion else ("second opinion",)
@@ -315,7 +395,7 @@ def _attempt(
     progress = Progress(stream, skip, rest_chunks)
     ms = multistart(logs, segs, base, cfg, st, starts=starts, search_iters=search_iters,
                     iters=iters, refine_starts=refine_starts, seed=seed, progress=progress,
-                    timing=timing)  # fmt: skip
+                    timing=timing, warm=warm)  # fmt: skip
 
     # The scans across the cost's stick-slip steps (identify.scans).
     progress.start("scans")
@@ -360,7 +440,7 @@ def _attempt(
     # on stretches the rest check compiled the AD Jacobian fused (identify.jacobian.UNFUSED)
     cv = core.curvature(fr.w, fr.deltas, segs, base, cfg, fused=chosen is not None)
     lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
-    leak_q = leak.test(cv, segs, p_fit, cfg.Tc, free)  # the chambers' leaks (identify.leak)
+    leak_q = leak.test(cv, segs, free)  # the chambers' leaks (identify.leak)
     timing["curvature"] = time.perf_counter() - t
 
     rest_q = None  # what the rows left out of the fit would change (identify.stretches)
@@ -478,7 +558,14 @@ def _attempt(
             u0=float(np.mean([values.get("u0_1", base.u0), values.get("u0_2", base.u0)]))
         )
         report.params = as_dict(p_fit)
-    return Identification(p_fit, report, traces_, ok=not problems, problems=problems)
+    if warm is not None:
+        report.optimizer["search"] = {
+            "method": "none: Levenberg-Marquardt went on from a fit of the same segments, its"
+            " globals, locals and friction modes (identify.starts._warm)",
+            "equation_error": report.optimizer["search"]["equation_error"],
+            "start_values": [core.values_of(warm.w, free)],
+        }
+    return Identification(p_fit, report, traces_, ok=not problems, problems=problems, fit=fr)
 
 
 _ATTEMPT = inspect.signature(_attempt)
@@ -487,6 +574,9 @@ identify.__signature__ = _ATTEMPT.replace(  # type: ignore[attr-defined]
         *_ATTEMPT.parameters.values(),
         inspect.Parameter(
             "retry_starts", inspect.Parameter.KEYWORD_ONLY, default=RETRY_STARTS, annotation="int"
+        ),
+        inspect.Parameter(
+            "fit_leaks", inspect.Parameter.KEYWORD_ONLY, default=True, annotation="bool"
         ),
     ]
 )

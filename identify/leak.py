@@ -12,17 +12,17 @@ alike (the pressure of a chamber just filled falls as its gas cools), and the se
 
 So the test adds the parameters the alternative needs, a laminar leak of each chamber to the
 atmosphere, mass flow ``q_out,i = G_i (p_i - p_atm)`` (the bundled logs' and the randomized
-benchmark's leak; its pressure rate is eq. 3 with ``q_out`` alone,
-:func:`pneuleg_jax.chamber.pressure_rate`). Its Jacobian column at ``G_i = 0`` is the pressure
-change the leak would make from the segment's start, the rate integrated along the fitted
-segment (trapezoids; the change of the valve flows that the lower pressure brings within the
-50 ms segment is left out: a column that is only approximate loses power, not the test's
-size, :mod:`identify.added`). One Gauss-Newton step estimates both ``G_i`` with everything else
-refitted. The logs show a flow the model lacks when the two are jointly significant
-(chi^2 with 2 degrees of freedom above :data:`CHI2_LEAK`) and refitting with them moves some
-fitted parameter by more than :data:`MOVE_MIN` of its standard error (the step's difference
-from the globals' own step without them): a leak that would change no interval does not
-matter to the result.
+benchmark's leak; :func:`pneuleg_jax.chamber.leak_flow`, ``Params.G1 G2``, 0 unless a
+parameter file gives them). Its Jacobian columns are the residuals' derivatives in ``G_1 G_2``
+at the fit, the segment's locals held: forward-mode AD through the segments' integration, two
+more directions of the curvature's Jacobian (:func:`identify.jacobian._jacobian_ad`), so they
+carry the valve flows' and the piston's answer to the lower pressure. One Gauss-Newton step
+estimates both ``G_i`` with everything else refitted. The logs show a flow the model lacks
+when the two are jointly significant (chi^2 with 2 degrees of freedom above
+:data:`CHI2_LEAK`) and refitting with them moves some fitted parameter by more than
+:data:`MOVE_MIN` of its standard error (the step's difference from the globals' own step
+without them): a leak that would change no interval does not matter to the result. Where it
+matters, ``identify`` fits it (``identify.fit.identify``).
 
 What it found (``tests/test_identify_leak.py`` has problems built there):
 - the bundled logs (nulls known, their leak ``G = 1.7e-11`` in both chambers): ``G_1 = 1.61e-11
@@ -51,10 +51,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneuleg_jax import Params, chamber
-from pneuleg_jax.constants import P_ATM
-
 from . import added
+from .coords import LEAKS
 from .curvature import Curvature
 from .segments import Segments
 
@@ -67,36 +65,15 @@ MOVE_MIN = 1.0
 its standard errors (a bias of one standard error takes a 95 % interval's coverage to 83 %)."""
 
 
-def columns(cv: Curvature, segs: Segments, p: Params, Tc: float) -> np.ndarray:
-    """The residuals' Jacobian (S, R, 2) in ``G_1, G_2`` (units of :data:`G_UNIT`) at zero
-    along the fitted segments of ``cv`` (module docstring)."""
-    assert cv.r is not None
-    L = segs.z.shape[1]
-    mask = np.asarray(segs.mask)
-    weight = np.asarray(segs.weight)
-    fitted = added.fitted(cv, segs)
-    volumes = chamber.volumes(fitted[0], p)
-    cols = np.zeros((*cv.r.shape, 2))
-    for i in range(2):
-        gauge = fitted[1 + i]
-        p_abs = gauge + P_ATM
-        sT = chamber.sqrt_temperature(p_abs, p, xp=np)
-        rate = np.asarray(chamber.pressure_rate(p_abs, volumes[i], 0.0, 0.0, G_UNIT * gauge, sT, p))
-        rate = rate * mask
-        both = mask[:, 1:] * mask[:, :-1]
-        change = np.zeros_like(rate)
-        change[:, 1:] = np.cumsum(0.5 * Tc * (rate[:, 1:] + rate[:, :-1]) * both, axis=1)
-        rows = slice((1 + i) * L, (2 + i) * L)
-        cols[:, rows, i] = weight[:, 1 + i : 2 + i] * change * mask
-    return cols
-
-
-def test(cv: Curvature, segs: Segments, p: Params, Tc: float, free: tuple[str, ...]) -> dict:
-    """The chambers' leaks at the fit ``cv`` of the parameters ``p`` (``free`` fitted): each
-    estimate [kg/(s Pa)] with its standard error, the joint chi^2, how far refitting with them
-    moves each fitted parameter (in its standard errors) and whether the logs show a leak that
-    matters (module docstring)."""
-    cols = columns(cv, segs, p, Tc)
+def test(cv: Curvature, segs: Segments, free: tuple[str, ...]) -> dict:
+    """The chambers' leaks at the fit ``cv`` (``free`` fitted; its ``Ja`` the columns, module
+    docstring): each estimate [kg/(s Pa)] beyond the parameters' own ``G1 G2`` with its
+    standard error, the joint chi^2, how far refitting with them moves each fitted parameter
+    (in its standard errors) and whether the logs show a leak that matters."""
+    assert cv.Ja is not None
+    fitted = [k in free for k in LEAKS]
+    # a fitted leak's column is 0 (the fitted value replaces the plant's, identify.coords)
+    cols = np.asarray(cv.Ja) * G_UNIT * ~np.array(fitted)
     dx, cov, dx0 = added.step(cv, segs, cols)
     G = dx[-2:]
     # a chamber always at the atmosphere tells nothing of its leak: no estimate, no share of chi^2
@@ -118,12 +95,15 @@ def test(cv: Curvature, segs: Segments, p: Params, Tc: float, free: tuple[str, .
         "moves_in_standard_errors": {n: float(m) for n, m in zip(free, moves, strict=True)},
         "largest_move": {"parameter": free[worst] if free else None, "standard_errors": move},
         "shown": bool(shown),
+        "fitted": fitted,
         "thresholds": {"chi2": CHI2_LEAK, "move_standard_errors": MOVE_MIN},
     }
 
 
 def _estimates(q: dict) -> str:
     def one(i: int, g: float, se: float | None) -> str:
+        if q.get("fitted", [False, False])[i - 1]:
+            return f"G_{i} fitted"
         if se is None or not np.isfinite(se):  # null in identification.json
             return f"G_{i} not seen (chamber {i} stays at the atmosphere)"
         return f"G_{i} = {g:.2g} +- {se:.2g} kg/(s Pa)"
@@ -151,6 +131,9 @@ def significant(q: dict) -> bool:
 
 def summary(q: dict, free: tuple[str, ...]) -> str:
     """The report's sentence on the leak test, whatever it found."""
+    fitted = [f"G{i}" for i, f in enumerate(q.get("fitted", [False, False]), start=1) if f]
+    if len(fitted) == 2:
+        return "Leak: G1 and G2 fitted (the table), the chambers' leaks to the atmosphere."
     if q["shown"]:
         return "Leak: " + line(q) + "."
     if significant(q):

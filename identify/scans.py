@@ -23,6 +23,8 @@ SCAN: dict[str, tuple[float, ...]] = {
     "Cd": SCAN_FINE,
     "u0_1": SCAN_VOLTS,
     "u0_2": SCAN_VOLTS,
+    "G1": SCAN_FINE,
+    "G2": SCAN_FINE,
 }
 """What :func:`scan` tries per parameter: factors on a positive one, offsets [V] on a valve
 null (1.0 and 0.0: the locals refitted at the fit's own globals, the reference). The friction

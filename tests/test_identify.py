@@ -20,7 +20,7 @@ import pytest
 
 from data import generate_logs as gen
 from data import make_log, read_log, write_log
-from identify import core, fit, initial, jacobian, lm, model, verdict
+from identify import coords, core, fit, initial, jacobian, lm, model, verdict
 from identify.fit import parse_free
 from pneuleg.cli import main
 from pneuleg_jax import Params, Scenario
@@ -75,6 +75,10 @@ def small_logs(tmp_path_factory):
 def test_parse_free_defaults_and_valve_nulls():
     assert parse_free(None) == core.DEFAULT_FREE
     assert parse_free("Fc,Bv u0_1") == ("Fc", "Bv", "u0_1")
+    assert parse_free("Cd G1 G2") == ("Cd", "G1", "G2")
+    # a sealed plant's leak starts at LEAK_START (its logarithm is fitted), a given one at its own
+    assert core.initial_values(Params(), ("G1",)) == {"G1": coords.LEAK_START}
+    assert core.initial_values(Params(G2=4e-11), ("G2",)) == {"G2": 4e-11}
 
 
 @pytest.mark.parametrize(
@@ -275,10 +279,56 @@ def test_firsts_are_each_devices_own_padded_to_a_common_count():
     assert len(jacobian._firsts(many, 1)) == 8  # six, padded to a multiple of FIRSTS_ROUND
 
 
-def _attempt_of(status: str, cost: float) -> fit.Identification:
+def _attempt_of(status: str, cost: float, leak: dict | None = None,
+                p: Params | None = None) -> fit.Identification:  # fmt: skip
     """A stand-in for one attempt's result: what :func:`identify.fit.identify` reads of it."""
-    report = SimpleNamespace(status=status, optimizer={"fit": {"cost": cost}}, timing_s={})
-    return fit.Identification(Params(), report)  # type: ignore[arg-type]
+    p = Params() if p is None else p
+    report = SimpleNamespace(status=status, optimizer={"fit": {"cost": cost}},
+                             timing_s={"total": 1.0}, adequacy={"leak": leak})  # fmt: skip
+    return fit.Identification(p, report)  # type: ignore[arg-type]
+
+
+def _leak_shown(t1: float, t2: float) -> dict:
+    return {"shown": True, "G_kg_per_s_Pa": [3e-11, 2e-11], "t": [t1, t2]}
+
+
+@pytest.mark.parametrize(("cost2", "kept"), [(900.0, "leaky"), (1100.0, "sealed")])
+def test_a_leak_the_test_shows_is_fitted_from_the_fit_and_the_estimates(monkeypatch, cost2,
+                                                                         kept):  # fmt: skip
+    calls = []
+    fitted = Params(Fc=11.0, Cd=0.55)
+
+    def attempt(logs, base, **kw):
+        calls.append((base, kw))
+        if len(calls) == 1:
+            return _attempt_of("inadequate", 1000.0, _leak_shown(6.0, 1.5), fitted)
+        return _attempt_of("ok", cost2)
+
+    monkeypatch.setattr(fit, "_attempt", attempt)
+    res = fit.identify([], free=("Fc", "Cd"), stream=None)
+    assert len(calls) == 2  # the sealed fit, refused for its leak, is not tried again
+    base, kw = calls[1]
+    assert kw["free"] == ("Fc", "Cd", "G1")  # chamber 2's leak was not significant on its own
+    assert (base.Fc, base.Cd, base.G1, base.G2) == (11.0, 0.55, 3e-11, 0.0)
+    leak_fit = res.report.optimizer["leak_fit"]
+    assert leak_fit["fitted"] == ["G1"] and leak_fit["sealed_fit"]["cost"] == 1000.0
+    assert res.report.status == ("ok" if kept == "leaky" else "inadequate")
+    assert leak_fit["kept"].startswith("with" if kept == "leaky" else "sealed")
+
+
+@pytest.mark.parametrize(
+    ("leak", "status", "fit_leaks"),
+    [(None, "ok", True), (_leak_shown(-6.0, -5.0), "inadequate", True),
+     (_leak_shown(6.0, 6.0), "inadequate", False)],
+)  # fmt: skip
+def test_no_leak_is_fitted_where_the_test_shows_none_or_none_positive_or_asked_not_to(
+    monkeypatch, leak, status, fit_leaks
+):
+    calls = []
+    monkeypatch.setattr(fit, "_attempt", lambda logs, base, **kw: calls.append(kw) or
+                        _attempt_of(status, 1.0, leak))  # fmt: skip
+    res = fit.identify([], stream=None, retry_starts=0, fit_leaks=fit_leaks)
+    assert len(calls) == 1 and "leak_fit" not in res.report.optimizer
 
 
 @pytest.mark.parametrize(

@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--free",
         metavar="LIST",
-        help=f"parameters to fit (default {' '.join(core.DEFAULT_FREE)}; also u0_1 u0_2)",
+        help=f"parameters to fit (default {' '.join(core.DEFAULT_FREE)}; also u0_1 u0_2, and"
+        " the chambers' leaks G1 G2, otherwise fitted where the leak test shows one)",
     )
     parser.add_argument("--starts", type=int, default=4, metavar="N", help="vmapped starts (4)")
     parser.add_argument(
@@ -56,6 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help=f"logs longer in all are fitted on their most informative stretches, the rest"
         f" checked ({MAX_FIT_S:g} s; 0: every row)",
+    )
+    parser.add_argument(
+        "--sealed",
+        action="store_true",
+        help="keep the chambers as the parameters give them: a leak the test shows refuses the"
+        " fit (exit 3) instead of being fitted",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--flow", choices=FLOW_FORMS, default="iso6358", help="valve flow form")
@@ -111,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         names=names,
         heldout_names=hnames,
         max_fit_s=args.max_fit_s or None,
+        fit_leaks=not args.sealed,
     )
     report.write_results(out, result)
     if not result.ok:
