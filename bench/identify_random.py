@@ -257,9 +257,11 @@ def summarize(records: list[dict]) -> dict:
 def _shown(records: list[dict], test: str, effect: str, has: bool) -> str:
     """``"k of n"``: of the plants with (``has``) or without the ``effect``, those whose report's
     adequacy ``test`` (``pressure_lag``: ``identify.lag``; ``leak``: ``identify.leak``) shows
-    it (runs before the test: none)."""
+    it (runs before the test: none); a leak that was fitted (``leak_fit``) was shown by the
+    sealed fit's test."""
     mine = [r for r in records if (r["effect"] == effect) == has and r["status"] != "crashed"]
-    shown = sum(bool((r.get(test) or {}).get("shown")) for r in mine)
+    shown = sum(bool((r.get(test) or {}).get("shown") or (test == "leak" and r.get("leak_fit")))
+                for r in mine)  # fmt: skip
     return f"{shown} of {len(mine)}"
 
 

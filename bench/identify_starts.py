@@ -53,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
             "seed": k,
             "values": {n: p["value"] for n, p in res.report["parameters"].items()},
             "cost": res.report["optimizer"]["fit"]["cost"],
+            "leak_fit": res.report["optimizer"].get("leak_fit", {}).get("kept"),
             "ok": res.ok,
             "problems": res.problems,
             "wall_s": time.perf_counter() - start,

@@ -163,8 +163,8 @@ its estimate lies this many standard errors above zero (:func:`_with_leaks`)."""
 def _with_leaks(first: Identification, base: Params, free: tuple[str, ...]):
     """``(base, free, added, warm)`` for a fit with the chambers' leaks the first one's leak
     test showed (``Params.G1 G2``, :data:`LEAK_T_FIT`), from the first fit's values and the
-    test's estimates (``warm``: the first fit with them, :func:`_attempt`'s); None where it
-    showed none, or none positive."""
+    test's estimates (``warm``: the starts from the first fit, :func:`_attempt`'s); None where
+    it showed none, or none positive."""
     q = first.report.adequacy.get("leak")
     if not q or not q["shown"]:
         return None
@@ -174,15 +174,22 @@ def _with_leaks(first: Identification, base: Params, free: tuple[str, ...]):
         return None
     start = {n: float(getattr(first.params, n)) for n in free if n in Params._fields}
     leaky = base._replace(**start, **added)
-    values = {} if first.fit is None else core.values_of(first.fit.w, free)
     more = free + tuple(added)
     try:
         _check_start(leaky, more)
     except ValueError:  # a value the first fit left at its bound: no start for the second
         return None
-    warm = None
-    if first.fit is not None:  # the first fit's globals (nulls too), locals and modes
-        warm = first.fit._replace(w=core.w_of(values | added, more))
+    warm: tuple[core.FitResult, ...] = ()
+    if first.fit is not None:
+        # From the first fit's locals and modes, two starts: its globals (nulls too) with the
+        # leaks' estimates, and the test's one step of them all. Neither is always the better:
+        # on seed 13's plant 2 of bench.identify_random the first ended at cost 1293 (the sealed
+        # fit's 1202), the second at 1171; on plant 29 at 1351 and 1387.
+        xi = np.asarray(core.w_to_xi(jnp.asarray(first.fit.w), free))
+        for step in (0.0, np.asarray(q["step_xi"])):
+            values = dict(zip(free, [float(v) for v in core.xi_to_values(xi + step, free)],
+                              strict=True))  # fmt: skip
+            warm += (first.fit._replace(w=core.w_of(values | added, more)),)
     return leaky, more, tuple(added), warm
 
 
@@ -229,7 +236,7 @@ def identify(
               " beside the others", file=stream, flush=True)  # fmt: skip
     a = a | {"base": leaky[0], "free": leaky[1], "warm": leaky[3]}
     t = time.perf_counter()
-    second = _retried(_attempt(**a), time.perf_counter() - t, a | {"warm": None}, retry_starts)
+    second = _retried(_attempt(**a), time.perf_counter() - t, a | {"warm": ()}, retry_starts)
     cost, cost2 = (r.report.optimizer["fit"]["cost"] for r in (first, second))
     # The fit with the leaks holds the sealed one (G = 0): a higher cost is a search that failed.
     kept = second if cost2 < cost else first
@@ -307,7 +314,7 @@ def _attempt(
     names: list[str] | None = None,
     heldout_names: list[str] | None = None,
     max_fit_s: float | None = stretches.MAX_FIT_S,
-    warm: core.FitResult | None = None,
+    warm: tuple[core.FitResult, ...] = (),
 ) -> Identification:
     """One attempt of :func:`identify`: fit the ``free`` parameters of ``base`` to ``logs``.
 
@@ -335,7 +342,7 @@ def _attempt(
         max_fit_s: logs longer than this in all [s] are fitted on their most informative
             stretches, and what the rest would change is checked (:mod:`identify.stretches`);
             None fits every row.
-        warm: a fit of the same logs' segments to go on from, its globals in ``free``'s
+        warm: fits of the same logs' segments to go on from, their globals in ``free``'s
             coordinates (``starts``, ``search_iters`` and ``refine_starts`` then unused:
             :func:`identify.starts.multistart`).
 
@@ -378,13 +385,13 @@ def _attempt(
         noise_est = [noise_est[s.log] for s in chosen]
         sigmas = sigmas[[s.log for s in chosen]]
     segs = core.make_segments(logs, segment, sigmas, pad_to=segment_pad)
-    if warm is not None and (np.shape(warm.w) != (len(free),)
-                             or np.shape(warm.deltas)[0] != segs.z.shape[0]):  # fmt: skip
-        raise ValueError(
-            f"warm: a fit of {np.shape(warm.w)[0]} globals and {np.shape(warm.deltas)[0]}"
-            f" segments; these logs have {segs.z.shape[0]} segments and {len(free)} parameters"
-            " are free"
-        )
+    for x in warm:
+        if np.shape(x.w) != (len(free),) or np.shape(x.deltas)[0] != segs.z.shape[0]:
+            raise ValueError(
+                f"warm: a fit of {np.shape(x.w)[0]} globals and {np.shape(x.deltas)[0]}"
+                f" segments; these logs have {segs.z.shape[0]} segments and {len(free)}"
+                " parameters are free"
+            )
 
     # The starts, the search, Levenberg-Marquardt from the best (identify.starts).
     skip = () if second_opinion else ("second opinion",)
@@ -558,12 +565,13 @@ def _attempt(
             u0=float(np.mean([values.get("u0_1", base.u0), values.get("u0_2", base.u0)]))
         )
         report.params = as_dict(p_fit)
-    if warm is not None:
+    if warm:
         report.optimizer["search"] = {
-            "method": "none: Levenberg-Marquardt went on from a fit of the same segments, its"
+            "method": "none: Levenberg-Marquardt went on from fits of the same segments, their"
             " globals, locals and friction modes (identify.starts._warm)",
             "equation_error": report.optimizer["search"]["equation_error"],
-            "start_values": [core.values_of(warm.w, free)],
+            "start_values": [core.values_of(x.w, free) for x in warm],
+            "final_costs": [float(c) for c in ms.final],
         }
     return Identification(p_fit, report, traces_, ok=not problems, problems=problems, fit=fr)
 

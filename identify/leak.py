@@ -1,11 +1,12 @@
 """The leak test of the adequacy verdict: do the chambers lose (or gain) gas the model does not?
 
-The model's chambers are sealed (MODEL.md, :mod:`pneuleg_jax.chamber`). A real cylinder leaks
-past its rod and piston seals and its fittings, and a worn valve passes gas at its null. Where
-the valves' nulls are fitted, they take most of a leak (a null offset towards the exhaust
-port is an outflow too, growing with the chamber's pressure), with residuals at the noise: on the
-fresh plants of ``bench/identify_random_seed2013.json`` the two ok plants with a leak had every
-value within tolerance and 6 of their 14 intervals off the truth.
+MODEL.md's chambers are sealed (the plant's leak, ``Params.G1 G2``, is 0 unless given). A real
+cylinder leaks past its rod and piston seals and its fittings, and a worn valve passes gas at
+its null. Where the valves' nulls are fitted, they take most of a leak (a null offset towards
+the exhaust port is an outflow too, growing with the chamber's pressure), with residuals at the
+noise: before this test, on the fresh plants of ``bench/identify_random_seed2013.json`` the two
+ok plants with a leak had every value within tolerance and 6 of their 14 intervals off the
+truth.
 
 A chamber's heat exchange with its walls, which the adiabatic model also lacks, can look
 alike (the pressure of a chamber just filled falls as its gas cools), and the sentence says so.
@@ -24,27 +25,19 @@ when the two are jointly significant (chi^2 with 2 degrees of freedom above
 without them): a leak that would change no interval does not matter to the result. Where it
 matters, ``identify`` fits it (``identify.fit.identify``).
 
-What it found (``tests/test_identify_leak.py`` has problems built there):
-- the bundled logs (nulls known, their leak ``G = 1.7e-11`` in both chambers): ``G_1 = 1.61e-11
-  +- 0.23e-11``, ``G_2 = 2.58e-11 +- 0.73e-11``, chi^2 65; refitting would move ``Cd`` by 0.25
-  of its standard error, so the fit stands;
-- the same plant on 10 minutes of PRBS (the bundled log repeated,
-  ``bench/identify_long_10min_results.json``): 10 minutes make the intervals narrower than the
-  leak's bias, and before the test the run was reported ok with four of five intervals off the
-  truth. Now ``G_1 = 3.2e-11 +- 0.57e-11``, ``G_2 = 2.1e-11 +- 0.49e-11``, chi^2 33, ``Cd``
-  moved by 2.3 standard errors: shown, the fit refused. The moves say that the leak matters,
-  not each parameter's bias: ``Cd`` moves up, where the fit of the same log without the leak
-  lies below (``..._model_10min_results.json``: 0.51996 against 0.52024; the column leaves
-  out the valve flows' answer to the lower pressure). Without the leak (``--model``) and on
-  random rig 5 (nulls fitted) the 10-minute logs show none (chi^2 1.6 and 0.27, every
-  interval holding the truth);
-- the randomized benchmark (nulls fitted): no leak shown on 34 effect-free plants but one
-  refused already (seed 13's plant 21, chi^2 120 at its poor optimum); chi^2 <= 5.99 on 30
-  of them, at most 6.5. None of the 6 leak plants (``G`` 1.0e-10 to 2.3e-10) shown: a null
-  offset is an outflow (or inflow) too, and with the nulls fitted they take the leak, the one
-  step then a poor estimate of it (plant 29 of seed 13: ``G_2 = -0.9e-11 +- 0.7e-11`` against
-  1.6e-10). Seed 13's plant 2 (1.7e-10) came out at 2.2e-10 and 1.3e-10, chi^2 12, with every
-  interval holding the truth.
+What it found (``tests/test_identify_leak.py`` has problems built there; figures of
+2026-12-24, the exact columns of a8fe276):
+- the bundled logs (nulls known, their leak ``G = 1.7e-11`` in both chambers): ``G_1 = 1.47e-11
+  +- 0.12e-11``, ``G_2 = 1.63e-11 +- 0.15e-11``, chi^2 161, and refitting would move ``Cd`` by
+  1.35 and ``tau_v`` by 1.10 standard errors: shown. The sealed fit's ``Cd`` interval missed the
+  truth. Fitted (``identify.fit.identify``), every interval holds it, the leaks' too;
+- the fresh plants of ``bench/identify_random_seed2013.json`` (nulls fitted): both leak plants
+  shown (2: ``G`` 1.71e-10 +- 0.32e-10 and 2.39e-10 +- 0.29e-10 against 1.96e-10, chi^2 131,
+  ``u0_2`` moved 8.5 standard errors; 11: 1.39e-10 +- 0.43e-10 and 1.91e-10 +- 0.19e-10
+  against 1.90e-10, chi^2 402) and fitted, and none of the 14 effect-free plants (chi^2 at most
+  10.8). The columns of the pressure change alone, before (the valve flows' answer left out),
+  had shown neither: the nulls seemed to take the leak, and plant 29 of seed 13 read
+  ``G_2 = -0.9e-11 +- 0.7e-11`` against 1.6e-10.
 """
 
 from __future__ import annotations
@@ -94,6 +87,8 @@ def test(cv: Curvature, segs: Segments, free: tuple[str, ...]) -> dict:
         "chi2": chi2,
         "moves_in_standard_errors": {n: float(m) for n, m in zip(free, moves, strict=True)},
         "largest_move": {"parameter": free[worst] if free else None, "standard_errors": move},
+        # the one step's globals, in the fit's coordinates (xi): where a fit with the leak starts
+        "step_xi": [float(x) for x in dx[:-2]],
         "shown": bool(shown),
         "fitted": fitted,
         "thresholds": {"chi2": CHI2_LEAK, "move_standard_errors": MOVE_MIN},
@@ -147,7 +142,7 @@ def summary(q: dict, free: tuple[str, ...]) -> str:
         text = f"Leak: none seen, {_estimates(q)}."
     if any(n.startswith("u0_") for n in free):
         text += (
-            " With the valve nulls fitted the test sees little of a leak: a null offset is a"
-            " flow too, and the fitted nulls are those that hold the pressures, leak included."
+            " With the valve nulls fitted, a null offset is a flow that grows with the pressure"
+            " too: the leak's estimates are the wider for it."
         )
     return text

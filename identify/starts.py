@@ -50,13 +50,13 @@ def multistart(
     seed: int,
     progress: Progress,
     timing: dict[str, float],
-    warm: FitResult | None = None,
+    warm: tuple[FitResult, ...] = (),
 ) -> MultiStart:
     """The starts, the search and the Levenberg-Marquardt fits (``identify.fit.identify``'s
-    arguments of those names); each stage's seconds go into ``timing``. ``warm``: a fit of
-    these segments to go on from instead (its globals in ``cfg.free``'s coordinates, the given
-    values; its locals and modes), Levenberg-Marquardt alone (:func:`_warm`)."""
-    if warm is not None:
+    arguments of those names); each stage's seconds go into ``timing``. ``warm``: fits of these
+    segments to go on from instead (their globals in ``cfg.free``'s coordinates; their locals
+    and modes), Levenberg-Marquardt alone (:func:`_warm`)."""
+    if warm:
         return _warm(logs, warm, segs, base, cfg, st, iters, progress, timing)
     free = cfg.free
     # Starts: the given values, the equation-error estimate (from the logs alone, so the result
@@ -109,12 +109,14 @@ def multistart(
     )
 
 
-def _warm(logs, warm: FitResult, segs, base, cfg, st, iters, progress, timing) -> MultiStart:
-    """:func:`multistart` going on from the fit ``warm``: Levenberg-Marquardt from its globals,
-    locals and modes (continued at its limit), no search. A fit with a parameter added (the
-    chambers' leaks, ``identify.fit.identify``) starts where the fit without it ended: from
-    the given values with the locals afresh, the bundled logs' fit with the leaks ended at
-    half chi-square 11914 and 15207 from its two starts, against 7093 from here."""
+def _warm(logs, warm: tuple[FitResult, ...], segs, base, cfg, st, iters, progress,
+          timing) -> MultiStart:  # fmt: skip
+    """:func:`multistart` going on from the fits ``warm``: Levenberg-Marquardt from each one's
+    globals, locals and modes (continued at its limit), no search; the lowest final cost is
+    kept. A fit with a parameter added (the chambers' leaks, ``identify.fit.identify``) starts
+    where the fit without it ended: from the given values with the locals afresh, the bundled
+    logs' fit with the leaks ended at half chi-square 11914 and 15207 from its two starts,
+    against 7093 from here."""
     progress.start("equation-error start")  # for the record, as the multi-start's
     ee = initial.estimate(logs, base, st, nulls=("u0_1" in cfg.free, "u0_2" in cfg.free))
     progress.finish("equation-error start")
@@ -122,12 +124,17 @@ def _warm(logs, warm: FitResult, segs, base, cfg, st, iters, progress, timing) -
     progress.finish("search")
     progress.start("Levenberg-Marquardt")
     t = time.perf_counter()
-    w_k, d_k, rest_k = (np.asarray(a)[None] for a in (warm.w, warm.deltas, warm.rest))
-    fit = levenberg_marquardt(w_k, d_k, rest_k, segs, base, cfg, max_iter=iters)[0]
-    fit = continue_at_limit(fit, segs, base, cfg, iters)
+    fits = []
+    for x in warm:
+        w_k, d_k, rest_k = (np.asarray(a)[None] for a in (x.w, x.deltas, x.rest))
+        fit = levenberg_marquardt(w_k, d_k, rest_k, segs, base, cfg, max_iter=iters)[0]
+        fits.append(continue_at_limit(fit, segs, base, cfg, iters))
     timing["fit"] = time.perf_counter() - t
     progress.finish("Levenberg-Marquardt")
-    xi = np.asarray(core.w_to_xi(jnp.asarray(warm.w)[None], cfg.free))
-    c0 = np.array([fit.cost0])
-    return MultiStart(np.asarray(warm.w), ee, xi, [0], c0, c0, np.array([0]), [fit],
-                      np.array([fit.cost]), 0, 0)  # fmt: skip
+    ws = np.stack([np.asarray(x.w) for x in warm])
+    xi = np.asarray(core.w_to_xi(jnp.asarray(ws), cfg.free))
+    c0 = np.array([f.cost0 for f in fits])
+    final = np.array([f.cost for f in fits])
+    best = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
+    k = list(range(len(fits)))
+    return MultiStart(ws[0], ee, xi, k, c0, c0, np.array(k), fits, final, best, best)
