@@ -169,7 +169,9 @@ def _with_leaks(first: Identification, base: Params, free: tuple[str, ...]):
     if not q or not q["shown"]:
         return None
     pairs = zip(core.LEAKS, q["G_kg_per_s_Pa"], q["t"], strict=True)
-    added = {k: g for k, g, t in pairs if k not in free and t > LEAK_T_FIT}
+    # the test estimates the leak beyond the plant's own (0 unless a parameter file gave one)
+    added = {k: float(getattr(first.params, k)) + g for k, g, t in pairs
+             if k not in free and t > LEAK_T_FIT}  # fmt: skip
     if not added:
         return None
     start = {n: float(getattr(first.params, n)) for n in free if n in Params._fields}

@@ -296,7 +296,7 @@ def _leak_shown(t1: float, t2: float) -> dict:
 def test_a_leak_the_test_shows_is_fitted_from_the_fit_and_the_estimates(monkeypatch, cost2,
                                                                          kept):  # fmt: skip
     calls = []
-    fitted = Params(Fc=11.0, Cd=0.55)
+    fitted = Params(Fc=11.0, Cd=0.55, G1=1e-11)  # a leak the parameter file gave, held
 
     def attempt(logs, base, **kw):
         calls.append((base, kw))
@@ -309,7 +309,7 @@ def test_a_leak_the_test_shows_is_fitted_from_the_fit_and_the_estimates(monkeypa
     assert len(calls) == 2  # the sealed fit, refused for its leak, is not tried again
     base, kw = calls[1]
     assert kw["free"] == ("Fc", "Cd", "G1")  # chamber 2's leak was not significant on its own
-    assert (base.Fc, base.Cd, base.G1, base.G2) == (11.0, 0.55, 3e-11, 0.0)
+    assert (base.Fc, base.Cd, base.G1, base.G2) == (11.0, 0.55, 1e-11 + 3e-11, 0.0)
     leak_fit = res.report.optimizer["leak_fit"]
     assert leak_fit["fitted"] == ["G1"] and leak_fit["sealed_fit"]["cost"] == 1000.0
     assert res.report.status == ("ok" if kept == "leaky" else "inadequate")
