@@ -44,19 +44,24 @@ and 8.8 ms."""
 
 
 def pressure_rate(p: np.ndarray, mask: np.ndarray, Tc: float) -> np.ndarray:
-    """``dp/dt`` (S, L) of the segments' pressures ``p`` (S, L) sampled every ``Tc``: central
-    differences inside, one-sided at a segment's ends, 0 on padded rows."""
+    """``dp/dt`` (S, L) of the segments' pressures ``p`` (S, L) sampled every ``Tc``, from each
+    row and the rows before it only: second-order backward differences ``(3 p_k - 4 p_(k-1) +
+    p_(k-2)) / (2 Tc)``, first-order at a segment's second row, 0 at its first and on padded
+    rows.
+
+    Causal, because in a closed loop a row's command answers that row's pressure noise, and the
+    model's next pressures answer the command: a difference that reaches forward (central ones,
+    before 2026-12-24) correlates the column with the residuals' own noise and reads it as a
+    lag. Seed 13's effect-free plants 7 and 12 of ``bench/identify_random.json`` (logs cut from
+    closed-loop steps, valves chattering on the noise) read 10.8 and 8.8 ms at t = 31 and 14
+    so; ``tests/test_identify_lag.py`` has such a loop."""
     m = np.asarray(mask) > 0
-    both = m[:, 1:] & m[:, :-1]
-    d = np.where(both, p[:, 1:] - p[:, :-1], 0.0)
-    fwd = np.zeros_like(p)
-    bwd = np.zeros_like(p)
-    nf = np.zeros(p.shape)
-    nb = np.zeros(p.shape)
-    fwd[:, :-1], nf[:, :-1] = d, both
-    bwd[:, 1:], nb[:, 1:] = d, both
-    n = nf + nb
-    return np.where(m & (n > 0), (fwd + bwd) / np.maximum(n, 1.0), 0.0) / Tc
+    one = m[:, 1:] & m[:, :-1]
+    two = one[:, 1:] & m[:, :-2]
+    d = np.zeros(p.shape)
+    d[:, 1:] = np.where(one, p[:, 1:] - p[:, :-1], 0.0)
+    d[:, 2:] = np.where(two, 1.5 * p[:, 2:] - 2.0 * p[:, 1:-1] + 0.5 * p[:, :-2], d[:, 2:])
+    return d / Tc
 
 
 def test(cv: Curvature, segs: Segments, Tc: float) -> dict:

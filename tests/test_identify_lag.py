@@ -36,8 +36,20 @@ def _lagged(p_fine, dt, tau):
     return out
 
 
-def _problem(seed: int, tau: float):
-    """Segments, residuals and Jacobians at the least-squares fit of the no-lag model."""
+def _closed_loop(rng, ref, gain):
+    """A pressure held on the smooth ``ref`` (L,) by a loop that answers each row's reading,
+    noise included: ``p_(k+1) = ref_(k+1) + (1 - gain) (p_k - ref_k) - gain e_k``. Returns
+    ``(p, its readings p + e)``: the model given the recorded commands is ``p`` exactly."""
+    e = rng.normal(0.0, SIGMA_P, len(ref))
+    p = ref.copy()
+    for k in range(len(ref) - 1):
+        p[k + 1] = ref[k + 1] + (1 - gain) * (p[k] - ref[k]) - gain * e[k]
+    return p, p + e
+
+
+def _problem(seed: int, tau: float, gain: float = 0.0):
+    """Segments, residuals and Jacobians at the least-squares fit of the no-lag model; ``gain``
+    > 0: no lag, the pressures held in a closed loop on noisy readings (:func:`_closed_loop`)."""
     rng = np.random.default_rng(seed)
     sub = 20  # the sensor's filter runs on a finer grid than the samples
     model = np.zeros((2, S, L))
@@ -48,7 +60,10 @@ def _problem(seed: int, tau: float):
             p = _signal(rng, t_fine)
             model[c, s] = p[200 * sub :: sub]
             meas[c, s] = _lagged(p, TC / sub, tau)[200 * sub :: sub]
-    meas += rng.normal(0.0, SIGMA_P, meas.shape)
+            if gain > 0:
+                model[c, s], meas[c, s] = _closed_loop(rng, model[c, s], gain)
+    if gain == 0:
+        meas += rng.normal(0.0, SIGMA_P, meas.shape)
     mask = np.ones((S, L))
     mask[-1, L // 2 :] = 0.0  # one padded tail
     w = np.full((S, 3), 1.0 / SIGMA_P)
@@ -74,14 +89,18 @@ def _problem(seed: int, tau: float):
     return cv, segs
 
 
-def test_pressure_rate_is_exact_for_a_ramp_and_zero_on_padding():
+def test_pressure_rate_is_exact_for_a_parabola_causal_and_zero_on_padding():
     mask = np.ones((2, 6))
     mask[1, 4:] = 0
-    p = np.tile(3.0 + 2.0 * np.arange(6) * TC, (2, 1))
+    t = np.arange(6) * TC
+    p = np.tile(3.0 + 2.0 * t + 500.0 * t**2, (2, 1))
     d = lag.pressure_rate(p, mask, TC)
-    np.testing.assert_allclose(d[0], 2.0)
-    np.testing.assert_allclose(d[1, :4], 2.0)
-    assert np.all(d[1, 4:] == 0.0)
+    np.testing.assert_allclose(d[0, 2:], 2.0 + 1000.0 * t[2:])
+    np.testing.assert_allclose(d[0, 1], 2.0 + 500.0 * TC)  # first order: the interval's middle
+    assert d[0, 0] == 0.0 and np.all(d[1, 4:] == 0.0)
+    later = p.copy()
+    later[:, 3:] += 1.0  # a row's rate does not see the rows after it
+    np.testing.assert_array_equal(lag.pressure_rate(later, mask, TC)[:, :3], d[:, :3])
 
 
 def test_the_step_leaves_residuals_orthogonal_to_every_column():
@@ -115,6 +134,15 @@ def test_no_lag_is_shown_where_there_is_none_and_the_errors_are_honest():
     assert not any(abs(t) > lag.T_LAG for t in ts), ts
     # about 95 % within +-1.96 if the standard error is right (binomial: 34..40 of 40)
     assert 34 <= sum(abs(t) <= 1.96 for t in ts) <= 40, ts
+
+
+@pytest.mark.parametrize("gain", [0.3, 0.7])
+def test_no_lag_is_shown_in_a_closed_loop_whose_commands_answer_the_noise(gain):
+    # Each row's noise moves the model's next pressures: central differences read it as a lag
+    # (t of 1.9 to 5.1 at gain 0.3, 4.8 to 8.5 at 0.7 on these problems); a causal rate does not.
+    ts = [lag.test(*_problem(seed, 0.0, gain), TC)["t"] for seed in range(20)]
+    assert not any(abs(t) > lag.T_LAG for t in ts), ts
+    assert abs(np.mean(ts)) < 3.0 / np.sqrt(len(ts)), ts  # unbiased: mean of N(0, 1) draws
 
 
 def test_a_lag_too_large_for_a_sensor_is_said_to_be_more_likely_the_fit():
