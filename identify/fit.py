@@ -54,6 +54,7 @@ from .verdict import (
     no_static_excess,
     residual_stats,
     status_of,
+    unseen_at_bound,
 )
 
 SEGMENT = 50
@@ -455,9 +456,11 @@ def _attempt(
     rest_q = None  # what the rows left out of the fit would change (identify.stretches)
     if part is not None:
         rest_q = stretches.rest_step(cv.S, part, cv.cov_xi, cv.s2, free, Z95)
-    problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values)
+    blind = tuple(n for n, v in zip(free, np.diag(cv.cov_gn), strict=True) if np.isinf(v))
+    problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values, blind)
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
-    not_determined = no_static_excess(at_bound, values, free) | excitation(
+    seen_nothing = no_static_excess(at_bound, values, free) | unseen_at_bound(at_bound, blind)
+    not_determined = seen_nothing | excitation(
         logs, base, free, {n: values[n] - base.u0 for n in free if n.startswith("u0_")}
     )
     # The friction terms' intervals from the cost's own rise (identify.profile).

@@ -32,10 +32,12 @@ VALVE_STILL_V = 0.02  # V: a valve whose command stays this close to its null "n
 
 
 def fit_problems(fr: FitResult, cost_given: float, iters: int, free: tuple[str, ...],
-                 values: dict[str, float]) -> tuple[list[str], list[str]]:  # fmt: skip
+                 values: dict[str, float],
+                 blind: tuple[str, ...] = ()) -> tuple[list[str], list[str]]:  # fmt: skip
     """The fit ``fr``'s own problems: not converged (``iters``: its iteration limit), the loss
     not reduced from ``cost_given`` (at the given parameters), a free parameter at a bound
-    (``values``: the fitted ones). Returns ``(problems, the free parameters at a bound)``."""
+    (``values``: the fitted ones), but not one the cost is flat along there (``blind``,
+    :func:`unseen_at_bound`). Returns ``(problems, the free parameters at a bound)``."""
     problems: list[str] = []
     if not fr.converged:
         if fr.at_limit:
@@ -51,7 +53,8 @@ def fit_problems(fr: FitResult, cost_given: float, iters: int, free: tuple[str, 
     at_bound = [
         n for n, s in zip(free, sig, strict=True) if s < core.AT_BOUND or s > 1 - core.AT_BOUND
     ]
-    not_failed = no_static_excess(at_bound, values, free)  # Fs not determined instead
+    # not determined instead
+    not_failed = no_static_excess(at_bound, values, free) | unseen_at_bound(at_bound, blind)
     for n in at_bound:
         b = core.coordinate_bound(n, free)
         if n in not_failed:
@@ -87,6 +90,22 @@ def no_static_excess(at_bound: list[str], values: dict[str, float],
         "Fs": f"Fs / Fc = {ratio:.4f}, at its lower bound 1: the fit sees no static friction"
         " above the Coulomb friction, so these logs do not tell Fs (a log of the piston"
         " breaking away from rest would)"
+    }
+
+
+def unseen_at_bound(at_bound: list[str], blind: tuple[str, ...]) -> dict[str, str]:
+    """``{name: why}`` for each parameter at a bound (``at_bound``) along which the cost is flat
+    there (``blind``: an infinite Gauss-Newton variance, :func:`identify.curvature.curvature`).
+
+    Nothing in the logs stopped the search anywhere along it, so where it ended says nothing,
+    the bound included: the parameter is not determined and the fit did not fail on it. Seed
+    13's plant 12 of ``bench/identify_random.json`` (one log cut from a closed-loop step, the
+    piston still, the pressures within their noise, the valves chattering on it) ended so with
+    ``Cd`` at 1, from random starts and from the truth (0.71) alike, and was reported failed."""
+    return {
+        n: "it ended at a bound with the cost flat along it: the logs hold nothing about it"
+        for n in at_bound
+        if n in blind
     }
 
 

@@ -141,3 +141,23 @@ def test_fs_at_its_lower_bound_is_not_determined_not_a_failed_fit():
     lo = core.BOUNDS["Fs"].lo
     problems, at_bound, why = problems_of({"Fs": lo * 1.00001, "Bv": 100.0}, ("Fs", "Bv"))
     assert at_bound == ["Fs"] and why == {} and "ended at a bound" in problems[0]
+
+
+def test_a_parameter_at_a_bound_the_cost_is_flat_along_is_not_determined_not_a_failed_fit():
+    """Cd at its upper bound 1 where the curvature sees nothing along it (blind) leaves Cd not
+    determined and the fit not failed; where the cost does rise along it the bound is the
+    data's answer and the fit failed."""
+    from identify import core
+    from identify.lm import FitResult
+
+    free = ("Fc", "Cd")
+    values = {"Fc": 10.0, "Cd": 0.99999999}
+    fr = FitResult(core.w_of(values, free), np.zeros((1, 6)), np.zeros(1, bool), 1.0, 2.0, 5,
+                   True, [])  # fmt: skip
+    problems, at_bound = verdict.fit_problems(fr, 2.0, 60, free, values, blind=("Cd",))
+    why = verdict.unseen_at_bound(at_bound, ("Cd",))
+    assert at_bound == ["Cd"] and problems == [] and "cost flat along it" in why["Cd"]
+    assert verdict.status_of(problems, True, not why) == "not_determined"
+    problems, at_bound = verdict.fit_problems(fr, 2.0, 60, free, values, blind=("Fc",))
+    assert verdict.unseen_at_bound(at_bound, ("Fc",)) == {}
+    assert len(problems) == 1 and problems[0].startswith("Cd = 1 - ended at a bound")
