@@ -56,7 +56,7 @@ def coordinate_bound(n: str, free: tuple[str, ...]) -> Bound:
     return FS_RATIO if n == "Fs" and "Fc" in free else BOUNDS[n]
 
 
-def _linear_map(free: tuple[str, ...]) -> np.ndarray:
+def linear_map(free: tuple[str, ...]) -> np.ndarray:
     """``T`` with ``xi = T eta``: the identity, but ``log Fs = log Fc + log(Fs / Fc)`` when
     both are free."""
     T = np.eye(len(free))
@@ -77,12 +77,12 @@ def w_to_xi(w: jnp.ndarray, free: tuple[str, ...]) -> jnp.ndarray:
     """The parameters' coordinates ``xi`` (log of positive ones) of the unbounded ``w``
     (any leading batch axes)."""
     lo, hi = eta_bounds(free)
-    return (lo + (hi - lo) * jax.nn.sigmoid(w)) @ _linear_map(free).T
+    return (lo + (hi - lo) * jax.nn.sigmoid(w)) @ linear_map(free).T
 
 
 def xi_to_w(xi: np.ndarray, free: tuple[str, ...]) -> np.ndarray:
     lo, hi = eta_bounds(free)
-    eta = np.linalg.solve(_linear_map(free), np.asarray(xi))
+    eta = np.linalg.solve(linear_map(free), np.asarray(xi))
     s = np.clip((eta - lo) / (hi - lo), 1e-9, 1 - 1e-9)
     return np.log(s) - np.log1p(-s)
 
@@ -100,7 +100,7 @@ def dxi_dw(w: jnp.ndarray, free: tuple[str, ...]) -> np.ndarray:
     (whose interval is then meaningless; the fit reports it at the bound)."""
     lo, hi = eta_bounds(free)
     s = np.asarray(jax.nn.sigmoid(jnp.asarray(w)))
-    return _linear_map(free) * ((hi - lo) * np.maximum(s * (1.0 - s), AT_BOUND**2))[None, :]
+    return linear_map(free) * ((hi - lo) * np.maximum(s * (1.0 - s), AT_BOUND**2))[None, :]
 
 
 def xi_to_values(xi, free: tuple[str, ...]):

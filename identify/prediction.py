@@ -11,10 +11,11 @@ parameters drawn around the TRUTH within the fit's own 95 % intervals gave free 
 
 So each held-out log's free run is repeated for ``ENSEMBLE`` parameter sets drawn from the
 fit's covariance (normal in the coordinates ``xi``, :mod:`identify.coords`, widened to the
-reported intervals where :mod:`identify.profile` widened them; parameters the logs
-do not determine held at their values, they are reported as such), from the same start and
-initial spools, and each draw's free run is set beside the fit's: its RMS distance ``d_k`` from
-the fitted free run and its position error ``e_k`` against the log, beside the fit's ``e``. The
+reported intervals where :mod:`identify.profile` widened them; a parameter the logs do not
+determine drawn uniformly across its whole range, :data:`identify.coords.BOUNDS`, as the logs
+say nothing about it), from the same start and initial spools, and each draw's free run is
+set beside the fit's: its RMS distance ``d_k`` from the fitted free run and its position error
+``e_k`` against the log, beside the fit's ``e``. The
 log's free run is reported *determined* (a test of the fit) when both hold:
 
 - **No draw replays the log much closer.** Were the truth one of these draws, the 1.5x criterion
@@ -58,17 +59,30 @@ SPREAD = float(np.sqrt(1.0 - 1.0 / RATIO**2))  # the draws' distance allowed, ov
 def draws(values: dict[str, float], cov_xi: np.ndarray, free: tuple[str, ...], n: int,
           seed: int = SEED) -> list[dict[str, float]]:  # fmt: skip
     """``n`` sets of the free parameters' values drawn from ``N(xi, cov_xi)`` in the fit's
-    coordinates; a coordinate with an infinite or undefined variance (not determined) is held
-    at its value."""
+    coordinates; a coordinate with an infinite or undefined variance (not determined) is drawn
+    uniformly across its fitted coordinate's range (:func:`identify.coords.eta_bounds`: ``Fs``
+    beside ``Fc`` as ``Fs / Fc`` in 1..5).
+
+    Not held at its value: before 2026-12-24 it was, and on seed 13's plant 12 of
+    ``bench/identify_random.json`` (one log of a piston that never moved, friction not
+    determined and held at its start) every draw replayed the held-out step equally badly, so
+    its free run, 4840 times what the noise allowed, was called a test of the fit, and the
+    model inadequate."""
     xi0 = coords.values_to_xi(values, free)
     seen = np.isfinite(np.diag(cov_xi))
     c = np.where(np.outer(seen, seen), np.nan_to_num(cov_xi, posinf=0.0), 0.0)
     ev, V = np.linalg.eigh(0.5 * (c + c.T))
     L = V * np.sqrt(np.clip(ev, 0.0, None))[None, :]
+    T = coords.linear_map(free)
+    lo, hi = coords.eta_bounds(free)
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
         xi = xi0 + L @ rng.standard_normal(len(free))
+        if not seen.all():  # xi = T eta: the unseen coordinates' eta across their bounds
+            eta = np.linalg.solve(T, xi)
+            eta[~seen] = rng.uniform(lo[~seen], hi[~seen])
+            xi = np.where(seen, xi, T @ eta)  # the seen ones' xi as drawn
         vals = coords.xi_to_values(xi, free)
         out.append(dict(zip(free, (float(v) for v in vals), strict=True)))
     return out
@@ -79,8 +93,8 @@ def reported_covariance(cov_xi: np.ndarray, table: dict[str, dict],
     """``cov_xi`` with each parameter whose reported interval was widened beyond the
     curvature's (:mod:`identify.profile`: ``ci95_curvature`` beside ``ci95``) scaled to the
     reported width, its correlations kept: the draws are then models within the intervals the
-    report gives. A parameter reported not determined gets an infinite variance (held at its
-    value by :func:`draws`), however large its finite one."""
+    report gives. A parameter reported not determined gets an infinite variance (drawn across
+    its range by :func:`draws`), however large its finite one."""
     f = np.ones(len(free))
     for i, n in enumerate(free):
         q = table[n]

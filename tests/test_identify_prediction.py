@@ -49,17 +49,32 @@ def _values():
     return {"Fc": P.Fc, "Bv": P.Bv, "u0_1": P.u0, "u0_2": P.u0}
 
 
-def test_draws_follow_the_covariance_and_hold_what_is_not_determined():
+def test_draws_follow_the_covariance_and_span_what_is_not_determined():
     """The draws' sample covariance in the fit's coordinates is the one given; a coordinate
-    with an infinite variance (not determined) stays at its value."""
+    with an infinite variance (not determined) is uniform across its bounds, whatever its
+    value."""
     cov = np.diag([0.02**2, 0.05**2, 1e-3**2, np.inf])
     cov[0, 1] = cov[1, 0] = 0.6 * 0.02 * 0.05
     sets = prediction.draws(_values(), cov, FREE, 4000, seed=3)
     xi = np.array([coords.values_to_xi(s, FREE) for s in sets])
-    assert np.all(xi[:, 3] == coords.values_to_xi(_values(), FREE)[3])
+    b = coords.BOUNDS["u0_2"]
+    assert b.lo <= xi[:, 3].min() < b.lo + 0.01 and b.hi - 0.01 < xi[:, 3].max() <= b.hi
+    # uniform: the mean of 4000 draws within (hi - lo) / 219 (one sd) of the middle
+    assert abs(np.mean(xi[:, 3]) - 0.5 * (b.lo + b.hi)) < 0.03
     c = np.cov(xi[:, :3].T)
     np.testing.assert_allclose(np.sqrt(np.diag(c)), [0.02, 0.05, 1e-3], rtol=0.05)
     assert abs(c[0, 1] / np.sqrt(c[0, 0] * c[1, 1]) - 0.6) < 0.05
+
+
+def test_an_undetermined_static_friction_is_drawn_as_its_ratio_to_the_coulomb_friction():
+    free = ("Fs", "Fc")
+    cov = np.diag([np.inf, 0.01**2])
+    sets = prediction.draws({"Fs": 15.0, "Fc": 10.0}, cov, free, 2000, seed=4)
+    fc = np.array([q["Fc"] for q in sets])
+    ratio = np.array([q["Fs"] for q in sets]) / fc
+    assert abs(np.std(np.log(fc)) - 0.01) < 0.001  # Fc as its covariance says
+    r = coords.FS_RATIO
+    assert r.lo <= ratio.min() < 1.02 * r.lo and 0.98 * r.hi < ratio.max() <= r.hi
 
 
 def test_a_free_run_is_undetermined_where_the_intervals_allow_far_better_replays(log):
