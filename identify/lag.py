@@ -29,18 +29,21 @@ from .segments import Segments
 T_LAG = 4.0
 """|estimate| / standard error above which the lag is significant. Without a lag the ratio is
 about standard normal (``tests/test_identify_lag.py``: 95 % within +-1.96 on problems built
-there); 4 leaves room for the heavier tail of a fitted stick-slip model. On the 30 plants of
-``bench/identify_random.json``: the three with a 1.2 to 1.9 ms lag at t = 14.5, 5.0, 8.8
-(estimates 0.76, 1.58, 1.51 ms); the 16 adequate ones within |t| <= 2.75; three effect-free
-plants at |t| 12 to 35, each a fit refused on other grounds too (wrong parameters). On 20
-fresh plants (``bench/identify_random_seed2013.json``): both lags (2.4, 2.7 ms) at t = 40 and
-18.5 (estimates 1.9, 2.1 ms), one dead band read as a lead (t = -4.2), no effect-free plant."""
+there, open and closed loop); 4 leaves room for the heavier tail of a fitted stick-slip model.
+On the 30 plants of ``bench/identify_random.json`` (2026-12-24, causal rates): the three with a
+1.2 to 1.9 ms lag at t = 11.8, 14.5, 17.2 (estimates 1.11, 0.75, 1.35 ms against 1.61, 1.16,
+1.87), the 20 effect-free ones within -1.61 <= t <= 2.03, the dead bands and leaks within
+|t| <= 2.84. On 20 fresh plants (``bench/identify_random_seed2013.json``): both lags (2.4, 2.7
+ms) at t = 40.0 and 18.9 (estimates 1.90, 1.96 ms), one dead band read as a lead (t = -5.4),
+the 14 effect-free plants within -1.79 <= t <= 1.57. (With central differences, before: seed
+13's lags at t = 5.0, 14.5, 8.8 and three effect-free plants at t = 12 to 35, the closed
+loop's answer to the noise; seed 2013's lags at 40.3 and 18.5.)"""
 LAG_MIN = 0.5e-3  # s: a smaller lag is not flagged, however significant
 LAG_LARGE = 5e-3
 """A lag above this [s] is said to be more likely a fit that is off than a sensor's: on the
-randomized benchmarks the sensor lags of 1.2 to 2.7 ms read 0.76 to 2.1 ms, and the two
-effect-free plants whose poor fits the test refused (seed 13's 7 and 12, 2026-12-24) read 11
-and 8.8 ms."""
+randomized benchmarks the sensor lags of 1.2 to 2.7 ms read 0.75 to 2.1 ms, and the two
+effect-free plants whose poor fits the test refused (seed 13's 7 and 12, until the rates were
+made causal on 2026-12-24) read 11 and 8.8 ms."""
 
 
 def pressure_rate(p: np.ndarray, mask: np.ndarray, Tc: float) -> np.ndarray:
