@@ -11,11 +11,11 @@ alone cannot tell such a lag from an exact model: the fit's other directions abs
 
 So the test adds the one parameter the alternative needs, a delay ``tau_p`` of both pressure
 readings: measured ``p(t - tau_p) ~ p(t) - tau_p dp/dt``, whose Jacobian column at the optimum
-is ``-w dp/dt`` of the model's pressures (``w`` the channel's weight; ``dp/dt`` by differences
-of the fitted segments' pressures). One Gauss-Newton step from ``tau_p = 0``
-(:func:`identify.added.step`) estimates the lag with everything else refitted, and gives its
-standard error. The logs show a lag the model lacks when the estimate is both significant
-(``|t| > T_LAG``) and large enough to matter (``|tau_p| > LAG_MIN``).
+is ``-w dp/dt`` of the model's pressures (``w`` the channel's weight; ``dp/dt`` by causal
+differences of the fitted segments' pressures, :func:`pressure_rate`). One Gauss-Newton step
+from ``tau_p = 0`` (:func:`identify.added.step`) estimates the lag with everything else
+refitted, and gives its standard error. The logs show a lag the model lacks when the estimate
+is both significant (``|t| > T_LAG``) and large enough to matter (``|tau_p| > LAG_MIN``).
 """
 
 from __future__ import annotations
