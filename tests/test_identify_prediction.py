@@ -59,7 +59,7 @@ def test_draws_follow_the_covariance_and_span_what_is_not_determined():
     xi = np.array([coords.values_to_xi(s, FREE) for s in sets])
     b = coords.BOUNDS["u0_2"]
     assert b.lo <= xi[:, 3].min() < b.lo + 0.01 and b.hi - 0.01 < xi[:, 3].max() <= b.hi
-    # uniform: the mean of 4000 draws within (hi - lo) / 219 (one sd) of the middle
+    # uniform: the mean of 4000 draws has a sd of (hi - lo) / 219 = 9 mV; 30 mV is 3.3 of it
     assert abs(np.mean(xi[:, 3]) - 0.5 * (b.lo + b.hi)) < 0.03
     c = np.cov(xi[:, :3].T)
     np.testing.assert_allclose(np.sqrt(np.diag(c)), [0.02, 0.05, 1e-3], rtol=0.05)
