@@ -51,10 +51,9 @@ from .verdict import (
     data_verdicts,
     excitation,
     fit_problems,
-    no_static_excess,
+    not_determined_at_bound,
     residual_stats,
     status_of,
-    unseen_at_bound,
 )
 
 SEGMENT = 50
@@ -459,8 +458,7 @@ def _attempt(
     blind = tuple(n for n, v in zip(free, np.diag(cv.cov_gn), strict=True) if np.isinf(v))
     problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values, blind)
     # Parameters the logs cannot determine: by what they contain, then by the curvature.
-    seen_nothing = no_static_excess(at_bound, values, free) | unseen_at_bound(at_bound, blind)
-    not_determined = seen_nothing | excitation(
+    not_determined = not_determined_at_bound(at_bound, values, free, blind) | excitation(
         logs, base, free, {n: values[n] - base.u0 for n in free if n.startswith("u0_")}
     )
     # The friction terms' intervals from the cost's own rise (identify.profile).

@@ -53,8 +53,7 @@ def fit_problems(fr: FitResult, cost_given: float, iters: int, free: tuple[str, 
     at_bound = [
         n for n, s in zip(free, sig, strict=True) if s < core.AT_BOUND or s > 1 - core.AT_BOUND
     ]
-    # not determined instead
-    not_failed = no_static_excess(at_bound, values, free) | unseen_at_bound(at_bound, blind)
+    not_failed = not_determined_at_bound(at_bound, values, free, blind)
     for n in at_bound:
         b = core.coordinate_bound(n, free)
         if n in not_failed:
@@ -107,6 +106,14 @@ def unseen_at_bound(at_bound: list[str], blind: tuple[str, ...]) -> dict[str, st
         for n in at_bound
         if n in blind
     }
+
+
+def not_determined_at_bound(at_bound: list[str], values: dict[str, float],
+                            free: tuple[str, ...],
+                            blind: tuple[str, ...] = ()) -> dict[str, str]:  # fmt: skip
+    """``{name: why}`` for the parameters at a bound that are not determined rather than the
+    fit failed on them: :func:`no_static_excess` and :func:`unseen_at_bound`."""
+    return no_static_excess(at_bound, values, free) | unseen_at_bound(at_bound, blind)
 
 
 def residual_stats(r: np.ndarray, segs: core.Segments, names: list[str], dof: int) -> dict:
