@@ -262,7 +262,10 @@ CONTINUATIONS = 1
 from where it stopped (:func:`continue_at_limit`): a fit still falling at its limit is not
 an optimum. One more run converged each such fit measured: a scan's run on the random plant 1
 of ``bench.identify_random --seed 2013`` (11 iterations more, :func:`identify.scans._continued`)
-and the multi-start's final fit of its plant 6 (4 more, :mod:`identify.starts`)."""
+and the multi-start's final fit of its plant 6 (4 more, :mod:`identify.starts`). And the
+second opinion's: on the bundled logs the fit with the leaks from the sealed fit at half
+chi-square 7299.32 went from 7216.98 to 7095.10 in the 60 iterations from the second
+solver's lower optimum (:func:`identify.second.consult`) and was reported failed."""
 
 
 def continue_at_limit(fit: FitResult, segs: Segments, base: Params, cfg: Config, max_iter: int,

@@ -11,7 +11,7 @@ from pneuleg_jax import Params
 from .coords import values_of
 from .curvature import _one
 from .jacobian import jacobian_b, residuals_b
-from .lm import FitResult, levenberg_marquardt
+from .lm import FitResult, continue_at_limit, levenberg_marquardt
 from .model import N_PRIOR, _arrays
 from .segments import N_LOCAL, Config, Segments
 
@@ -108,8 +108,9 @@ def runs(fr: FitResult, w_base, segs: Segments, base: Params, cfg: Config, max_n
 def consult(fr: FitResult, w_base, segs: Segments, base: Params, cfg: Config, max_nfev: int,
             iters: int) -> tuple[FitResult, list[dict], dict | None]:  # fmt: skip
     """The second opinion's :func:`runs` on the fit ``fr``. Where one ends at a lower cost (by
-    ``LOWER_COST_TOL``), Levenberg-Marquardt (``iters``) goes on from there and, if it gets
-    lower, its result replaces ``fr`` and the runs are repeated. Returns ``(fit, runs,
+    ``LOWER_COST_TOL``), Levenberg-Marquardt (``iters``, continued where it stops on its limit:
+    :func:`identify.lm.continue_at_limit`) goes on from there and, if it gets lower, its result
+    replaces ``fr`` and the runs are repeated. Returns ``(fit, runs,
     adopted)``, ``adopted`` None or the lower optimum's start and costs."""
     runs_ = runs(fr, w_base, segs, base, cfg, max_nfev)
     adopted = None
@@ -121,6 +122,7 @@ def consult(fr: FitResult, w_base, segs: Segments, base: Params, cfg: Config, ma
             low["w"][None], low["deltas"][None], np.asarray(fr.rest)[None], segs, base,
             cfg, max_iter=iters,
         )[0]  # fmt: skip
+        new = continue_at_limit(new, segs, base, cfg, iters)
         if new.cost < fr.cost:
             adopted = {"from": low["start"], "cost_before": fr.cost, "cost": new.cost}
             fr = new._replace(iterations=fr.iterations + new.iterations, cost0=fr.cost0)
