@@ -16,7 +16,9 @@ from __future__ import annotations
 import inspect
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, TextIO
 
 import jax.numpy as jnp
@@ -78,6 +80,22 @@ class Identification:
     ok: bool = True  # converged, inside the bounds, cost reduced, second opinion agrees
     problems: list[str] = field(default_factory=list)
     fit: core.FitResult | None = None  # the final fit: globals (w), locals, modes, cost
+
+
+@dataclass
+class _Fitted:
+    """One attempt fitted, up to its scans, with the leak test at their optimum
+    (:func:`_fitted`): enough for :func:`identify` to decide on a fit with the leaks before the
+    rest of the attempt (second opinion, intervals, free runs, verdicts: ``judge``) is spent on
+    a sealed fit that one replaces. On the bundled logs that rest took 16 s of the sealed
+    fit's 46 (family-25 EPYC, 2026-12-24)."""
+
+    params: Params  # the plant with the fitted values
+    fit: core.FitResult | None  # (None: a test's stand-in)
+    cost: float  # the fit's half chi-square
+    leak: dict  # identify.leak.test at ``fit``
+    seconds: float  # the attempt's time so far
+    judge: Callable[[], Identification]  # the rest of the attempt (once)
 
 
 def parse_free(text: str | None) -> tuple[str, ...]:
@@ -156,17 +174,27 @@ RETRY_MAX_S = 120.0
 log's minutes are not doubled (the report says it was not retried)."""
 RETRY_STATUSES = ("inadequate", "failed")
 LEAK_T_FIT = 2.0
-"""After a leak test that shows a leak (:mod:`identify.leak`), a chamber's leak is fitted where
-its estimate lies this many standard errors above zero (:func:`_with_leaks`)."""
+"""After a leak test that finds a significant leak (:mod:`identify.leak`), a chamber's leak is
+fitted where its estimate lies this many standard errors above zero (:func:`_with_leaks`)."""
 
 
-def _with_leaks(first: Identification, base: Params, free: tuple[str, ...]):
-    """``(base, free, added, warm)`` for a fit with the chambers' leaks the first one's leak
-    test showed (``Params.G1 G2``, :data:`LEAK_T_FIT`), from the first fit's values and the
-    test's estimates (``warm``: the starts from the first fit, :func:`_attempt`'s); None where
-    it showed none, or none positive."""
-    q = first.report.adequacy.get("leak")
-    if not q or not q["shown"]:
+def _with_leaks(first: _Fitted | Identification, base: Params, free: tuple[str, ...]):
+    """``(base, free, added, warm)`` for a fit with the chambers' leaks (``Params.G1 G2``)
+    where the first fit's leak test finds them jointly significant (:func:`leak.significant`),
+    each chamber's whose estimate lies :data:`LEAK_T_FIT` standard errors above zero: ``base``
+    with those leaks added (its other values the given ones, the second opinion's start), and
+    ``warm``, the starts from the first fit's values and the test's estimates (:func:`_attempt`'s);
+    None where the test finds none, or none positive.
+
+    Whether the leak moves a parameter (the test's ``shown``, :data:`identify.leak.MOVE_MIN`)
+    decides only whether a sealed fit (``fit_leaks`` False, ``--sealed``) is refused: as the
+    rule for fitting it was knife-edge. On the bundled logs the sealed fit from the
+    equation-error start ends at half chi-square 7299.32, where the leak (chi^2 161) moves
+    ``Cd`` by 0.87 standard errors, and at 7190.94 (the second opinion's) by 1.23; 8 of the 10
+    random guesses of ``bench.identify_starts`` (2026-12-24, 19:53) ended sealed at 7188 to
+    7299, the 2 with the leak fitted at 7097 and 7107."""
+    q = first.leak if isinstance(first, _Fitted) else first.report.adequacy.get("leak")
+    if not q or not leak.significant(q):
         return None
     pairs = zip(core.LEAKS, q["G_kg_per_s_Pa"], q["t"], strict=True)
     # the test estimates the leak beyond the plant's own (0 unless a parameter file gave one)
@@ -174,12 +202,11 @@ def _with_leaks(first: Identification, base: Params, free: tuple[str, ...]):
              if k not in free and t > LEAK_T_FIT}  # fmt: skip
     if not added:
         return None
-    start = {n: float(getattr(first.params, n)) for n in free if n in Params._fields}
-    leaky = base._replace(**start, **added)
+    leaky = base._replace(**added)
     more = free + tuple(added)
     try:
         _check_start(leaky, more)
-    except ValueError:  # a value the first fit left at its bound: no start for the second
+    except ValueError:  # an estimate beyond its bound
         return None
     warm: tuple[core.FitResult, ...] = ()
     if first.fit is not None:
@@ -208,7 +235,7 @@ def identify(
     is tried once more, from ``retry_starts`` more random starts (0: never), and the attempt
     of lower cost is the result.
 
-    Where the fit's leak test shows a leak that matters (:mod:`identify.leak`) and
+    Where the fit's leak test finds a significant leak (:mod:`identify.leak`) and
     ``fit_leaks``, the fit is done again with the leaking chambers' ``G1 G2`` free beside the
     others, from the first fit's values and the test's estimates (:func:`_with_leaks`): the
     plant has the leak (``pneuleg_jax.chamber.leak_flow``), sealed only by default. That fit
@@ -227,11 +254,17 @@ def identify(
     a = bound.arguments
     stream = a["stream"]
     t = time.perf_counter()
-    first = _attempt(**a)
-    took = time.perf_counter() - t
-    leaky = _with_leaks(first, a["base"], a["free"]) if fit_leaks else None
+    # The sealed fit is judged only where it is the result: not where its leak test (at the
+    # scans' optimum) finds a leak and the fit with the leaks ends lower.
+    fitted = _fitted(**a)
+    leaky = _with_leaks(fitted, a["base"], a["free"]) if fit_leaks else None
+    first = None
     if leaky is None:
-        return _retried(first, took, a, retry_starts)
+        first = fitted.judge()
+        if fit_leaks and first.fit is not fitted.fit:  # the second opinion moved the fit
+            leaky = _with_leaks(first, a["base"], a["free"])
+        if leaky is None:
+            return _retried(first, time.perf_counter() - t, a, retry_starts)
     # A fit refused for its leak is not tried again sealed: more starts do not mend a model.
     if stream is not None:
         print(f"identify: the logs show a leak (identify.leak); fitting {' '.join(leaky[2])}"
@@ -239,20 +272,29 @@ def identify(
     a = a | {"base": leaky[0], "free": leaky[1], "warm": leaky[3]}
     t = time.perf_counter()
     second = _retried(_attempt(**a), time.perf_counter() - t, a | {"warm": ()}, retry_starts)
-    cost, cost2 = (r.report.optimizer["fit"]["cost"] for r in (first, second))
+    cost2 = second.report.optimizer["fit"]["cost"]
     # The fit with the leaks holds the sealed one (G = 0): a higher cost is a search that failed.
+    if first is None and not cost2 < fitted.cost:
+        first = fitted.judge()
+    cost = fitted.cost if first is None else first.report.optimizer["fit"]["cost"]
     kept = second if cost2 < cost else first
+    assert kept is not None
+    sealed = {"status": "not judged (the fit with the leaks replaced it)", "cost": cost,
+              "leak_test": fitted.leak}  # fmt: skip
+    if first is not None:
+        sealed |= {"status": first.report.status, "leak_test": first.report.adequacy["leak"]}
     kept.report.optimizer["leak_fit"] = {
         "fitted": list(leaky[2]),
         "kept": "with the leaks" if kept is second else "sealed (the fit with the leaks ended"
         f" higher, at cost {cost2:.8g})",
-        "sealed_fit": {"status": first.report.status, "cost": cost,
-                       "leak_test": first.report.adequacy["leak"]},
-        "method": "the sealed fit's leak test showed a leak that moves a parameter"
-        " (identify.leak); the chambers whose leak it put above"
+        "sealed_fit": sealed,
+        "method": "the sealed fit's leak test found a significant leak (identify.leak);"
+        " the chambers whose leak it put above"
         f" {LEAK_T_FIT:g} standard errors are fitted beside the others",
     }  # fmt: skip
-    kept.report.timing_s["sealed_fit"] = first.report.timing_s["total"]
+    kept.report.timing_s["sealed_fit"] = (
+        fitted.seconds if first is None else first.report.timing_s["total"]
+    )
     return kept
 
 
@@ -296,7 +338,12 @@ def _retried(first: Identification, took: float, a: dict, retry_starts: int) -> 
     return kept
 
 
-def _attempt(
+def _attempt(*args: Any, **kw: Any) -> Identification:
+    """One attempt of :func:`identify`, whole (:func:`_fitted`'s arguments)."""
+    return _fitted(*args, **kw).judge()
+
+
+def _fitted(
     logs: list[RigLog],
     base: Params = _DEFAULT_PARAMS,
     *,
@@ -317,8 +364,9 @@ def _attempt(
     heldout_names: list[str] | None = None,
     max_fit_s: float | None = stretches.MAX_FIT_S,
     warm: tuple[core.FitResult, ...] = (),
-) -> Identification:
-    """One attempt of :func:`identify`: fit the ``free`` parameters of ``base`` to ``logs``.
+) -> _Fitted:
+    """One attempt of :func:`identify`: fit the ``free`` parameters of ``base`` to ``logs``,
+    up to the scans and the leak test at their optimum; the rest (its ``judge``) on demand.
 
     Args:
         logs: rig logs (SI), all with the same sample period.
@@ -348,10 +396,10 @@ def _attempt(
             coordinates (``starts``, ``search_iters`` and ``refine_starts`` then unused:
             :func:`identify.starts.multistart`).
 
-    Returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit hit its
-    iteration limit, ended at a bound, did not reduce the loss, or the second solver disagrees
-    (status "failed"), if the residuals are not the noise the logs show or a log's free run
-    leaves it (status "inadequate", :func:`identify.verdict.adequacy`,
+    ``judge()`` returns an :class:`Identification`; ``ok`` False (with ``problems``) if the fit
+    hit its iteration limit, ended at a bound, did not reduce the loss, or the second solver
+    disagrees (status "failed"), if the residuals are not the noise the logs show or a log's
+    free run leaves it (status "inadequate", :func:`identify.verdict.adequacy`,
     :mod:`identify.freerun`), or if a free parameter is not determined by the logs (status
     "not_determined", :func:`identify.verdict.excitation` and the curvature).
     """
@@ -415,171 +463,189 @@ def _attempt(
     encoder_rest = np.asarray(segs.rest, bool)
     # From here on, each segment starts in the friction mode the fit chose.
     segs = segs._replace(rest=jnp.asarray(fr.rest))
-
-    # The second opinion (identify.second), which may carry the fit to a lower optimum.
-    runs: list[dict] = []
-    adopted = None
-    if second_opinion:
-        progress.start("second opinion")
-        t = time.perf_counter()
-        fr, runs, adopted = consult(fr, ms.w_base, segs, base, cfg, second_nfev, iters)
-        timing["second_opinion"] = time.perf_counter() - t
-        progress.finish("second opinion")
-
-    # Long logs: the rows left out of the fit, their locals fitted at the fitted globals
-    # (identify.stretches); their step is taken beside the curvature.
-    part = None
-    if chosen is not None:
-        progress.start("rest of the logs")
-        t = time.perf_counter()
-        left = stretches.complement(chosen, whole[0], segment)
-        rest_logs = [stretches.cut(whole[0][s.log], s) for s in left]
-        rest_sigmas = whole[2][[s.log for s in left]]
-        part = stretches.check_rest(fr.w, segs, rest_logs, rest_sigmas, segment, base, cfg,
-                                    [whole[1][s.log] for s in left])  # fmt: skip
-        timing["rest_of_the_logs"] = time.perf_counter() - t
-        progress.finish("rest of the logs")
-
-    # The curvature, the fit's problems and the parameter table (identify.verdict, .table).
-    progress.start("curvature and fit quality")
-    p_fit, du1, du2 = core.model_of(jnp.asarray(fr.w), base, free)
-    p_fit = Params(*(float(x) for x in p_fit))
-    values = core.values_of(fr.w, free)
+    # The curvature (computed again below only where the second opinion moves the fit) and the
+    # chambers' leaks at the scans' optimum (identify.leak).
+    progress.start("curvature and leak test")
     t = time.perf_counter()
-    # on stretches the rest check compiled the AD Jacobian fused (identify.jacobian.UNFUSED)
-    cv = core.curvature(fr.w, fr.deltas, segs, base, cfg, fused=chosen is not None)
-    lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
-    leak_q = leak.test(cv, segs, free)  # the chambers' leaks (identify.leak)
+    # fused on stretches, as the rest check's AD Jacobian (identify.jacobian.UNFUSED)
+    cv0 = core.curvature(fr.w, fr.deltas, segs, base, cfg, fused=chosen is not None)
+    leak0 = leak.test(cv0, segs, free)
     timing["curvature"] = time.perf_counter() - t
+    progress.finish("curvature and leak test")
+    p0 = Params(*(float(x) for x in core.model_of(jnp.asarray(fr.w), base, free)[0]))
+    scanned = fr
+    took = time.perf_counter() - t0
 
-    rest_q = None  # what the rows left out of the fit would change (identify.stretches)
-    if part is not None:
-        rest_q = stretches.rest_step(cv.S, part, cv.cov_xi, cv.s2, free, Z95)
-    blind = tuple(n for n, v in zip(free, np.diag(cv.cov_gn), strict=True) if np.isinf(v))
-    problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values, blind)
-    # Parameters the logs cannot determine: by what they contain, then by the curvature.
-    not_determined = not_determined_at_bound(at_bound, values, free, blind) | excitation(
-        logs, base, free, {n: values[n] - base.u0 for n in free if n.startswith("u0_")}
-    )
-    # The friction terms' intervals from the cost's own rise (identify.profile).
-    t = time.perf_counter()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        effect = dict(zip(free, np.diag(cv.cov_xi) / np.diag(cv.cov_gn), strict=True))
-    prof = profile.intervals(fr, segs, base, cfg, cv.s2, effect, values)
-    timing["profile"] = time.perf_counter() - t
-    pt = parameter_table(cv, values, free, base, p_fit, at_bound, not_determined, prof)
-    not_determined = pt.not_determined
+    def judge(fr: core.FitResult) -> Identification:
+        """The rest of the attempt on the scanned fit ``fr``."""
+        t1 = time.perf_counter()
+        # The second opinion (identify.second), which may carry the fit to a lower optimum.
+        runs: list[dict] = []
+        adopted = None
+        if second_opinion:
+            progress.start("second opinion")
+            t = time.perf_counter()
+            fr, runs, adopted = consult(fr, ms.w_base, segs, base, cfg, second_nfev, iters)
+            timing["second_opinion"] = time.perf_counter() - t
+            progress.finish("second opinion")
 
-    # Fit quality, the figures' traces, the free-run test on every log (identify.freerun); a
-    # held-out log's free run is its validation (its initial spools are not fitted: of at rest
-    # for the first voltages and at null, the one whose free run is closer to the log, chosen
-    # per log and reported).
-    t = time.perf_counter()
-    n_max = -(-max(len(log) for log in logs + heldout) // FREE_RUN_PAD) * FREE_RUN_PAD
-    seg_tr, free_tr, spool_eq, r_final = traces.fitted(
-        fr, segs, base, cfg, logs, p_fit, float(du1), float(du2), st, n_max
-    )
-    stats = residual_stats(r_final, segs, names, cv.dof)
-    quality = _fit_quality(names, logs, seg_tr, free_tr)
-    traces_ = {
-        n: {"t": np.asarray(log.t), "seg": s, "free": f, "log": log}
-        for n, log, s, f in zip(names, logs, seg_tr, free_tr, strict=True)
-    }
-    h_noise = [noise.estimate(log, assumed) for log in heldout]
-    all_logs = dict(zip(names + heldout_names, logs + heldout, strict=True))
-    log_sigmas = {n: {c: q[c]["sigma"] for c in noise.CHANNELS}
-                  for n, q in zip(all_logs, noise_est + h_noise, strict=True)}  # fmt: skip
-    runs_ = freerun.check_logs(all_logs, p_fit, float(du1), float(du2), st, n_max, log_sigmas,
-                               dict(zip(names, spool_eq, strict=True)))  # fmt: skip
-    # Models within the reported intervals (identify.prediction), replayed on each held-out
-    # log and on each log whose free run failed: does a held-out free run test the fit, and is
-    # a failed one farther than the parameters' spread allows (identify.freerun)?
-    cov = prediction.reported_covariance(cv.cov_xi, pt.table, free)
-    sets = prediction.draws(values, cov, free, prediction.ENSEMBLE)
-    spreads = {
-        n: prediction.spread(
-            log, p_fit, base.u0, sets, st, n_max, runs_[n]["spools"], runs_[n]["free"]
+        # Long logs: the rows left out of the fit, their locals fitted at the fitted globals
+        # (identify.stretches); their step is taken beside the curvature.
+        part = None
+        if chosen is not None:
+            progress.start("rest of the logs")
+            t = time.perf_counter()
+            left = stretches.complement(chosen, whole[0], segment)
+            rest_logs = [stretches.cut(whole[0][s.log], s) for s in left]
+            rest_sigmas = whole[2][[s.log for s in left]]
+            part = stretches.check_rest(fr.w, segs, rest_logs, rest_sigmas, segment, base, cfg,
+                                        [whole[1][s.log] for s in left])  # fmt: skip
+            timing["rest_of_the_logs"] = time.perf_counter() - t
+            progress.finish("rest of the logs")
+
+        # The curvature, the fit's problems and the parameter table (identify.verdict, .table).
+        progress.start("fit quality")
+        p_fit, du1, du2 = core.model_of(jnp.asarray(fr.w), base, free)
+        p_fit = Params(*(float(x) for x in p_fit))
+        values = core.values_of(fr.w, free)
+        cv, leak_q = cv0, leak0
+        if fr is not scanned:  # the second opinion carried the fit to a lower optimum
+            t = time.perf_counter()
+            cv = core.curvature(fr.w, fr.deltas, segs, base, cfg, fused=chosen is not None)
+            leak_q = leak.test(cv, segs, free)
+            timing["curvature"] += time.perf_counter() - t
+        lag_q = lag.test(cv, segs, cfg.Tc)  # the pressure readings' lag (identify.lag)
+
+        rest_q = None  # what the rows left out of the fit would change (identify.stretches)
+        if part is not None:
+            rest_q = stretches.rest_step(cv.S, part, cv.cov_xi, cv.s2, free, Z95)
+        blind = tuple(n for n, v in zip(free, np.diag(cv.cov_gn), strict=True) if np.isinf(v))
+        problems, at_bound = fit_problems(fr, float(ms.c_start[0]), iters, free, values, blind)
+        # Parameters the logs cannot determine: by what they contain, then by the curvature.
+        not_determined = not_determined_at_bound(at_bound, values, free, blind) | excitation(
+            logs, base, free, {n: values[n] - base.u0 for n in free if n.startswith("u0_")}
         )
-        for n, log in all_logs.items()
-        if n in heldout_names or freerun.failed(runs_[n])
-    }
-    for n in runs_:
-        if freerun.failed(runs_[n]):
-            runs_[n] = freerun.allow_parameters(runs_[n], all_logs[n], log_sigmas[n],
-                                                spreads[n].ms)  # fmt: skip
-    heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
-    for n, log in zip(heldout_names, heldout, strict=True):
-        q = prediction.judge(log, runs_[n], p_fit, base.u0, sets, st, n_max, spreads[n])
-        heldout_quality[n]["free_run_determined"] = q
-        if not q["determined"]:
-            heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])
-    traces_.update(h_traces)
-    adequate = adequacy(stats, cv.s2, runs_, lag_q, rest_q, leak_q)
-    verdicts = data_verdicts(adequate, not_determined, cv.s2)  # apart from the fit's problems
-    timing["fit_quality"] = time.perf_counter() - t
-    progress.finish("curvature and fit quality")
+        # The friction terms' intervals from the cost's own rise (identify.profile).
+        t = time.perf_counter()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            effect = dict(zip(free, np.diag(cv.cov_xi) / np.diag(cv.cov_gn), strict=True))
+        prof = profile.intervals(fr, segs, base, cfg, cv.s2, effect, values)
+        timing["profile"] = time.perf_counter() - t
+        pt = parameter_table(cv, values, free, base, p_fit, at_bound, not_determined, prof)
+        not_determined = pt.not_determined
 
-    stretch_q = stretches.summary(chosen, whole[0], whole[1], max_fit_s, rest_q)
-    if rest_q is not None and not rest_q["passed"]:
-        problems.append(stretches.line(rest_q, stretch_q["fitted_s"], stretch_q["logs_s"]))
-
-    second: dict = {"solver": "none (disabled)"}
-    if second_opinion:
-        second, disagreements = second_summary(runs, values, free, adopted, fr.cost)
-        problems += disagreements
-    timing["total"] = time.perf_counter() - t0
-    status = status_of(problems, adequate["adequate"], not not_determined)
-    problems += verdicts
-    report = IdentificationReport(**{
-        "status": status,
-        "problems": problems,
-        "free": list(free),
-        "logs": names,
-        "heldout_logs": heldout_names,
-        "stretches": stretch_q,
-        "parameters": pt.table,
-        "valve_nulls": {n: values[n] for n in free if n.startswith("u0_")},
-        "flow_gain": pt.flow_gain,
-        "correlation": {"names": list(free), "matrix": pt.corr},
-        "identifiability": {
-            "verdict": " ".join(pt.verdict_lines),
-            "pairs": pt.pairs,
-            "not_determined": pt.poorly,
-            "poorly_determined": pt.poor_list,
-        },
-        "fit": quality,
-        "heldout_fit": heldout_quality,
-        "adequacy": adequate,
-        "initial_spools": record.initial_spools(names, logs, du1, du2, spool_eq, base.u0),
-        "noise_model": record.noise_model(names, noise_est, sigmas, stats, cv),
-        "optimizer": record.optimizer(
-            ms, fr, scans, segs, encoder_rest, free=free, segment=segment, starts=starts,
-            search_iters=search_iters, seed=seed, iters=iters,
-        ),
-        "second_opinion": second,
-        "timing_s": timing,
-        "params": as_dict(p_fit),
-    })  # fmt: skip
-    if any(n.startswith("u0_") for n in free):
-        report.params_note = (
-            "params.json has one valve null u0; it holds the mean of the fitted u0_1 and u0_2"
+        # Fit quality, the figures' traces, the free-run test on every log (identify.freerun); a
+        # held-out log's free run is its validation (its initial spools are not fitted: of at rest
+        # for the first voltages and at null, the one whose free run is closer to the log, chosen
+        # per log and reported).
+        t = time.perf_counter()
+        n_max = -(-max(len(log) for log in logs + heldout) // FREE_RUN_PAD) * FREE_RUN_PAD
+        seg_tr, free_tr, spool_eq, r_final = traces.fitted(
+            fr, segs, base, cfg, logs, p_fit, float(du1), float(du2), st, n_max
         )
-        p_fit = p_fit._replace(
-            u0=float(np.mean([values.get("u0_1", base.u0), values.get("u0_2", base.u0)]))
-        )
-        report.params = as_dict(p_fit)
-    if warm:
-        report.optimizer["search"] = {
-            "method": "none: Levenberg-Marquardt went on from fits of the same segments, their"
-            " globals, locals and friction modes (identify.starts._warm)",
-            "equation_error": report.optimizer["search"]["equation_error"],
-            "start_values": [core.values_of(x.w, free) for x in warm],
-            "final_costs": [float(c) for c in ms.final],
+        stats = residual_stats(r_final, segs, names, cv.dof)
+        quality = _fit_quality(names, logs, seg_tr, free_tr)
+        traces_ = {
+            n: {"t": np.asarray(log.t), "seg": s, "free": f, "log": log}
+            for n, log, s, f in zip(names, logs, seg_tr, free_tr, strict=True)
         }
-    return Identification(p_fit, report, traces_, ok=not problems, problems=problems, fit=fr)
+        h_noise = [noise.estimate(log, assumed) for log in heldout]
+        all_logs = dict(zip(names + heldout_names, logs + heldout, strict=True))
+        log_sigmas = {n: {c: q[c]["sigma"] for c in noise.CHANNELS}
+                      for n, q in zip(all_logs, noise_est + h_noise, strict=True)}  # fmt: skip
+        runs_ = freerun.check_logs(all_logs, p_fit, float(du1), float(du2), st, n_max, log_sigmas,
+                                   dict(zip(names, spool_eq, strict=True)))  # fmt: skip
+        # Models within the reported intervals (identify.prediction), replayed on each held-out
+        # log and on each log whose free run failed: does a held-out free run test the fit, and is
+        # a failed one farther than the parameters' spread allows (identify.freerun)?
+        cov = prediction.reported_covariance(cv.cov_xi, pt.table, free)
+        sets = prediction.draws(values, cov, free, prediction.ENSEMBLE)
+        spreads = {
+            n: prediction.spread(
+                log, p_fit, base.u0, sets, st, n_max, runs_[n]["spools"], runs_[n]["free"]
+            )
+            for n, log in all_logs.items()
+            if n in heldout_names or freerun.failed(runs_[n])
+        }
+        for n in runs_:
+            if freerun.failed(runs_[n]):
+                runs_[n] = freerun.allow_parameters(runs_[n], all_logs[n], log_sigmas[n],
+                                                    spreads[n].ms)  # fmt: skip
+        heldout_quality, h_traces = freerun.heldout(runs_, heldout_names, heldout)
+        for n, log in zip(heldout_names, heldout, strict=True):
+            q = prediction.judge(log, runs_[n], p_fit, base.u0, sets, st, n_max, spreads[n])
+            heldout_quality[n]["free_run_determined"] = q
+            if not q["determined"]:
+                heldout_quality[n]["note"] = prediction.line(n, q, runs_[n]["rms_z_m"])
+        traces_.update(h_traces)
+        adequate = adequacy(stats, cv.s2, runs_, lag_q, rest_q, leak_q)
+        verdicts = data_verdicts(adequate, not_determined, cv.s2)  # apart from the fit's problems
+        timing["fit_quality"] = time.perf_counter() - t
+        progress.finish("fit quality")
+
+        stretch_q = stretches.summary(chosen, whole[0], whole[1], max_fit_s, rest_q)
+        if rest_q is not None and not rest_q["passed"]:
+            problems.append(stretches.line(rest_q, stretch_q["fitted_s"], stretch_q["logs_s"]))
+
+        second: dict = {"solver": "none (disabled)"}
+        if second_opinion:
+            second, disagreements = second_summary(runs, values, free, adopted, fr.cost)
+            problems += disagreements
+        timing["total"] = took + time.perf_counter() - t1
+        status = status_of(problems, adequate["adequate"], not not_determined)
+        problems += verdicts
+        report = IdentificationReport(**{
+            "status": status,
+            "problems": problems,
+            "free": list(free),
+            "logs": names,
+            "heldout_logs": heldout_names,
+            "stretches": stretch_q,
+            "parameters": pt.table,
+            "valve_nulls": {n: values[n] for n in free if n.startswith("u0_")},
+            "flow_gain": pt.flow_gain,
+            "correlation": {"names": list(free), "matrix": pt.corr},
+            "identifiability": {
+                "verdict": " ".join(pt.verdict_lines),
+                "pairs": pt.pairs,
+                "not_determined": pt.poorly,
+                "poorly_determined": pt.poor_list,
+            },
+            "fit": quality,
+            "heldout_fit": heldout_quality,
+            "adequacy": adequate,
+            "initial_spools": record.initial_spools(names, logs, du1, du2, spool_eq, base.u0),
+            "noise_model": record.noise_model(names, noise_est, sigmas, stats, cv),
+            "optimizer": record.optimizer(
+                ms, fr, scans, segs, encoder_rest, free=free, segment=segment, starts=starts,
+                search_iters=search_iters, seed=seed, iters=iters,
+            ),
+            "second_opinion": second,
+            "timing_s": timing,
+            "params": as_dict(p_fit),
+        })  # fmt: skip
+        if any(n.startswith("u0_") for n in free):
+            report.params_note = (
+                "params.json has one valve null u0; it holds the mean of the fitted u0_1 and u0_2"
+            )
+            p_fit = p_fit._replace(
+                u0=float(np.mean([values.get("u0_1", base.u0), values.get("u0_2", base.u0)]))
+            )
+            report.params = as_dict(p_fit)
+        if warm:
+            report.optimizer["search"] = {
+                "method": "none: Levenberg-Marquardt went on from fits of the same segments, their"
+                " globals, locals and friction modes (identify.starts._warm)",
+                "equation_error": report.optimizer["search"]["equation_error"],
+                "start_values": [core.values_of(x.w, free) for x in warm],
+                "final_costs": [float(c) for c in ms.final],
+            }
+        return Identification(p_fit, report, traces_, ok=not problems, problems=problems, fit=fr)
+
+    return _Fitted(p0, scanned, scanned.cost, leak0, took, partial(judge, scanned))
 
 
-_ATTEMPT = inspect.signature(_attempt)
+_ATTEMPT = inspect.signature(_fitted).replace(return_annotation="Identification")
 identify.__signature__ = _ATTEMPT.replace(  # type: ignore[attr-defined]
     parameters=[
         *_ATTEMPT.parameters.values(),

@@ -10,26 +10,29 @@ STAGES = (
     ("search", 0.14),
     ("Levenberg-Marquardt", 0.34),
     ("scans", 0.6),
+    ("curvature and leak test", 0.3),
     ("second opinion", 0.15),
     ("rest of the logs", 0.0),  # set by its size: :func:`shares`
-    ("curvature and fit quality", 0.44),
+    ("fit quality", 0.14),
 )
 """The stages and their typical shares of a first run's time, compilation included (a user's
 first run is the one that waits longest): the bundled logs' ``stages_first_run_s`` in
 ``bench/identify_results.json`` (Levenberg-Marquardt 23.6 s, scans 39.5 s, second opinion
 6.3 s, curvature, profile and fit quality 30.4 s, most of it the forward-mode Jacobian's
-compilation), the long logs' in ``bench/identify_long_*results.json`` (second opinion 0.4 to
-0.6 of Levenberg-Marquardt's time)."""
+compilation, the curvature's: 17.0 s of 28.6 on a family-25 EPYC, 2026-12-24), the long logs'
+in ``bench/identify_long_*results.json`` (second opinion 0.4 to 0.6 of Levenberg-Marquardt's
+time)."""
 REST_FIXED = 0.3
-"""The share of the rest of a long log (:mod:`identify.stretches`) for its compilations, the
-forward-mode Jacobian's among them (then no longer the curvature's) ..."""
+"""The share of the rest of a long log (:mod:`identify.stretches`) for its compilations ..."""
 REST_PER_FIT = 0.004
 """... and per length of the fit it checks (a chunk of the fit's segment count). Measured on a
 random rig's open-loop PRBS fitted on 15 s (``bench.identify_long --rig 5``): the rest took
 0.99 times Levenberg-Marquardt's time for 105 s of rest (7 chunks), 1.31 times for 585 s (39)."""
 CURVATURE_AFTER_REST = 0.12
-"""The curvature stage's share once the rest has compiled its Jacobian (the same long logs:
-22 s against Levenberg-Marquardt's 61 s)."""
+"""The fit quality's share on long logs (the same long logs: curvature and fit quality 22 s
+against Levenberg-Marquardt's 61 s, after the rest had compiled the forward-mode Jacobian;
+since the curvature runs before the rest, its compilation is the curvature's and the rest's
+share is not measured again: an estimate on the long side)."""
 
 
 def shares(rest_chunks: float | None) -> dict[str, float]:
@@ -38,7 +41,7 @@ def shares(rest_chunks: float | None) -> dict[str, float]:
     out = dict(STAGES)
     if rest_chunks is not None:
         out["rest of the logs"] = REST_FIXED + REST_PER_FIT * rest_chunks
-        out["curvature and fit quality"] = CURVATURE_AFTER_REST
+        out["fit quality"] = CURVATURE_AFTER_REST
     return out
 
 

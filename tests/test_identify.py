@@ -288,28 +288,49 @@ def _attempt_of(status: str, cost: float, leak: dict | None = None,
     return fit.Identification(p, report)  # type: ignore[arg-type]
 
 
-def _leak_shown(t1: float, t2: float) -> dict:
-    return {"shown": True, "G_kg_per_s_Pa": [3e-11, 2e-11], "t": [t1, t2]}
+def _patch(monkeypatch, attempt) -> None:
+    """identify's attempts replaced by ``attempt(logs, base, **kw)``, which returns what
+    :func:`_attempt_of` does: its fit's cost and leak test known before it is judged."""
+
+    def fitted(logs, base, **kw):
+        res = attempt(logs, base, **kw)
+        cost, leak = res.report.optimizer["fit"]["cost"], res.report.adequacy["leak"]
+        return fit._Fitted(res.params, None, cost, leak, 1.0, lambda: res)
+
+    monkeypatch.setattr(fit, "_fitted", fitted)
 
 
-@pytest.mark.parametrize(("cost2", "kept"), [(900.0, "leaky"), (1100.0, "sealed")])
-def test_a_leak_the_test_shows_is_fitted_from_the_fit_and_the_estimates(monkeypatch, cost2,
-                                                                         kept):  # fmt: skip
+def _leak_shown(t1: float, t2: float, shown: bool = True) -> dict:
+    """A leak test's estimates at ``t1 t2`` standard errors (uncorrelated), ``shown`` or only
+    significant."""
+    return {"shown": shown, "G_kg_per_s_Pa": [3e-11, 2e-11], "t": [t1, t2],
+            "chi2": t1**2 + t2**2}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("cost2", "kept", "shown"),
+    [(900.0, "leaky", True), (1100.0, "sealed", True), (900.0, "leaky", False)],
+)
+def test_a_significant_leak_is_fitted_from_the_fit_and_the_estimates(monkeypatch, cost2, kept,
+                                                                     shown):  # fmt: skip
+    """Fitted whether or not the test shows it moving a parameter (``shown``)."""
     calls = []
-    fitted = Params(Fc=11.0, Cd=0.55, G1=1e-11)  # a leak the parameter file gave, held
+    given = Params(G1=1e-11)  # a leak the parameter file gave, held
+    fitted = given._replace(Fc=11.0, Cd=0.55)
 
     def attempt(logs, base, **kw):
         calls.append((base, kw))
         if len(calls) == 1:
-            return _attempt_of("inadequate", 1000.0, _leak_shown(6.0, 1.5), fitted)
+            return _attempt_of("inadequate", 1000.0, _leak_shown(6.0, 1.5, shown), fitted)
         return _attempt_of("ok", cost2)
 
-    monkeypatch.setattr(fit, "_attempt", attempt)
-    res = fit.identify([], free=("Fc", "Cd"), stream=None)
+    _patch(monkeypatch, attempt)
+    res = fit.identify([], given, free=("Fc", "Cd"), stream=None)
     assert len(calls) == 2  # the sealed fit, refused for its leak, is not tried again
     base, kw = calls[1]
     assert kw["free"] == ("Fc", "Cd", "G1")  # chamber 2's leak was not significant on its own
-    assert (base.Fc, base.Cd, base.G1, base.G2) == (11.0, 0.55, 1e-11 + 3e-11, 0.0)
+    # the given values (the second opinion's start) with the leak beyond the plant's own
+    assert base == given._replace(G1=1e-11 + 3e-11)
     leak_fit = res.report.optimizer["leak_fit"]
     assert leak_fit["fitted"] == ["G1"] and leak_fit["sealed_fit"]["cost"] == 1000.0
     assert res.report.status == ("ok" if kept == "leaky" else "inadequate")
@@ -319,13 +340,13 @@ def test_a_leak_the_test_shows_is_fitted_from_the_fit_and_the_estimates(monkeypa
 @pytest.mark.parametrize(
     ("leak", "status", "fit_leaks"),
     [(None, "ok", True), (_leak_shown(-6.0, -5.0), "inadequate", True),
-     (_leak_shown(6.0, 6.0), "inadequate", False)],
+     (_leak_shown(6.0, 6.0), "inadequate", False), (_leak_shown(3.0, 3.0, False), "ok", True)],
 )  # fmt: skip
-def test_no_leak_is_fitted_where_the_test_shows_none_or_none_positive_or_asked_not_to(
+def test_no_leak_is_fitted_where_the_test_finds_none_or_none_positive_or_asked_not_to(
     monkeypatch, leak, status, fit_leaks
 ):
     calls = []
-    monkeypatch.setattr(fit, "_attempt", lambda logs, base, **kw: calls.append(kw) or
+    _patch(monkeypatch, lambda logs, base, **kw: calls.append(kw) or
                         _attempt_of(status, 1.0, leak))  # fmt: skip
     res = fit.identify([], stream=None, retry_starts=0, fit_leaks=fit_leaks)
     assert len(calls) == 1 and "leak_fit" not in res.report.optimizer
@@ -346,7 +367,7 @@ def test_a_refused_fit_is_tried_again_from_more_starts(monkeypatch, first, secon
         calls.append(kw)
         return _attempt_of(*(first if len(calls) == 1 else second))
 
-    monkeypatch.setattr(fit, "_attempt", attempt)
+    _patch(monkeypatch, attempt)
     res = fit.identify([], starts=2, seed=21, refine_starts=2, stream=None)
     assert [(c["starts"], c["seed"], c["refine_starts"]) for c in calls] == [
         (2, 21, 2),
@@ -363,7 +384,7 @@ def test_a_refused_fit_is_tried_again_from_more_starts(monkeypatch, first, secon
 @pytest.mark.parametrize("status", ["ok", "not_determined"])
 def test_an_accepted_or_undetermined_fit_is_not_tried_again(monkeypatch, status):
     calls = []
-    monkeypatch.setattr(fit, "_attempt", lambda logs, base, **kw: calls.append(kw) or
+    _patch(monkeypatch, lambda logs, base, **kw: calls.append(kw) or
                         _attempt_of(status, 1.0))  # fmt: skip
     res = fit.identify([], stream=None)
     assert len(calls) == 1 and "retry" not in res.report.optimizer
@@ -371,7 +392,7 @@ def test_an_accepted_or_undetermined_fit_is_not_tried_again(monkeypatch, status)
 
 def test_no_second_attempt_when_asked_for_none_or_the_first_was_long(monkeypatch):
     calls = []
-    monkeypatch.setattr(fit, "_attempt", lambda logs, base, **kw: calls.append(kw) or
+    _patch(monkeypatch, lambda logs, base, **kw: calls.append(kw) or
                         _attempt_of("inadequate", 1.0))  # fmt: skip
     assert "retry" not in fit.identify([], retry_starts=0, stream=None).report.optimizer
     monkeypatch.setattr(fit, "RETRY_MAX_S", -1.0)  # every first attempt "too long"
@@ -531,8 +552,8 @@ def test_recovers_truth_without_the_leak(tmp_path, capsys, small_logs):
     status = identify_cli([*small_logs, "--starts", "2", "--search-iters", "3", "--out", str(out)])
     captured = capsys.readouterr()
     assert status == 0, captured.err
-    assert "identify [3/6] Levenberg-Marquardt (elapsed" in captured.err  # one line a stage
-    assert "identify [4/6] scans" in captured.err and "s left)" in captured.err
+    assert "identify [3/7] Levenberg-Marquardt (elapsed" in captured.err  # one line a stage
+    assert "identify [4/7] scans" in captured.err and "s left)" in captured.err
     assert "iter" not in captured.err
     assert "Fc = " in captured.out and "(95 %)" in captured.out  # the values with intervals
     params = json.loads((out / "params.json").read_text())

@@ -39,8 +39,8 @@ def test_the_estimate_is_exact_when_the_stages_take_their_shares(monkeypatch, re
             assert int(left.group(1)) == pytest.approx(left_true[k], abs=0.51), line
 
 
-def test_a_long_rest_gets_a_larger_share_and_the_curvature_a_smaller():
+def test_a_long_rest_gets_a_larger_share_and_the_fit_quality_a_smaller():
     whole, short, long = progress.shares(None), progress.shares(7.0), progress.shares(39.0)
     assert whole["rest of the logs"] == 0.0
     assert 0.0 < short["rest of the logs"] < long["rest of the logs"]
-    assert long["curvature and fit quality"] < whole["curvature and fit quality"]
+    assert long["fit quality"] < whole["fit quality"]
