@@ -22,8 +22,9 @@ estimates both ``G_i`` with everything else refitted. The logs show a flow the m
 when the two are jointly significant (chi^2 with 2 degrees of freedom above
 :data:`CHI2_LEAK`) and refitting with them moves some fitted parameter by more than
 :data:`MOVE_MIN` of its standard error (the step's difference from the globals' own step
-without them): a leak that would change no interval does not matter to the result. Where it
-matters, ``identify`` fits it (``identify.fit.identify``).
+without them): a leak that would change no interval does not matter to the result, and a sealed
+fit (``--sealed``) stands with it. ``identify`` fits every significant leak, whether it matters
+or not (``identify.fit._with_leaks``: the move was knife-edge as a rule for fitting).
 
 What it found (``tests/test_identify_leak.py`` has problems built there; figures of
 2026-12-24, the exact columns of a8fe276):

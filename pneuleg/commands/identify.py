@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--free",
         metavar="LIST",
         help=f"parameters to fit (default {' '.join(core.DEFAULT_FREE)}; also u0_1 u0_2, and"
-        " the chambers' leaks G1 G2, otherwise fitted where the leak test shows one)",
+        " the chambers' leaks G1 G2, otherwise fitted where the leak test finds one)",
     )
     parser.add_argument("--starts", type=int, default=4, metavar="N", help="vmapped starts (4)")
     parser.add_argument(
@@ -61,8 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sealed",
         action="store_true",
-        help="keep the chambers as the parameters give them: a leak the test shows refuses the"
-        " fit (exit 3) instead of being fitted",
+        help="keep the chambers as the parameters give them: a leak the test finds refuses the"
+        " fit (exit 3) where it moves a parameter by more than its standard error, instead of"
+        " being fitted",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--flow", choices=FLOW_FORMS, default="iso6358", help="valve flow form")
