@@ -257,15 +257,19 @@ def levenberg_marquardt(
     ]
 
 
-CONTINUATIONS = 1
+CONTINUATIONS = 3
 """How many more times a Levenberg-Marquardt run that stopped on its iteration limit goes on
 from where it stopped (:func:`continue_at_limit`): a fit still falling at its limit is not
-an optimum. One more run converged each such fit measured: a scan's run on the random plant 1
-of ``bench.identify_random --seed 2013`` (11 iterations more, :func:`identify.scans._continued`)
-and the multi-start's final fit of its plant 6 (4 more, :mod:`identify.starts`). And the
-second opinion's: on the bundled logs the fit with the leaks from the sealed fit at half
-chi-square 7299.32 went from 7216.98 to 7095.10 in the 60 iterations from the second
-solver's lower optimum (:func:`identify.second.consult`) and was reported failed."""
+an optimum. One more run converged each such fit measured first: a scan's run on the random
+plant 1 of ``bench.identify_random --seed 2013`` (11 iterations more,
+:func:`identify.scans._continued`) and the multi-start's final fit of its plant 6 (4 more,
+:mod:`identify.starts`). The second opinion's did not: on the bundled logs, the fit with the
+leaks from the sealed fit at half chi-square 7299.32 (7217.21 after its scans), the run from
+the second solver's lower optimum (:func:`identify.second.consult`) fell from 7096.22 to
+7095.69 in its 60 iterations and to 7095.08 in 60 more, still by 0.029 over the last five
+(the test's 0.01: a long valley), and four of ``bench.identify_starts``' ten guesses that
+reached it were reported failed (2026-12-24, the Zen 5 machine); 18 iterations more converged
+it at 7094.92. Three: each costs only where a run stops on its limit."""
 
 
 def continue_at_limit(fit: FitResult, segs: Segments, base: Params, cfg: Config, max_iter: int,

@@ -58,7 +58,8 @@ def test_a_converged_run_is_not_continued_and_a_second_stop_on_the_limit_is_repo
                            60, None)  # fmt: skip
     assert len(calls) == 1 and fit is done
 
-    limit = [_fit([0.5, 0.25], 20.0 - k, 60, False, True, [20.0 - k]) for k in range(3)]
+    limit = [_fit([0.5, 0.25], 20.0 - k, 60, False, True, [20.0 - k])
+             for k in range(1 + lm_module.CONTINUATIONS)]  # fmt: skip
     lm, calls = _fake_lm(limit)
     monkeypatch.setattr(scans, "levenberg_marquardt", lm)
     monkeypatch.setattr(lm_module, "levenberg_marquardt", lm)
