@@ -192,7 +192,9 @@ def _with_leaks(first: _Fitted | Identification, base: Params, free: tuple[str, 
     equation-error start ends at half chi-square 7299.32, where the leak (chi^2 161) moves
     ``Cd`` by 0.87 standard errors, and at 7190.94 (the second opinion's) by 1.23; 8 of the 10
     random guesses of ``bench.identify_starts`` (2026-12-24, 19:53) ended sealed at 7188 to
-    7299, the 2 with the leak fitted at 7097 and 7107."""
+    7299, the 2 with the leak fitted at 7097 and 7107. With every significant leak fitted,
+    all 10 end with it, at 7093 to 7126 (22:55, on a Zen 5 machine, where the rule of before
+    left 7 of the 10 sealed)."""
     q = first.leak if isinstance(first, _Fitted) else first.report.adequacy.get("leak")
     if not q or not leak.significant(q):
         return None
