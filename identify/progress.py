@@ -28,7 +28,7 @@ REST_PER_FIT = 0.004
 """... and per length of the fit it checks (a chunk of the fit's segment count). Measured on a
 random rig's open-loop PRBS fitted on 15 s (``bench.identify_long --rig 5``): the rest took
 0.99 times Levenberg-Marquardt's time for 105 s of rest (7 chunks), 1.31 times for 585 s (39)."""
-CURVATURE_AFTER_REST = 0.12
+FIT_QUALITY_AFTER_REST = 0.12
 """The fit quality's share on long logs (the same long logs: curvature and fit quality 22 s
 against Levenberg-Marquardt's 61 s, after the rest had compiled the forward-mode Jacobian;
 since the curvature runs before the rest, its compilation is the curvature's and the rest's
@@ -37,11 +37,11 @@ share is not measured again: an estimate on the long side)."""
 
 def shares(rest_chunks: float | None) -> dict[str, float]:
     """Each stage's share: :data:`STAGES`', with ``rest_chunks`` (the rest's length over the
-    fit's, None: no stretches) the rest's and the curvature's set as they then are."""
+    fit's, None: no stretches) the rest's and the fit quality's set as they then are."""
     out = dict(STAGES)
     if rest_chunks is not None:
         out["rest of the logs"] = REST_FIXED + REST_PER_FIT * rest_chunks
-        out["fit quality"] = CURVATURE_AFTER_REST
+        out["fit quality"] = FIT_QUALITY_AFTER_REST
     return out
 
 
