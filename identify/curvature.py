@@ -12,9 +12,12 @@ from pneuleg_jax import Params
 from .coords import dxi_dw
 from .jacobian import jacobian_ad_b, jacobian_ad_fused_b
 from .model import _arrays
-from .normal import _blocks
 from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, n_real_segments
 
+RIDGE = 1e-9
+"""Ridge added to each segment's locals' normal matrix (in their scaled units,
+:data:`identify.segments.LOCAL_SCALE`) where they are eliminated: a local the segment does not
+see (the initial spools of a segment that is not a log's first) stays at zero."""
 NULL_EIG = 1e-13
 """Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
 KEEP_MIN = 1e-9
@@ -57,13 +60,26 @@ def schur(r, Jg, Jl, n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def schur_parts(r, Jg, Jl) -> tuple[np.ndarray, np.ndarray]:
     """Each segment's share of :func:`schur`'s ``S`` (S, n, n) (they sum to it) and its score
-    ``g_s`` (S, n), the locals eliminated."""
-    Hgg_s = jnp.einsum("sri,srj->sij", Jg, Jg)
-    _, _, Hgl, Hll, _ = _blocks(r, Jg, Jl)
-    Hll_inv = jnp.linalg.inv(Hll + 1e-9 * jnp.eye(N_LOCAL))
-    S_s = Hgg_s - jnp.einsum("sij,sjk,slk->sil", Hgl, Hll_inv, Hgl)
-    bl = jnp.einsum("sri,sr->si", Jl, r)
-    g = jnp.einsum("sri,sr->si", Jg, r) - jnp.einsum("sij,sjk,sk->si", Hgl, Hll_inv, bl)
+    ``g_s`` (S, n), the locals eliminated.
+
+    Formed from a QR factorisation of each segment's ``[Jl Jg r]`` with the locals' ridge
+    (:data:`RIDGE`) as extra rows: ``R`` = [[R11 R12 c1], [0 R22 c2], ...] gives ``S_s =
+    R22^T R22`` and ``g_s = R22^T c2``, the same as ``Hgg - Hgl Hll^-1 Hlg`` and ``Jg^T r -
+    Hgl Hll^-1 Jl^T r`` in exact arithmetic, but positive semi-definite by construction.
+    Formed from the normal matrices, the difference cancels to rounding noise of ``Hgg``
+    scaled by ``Hll``'s condition: on seed 13's plant 2 of bench.identify_random (both
+    leaks fitted) it gave ``S`` an eigenvalue of -4.9e3 beside a largest of 5.3e7, and every
+    parameter was reported not determined."""
+    n_s, _, n = Jg.shape
+    ridge = jnp.broadcast_to(
+        np.sqrt(RIDGE) * jnp.eye(N_LOCAL, N_LOCAL + n + 1), (n_s, N_LOCAL, N_LOCAL + n + 1)
+    )
+    A = jnp.concatenate([jnp.concatenate([Jl, Jg, r[..., None]], axis=-1), ridge], axis=1)
+    R = jnp.linalg.qr(A, mode="r")
+    R22 = R[:, N_LOCAL : N_LOCAL + n, N_LOCAL : N_LOCAL + n]
+    c2 = R[:, N_LOCAL : N_LOCAL + n, -1]
+    S_s = jnp.einsum("ski,skj->sij", R22, R22)
+    g = jnp.einsum("ski,sk->si", R22, c2)
     return np.asarray(S_s), np.asarray(g)
 
 
