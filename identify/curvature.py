@@ -12,12 +12,9 @@ from pneuleg_jax import Params
 from .coords import dxi_dw
 from .jacobian import jacobian_ad_b, jacobian_ad_fused_b
 from .model import _arrays
+from .normal import RIDGE
 from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, n_real_segments
 
-RIDGE = 1e-9
-"""Ridge added to each segment's locals' normal matrix (in their scaled units,
-:data:`identify.segments.LOCAL_SCALE`) where they are eliminated: a local the segment does not
-see (the initial spools of a segment that is not a log's first) stays at zero."""
 NULL_EIG = 1e-13
 """Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
 KEEP_MIN = 1e-9

@@ -11,6 +11,7 @@ from pneuleg_jax import Params, valve
 from .coords import values_of
 from .jacobian import local_jacobian_b, residuals_b
 from .model import _arrays
+from .normal import RIDGE
 from .segments import LOCAL_SCALE, N_LOCAL, N_SEGMENT_LOCAL, Config, Segments
 
 SWITCH_GAIN = 1.0
@@ -37,7 +38,7 @@ def _local_lm_step(r, Jl, lam):
     """Each segment's damped Gauss-Newton step (B, S, 6), damping ``lam`` (B, S)."""
     H = jnp.einsum("bsri,bsrj->bsij", Jl, Jl)
     diag = jnp.diagonal(H, axis1=-2, axis2=-1) + 1e-9
-    H = H + (lam[..., None] * diag)[..., None] * jnp.eye(N_LOCAL) + 1e-9 * jnp.eye(N_LOCAL)
+    H = H + (lam[..., None] * diag)[..., None] * jnp.eye(N_LOCAL) + RIDGE * jnp.eye(N_LOCAL)
     g = jnp.einsum("bsri,bsr->bsi", Jl, r)
     return -jnp.linalg.solve(H, g[..., None])[..., 0]
 

@@ -7,6 +7,11 @@ import jax.numpy as jnp
 
 from .segments import N_LOCAL
 
+RIDGE = 1e-9
+"""Ridge added to each segment's locals' normal matrix (in their scaled units,
+:data:`identify.segments.LOCAL_SCALE`) where they are eliminated: a local the segment does not
+see (the initial spools of a segment that is not a log's first) stays at zero."""
+
 
 def _blocks(r, Jg, Jl):
     Hgg = jnp.einsum("sri,srj->ij", Jg, Jg)
@@ -30,7 +35,7 @@ def lm_step(r, Jg, Jl, lam, dg, dl):
     Hgg, bg, Hgl, Hll, bl = _blocks(r, Jg, Jl)
     dg_diag = dg + 1e-12 * jnp.max(dg)
     dl_diag = dl + 1e-9
-    Hll_d = Hll + lam * jax.vmap(jnp.diag)(dl_diag) + 1e-9 * jnp.eye(N_LOCAL)
+    Hll_d = Hll + lam * jax.vmap(jnp.diag)(dl_diag) + RIDGE * jnp.eye(N_LOCAL)
     Hll_inv = jnp.linalg.inv(Hll_d)
     S = Hgg + lam * jnp.diag(dg_diag) - jnp.einsum("sij,sjk,slk->il", Hgl, Hll_inv, Hgl)
     rhs = bg - jnp.einsum("sij,sjk,sk->i", Hgl, Hll_inv, bl)
@@ -42,7 +47,7 @@ def lm_step(r, Jg, Jl, lam, dg, dl):
 @jax.jit
 def local_gn_step(r, Jl):
     """Gauss-Newton step of each segment's locals with the globals held, (S, 6)."""
-    Hll = jnp.einsum("sri,srj->sij", Jl, Jl) + 1e-9 * jnp.eye(N_LOCAL)
+    Hll = jnp.einsum("sri,srj->sij", Jl, Jl) + RIDGE * jnp.eye(N_LOCAL)
     bl = jnp.einsum("sri,sr->si", Jl, r)
     return -jnp.linalg.solve(Hll, bl[..., None])[..., 0]
 

@@ -1,7 +1,7 @@
 """The globals' Schur complement per segment (``identify.curvature.schur_parts``) against the
 normal-matrix formula it replaces, where that formula can be trusted, and where it cannot: a
-global almost wholly explained by a segment's locals (as a friction term by a segment's initial
-velocity), where ``Hgg - Hgl Hll^-1 Hlg`` cancels to rounding noise."""
+global almost wholly explained by a segment's locals, where ``Hgg - Hgl Hll^-1 Hlg`` cancels to
+rounding noise."""
 
 import numpy as np
 from hypothesis import given, settings
