@@ -17,9 +17,10 @@ from .segments import N_LOCAL, N_SEGMENT_LOCAL, Config, Segments, n_real_segment
 
 NULL_EIG = 1e-13
 """Eigenvalues of the Schur complement below this fraction of the largest count as unseen."""
-KEEP_MIN = 1e-9
-"""A direction in which the fit without one segment keeps less than this fraction of the whole
-fit's information is that segment's alone (:func:`jackknife`)."""
+MOVE_MAX = 1.0
+"""The largest expected one-step move of a segment's deletion, in the globals' coordinates
+``xi`` (an e-fold of a positive parameter), that :func:`jackknife` takes as the fit without it;
+beyond, the direction is that segment's alone."""
 LOAD_MIN = 0.1
 """A parameter lies along such a direction when it is at least this much of its unit vector."""
 
@@ -80,19 +81,28 @@ def schur_parts(r, Jg, Jl) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(S_s), np.asarray(g)
 
 
-def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
+def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray, s2: float = 1.0) -> np.ndarray:
     """The delete-one-segment jackknife covariance (n, n) of the globals: the fit without
     segment ``s`` moves them by about ``(S - S_s)^-1 g_s`` (one Newton step), and the spread
     of those moves over the ``real`` segments is the covariance (CR3: unlike the sandwich, it
     does not shrink where a few segments hold most of a parameter's information).
 
-    Where one segment holds all that the logs say in some direction (a single break-away for
-    ``F_s``), ``S - S_s`` is singular there and the fit without it is not defined: the
-    parameters along that direction get an infinite variance. That is decided in ``S``'s own
-    metric, by the fraction of information ``S - S_s`` keeps (:data:`KEEP_MIN`), not by a
-    pseudo-inverse's cutoff (``pinv`` drops singular values below 1e-15 of the largest: such a
-    direction either vanished from the moves, the parameter then reported determined, or
-    survived as rounding noise blown up, depending on the last bits)."""
+    Where one segment holds nearly all that the logs say in some direction (a single
+    break-away for ``F_s``), the fit without it is not defined there, or so far away that one
+    Newton step says nothing about it: the parameters along that direction get an infinite
+    variance. In ``S``'s whitened metric, let ``S - S_s`` keep the fraction ``f`` of the
+    information along a direction ``u`` (``W u`` in ``xi``). The segment's score along ``u``
+    has the variance ``s2 (1 - f)`` (``s2`` the residual variance), so its deletion moves
+    the globals along ``W u`` by a standard deviation of ``|W u| sqrt(s2 (1 - f)) / f``;
+    where that exceeds :data:`MOVE_MAX`, the direction is lost. It is the leverage, not the
+    residual: a segment that keeps ``f`` = 6.6e-7 (the issue's full design, plant 7, one of
+    143 segments) moves ``xi`` by 3.3e3, and that one move was 94..99 % of every parameter's
+    variance, while the 24-sigma score of a segment the model fits badly (plant 4, ``f`` =
+    0.11, expected 0.09, moved 2.2) is the spread the jackknife is there to show. Decided in
+    ``S``'s own metric, not by a pseudo-inverse's cutoff (``pinv`` drops singular values below
+    1e-15 of the largest: such a direction either vanished from the moves, the parameter then
+    reported determined, or survived as rounding noise blown up, depending on the last
+    bits)."""
     S_s, g = S_s[real], g[real]
     S = S_s.sum(axis=0)
     S = 0.5 * (S + S.T)
@@ -101,13 +111,15 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray) -> np.ndarray:
     W = V[:, seen] / np.sqrt(ev[seen])  # W^T S W = I: the directions S sees, whitened
     A = np.einsum("ia,sij,jb->sab", W, S[None] - S_s, W)
     f, U = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))  # fractions kept without s
-    lost = f < KEEP_MIN
+    dirs = np.einsum("ia,sac->sci", W, U)  # (S, c, n): the directions u in xi, W u
+    reach = np.linalg.norm(dirs, axis=2) * np.sqrt(s2 * np.clip(1.0 - f, 0.0, None))
+    lost = ~(reach <= MOVE_MAX * f)  # f <= 0 (rounding) included
     y = np.einsum("sac,sa->sc", U, g @ W) / np.where(lost, np.inf, f)
     d = np.einsum("sac,sc->sa", U, y) @ W.T
     d = d - d.mean(axis=0)
     G = len(g)
     cov = (G - 1) / G * d.T @ d
-    dirs = np.einsum("ia,sac->sci", W, U)[lost]  # the lost directions in xi
+    dirs = dirs[lost]
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     held = np.any(np.abs(dirs) > LOAD_MIN, axis=0)
     cov[held, :] = 0.0
@@ -164,7 +176,7 @@ def curvature(
     seen = ev > NULL_EIG * max(ev.max(), 1e-300)
     S_inv = (V[:, seen] / ev[seen]) @ V[:, seen].T
     blind = np.any(np.abs(V[:, ~seen]) > 1e-6, axis=1)
-    cov_robust = jackknife(S_s, g, np.asarray(segs.log_index) >= 0)
+    cov_robust = jackknife(S_s, g, np.asarray(segs.log_index) >= 0, s2)
     cov_gn = s2 * S_inv
     for cov in (cov_robust, cov_gn):
         cov[blind, :] = cov[:, blind] = 0.0

@@ -87,3 +87,32 @@ def test_a_parameter_one_cluster_holds_is_not_determined_however_the_inverse_rou
     Jg2[1, :, 2] = rng.normal(size=M)
     S2, g2 = schur_parts(r, Jg2, Jl)
     assert np.all(np.isfinite(jackknife(S2, g2, real)))
+
+
+def test_a_parameter_the_other_clusters_barely_see_is_held_by_one():
+    """The third parameter seen by the other 39 clusters at 1e-4 of its weight in the first:
+    without the first cluster the fit keeps ~4e-7 of what it knows about it, and one Newton
+    step to that fit moves it by ~300 of its standard deviations (garbage that would swamp
+    every correlated parameter's spread). The jackknife gives it an infinite variance and keeps
+    the others as they are without the third parameter's column; seen at 0.3 of the weight
+    elsewhere, it is finite and near its sampling spread."""
+    rng = np.random.default_rng(5)
+    _, r, Jg, Jl = _draw(rng)
+    Jg[:, :, 2] = rng.normal(size=(G, M)) + 0.8 * Jg[:, :, 0]  # correlated with the first
+    real = np.ones(G, bool)
+    base = jackknife(*schur_parts(r, Jg[..., :2], Jl), real)
+    for scale, lost in ((1e-4, True), (0.3, False)):
+        J = Jg.copy()
+        J[1:, :, 2] *= scale
+        S_s, g = schur_parts(r, J, Jl)
+        cov = jackknife(S_s, g, real)
+        gn = np.linalg.inv(S_s.sum(axis=0))
+        if lost:
+            assert np.isinf(cov[2, 2]) and np.all(cov[:2, 2] == 0.0), cov
+            # the first two: their spread without the lost direction, within sampling noise of
+            # the two-parameter fit's (the directions differ only by the third's share)
+            ratio = np.sqrt(np.diag(cov)[:2] / np.diag(base))
+            assert np.all((0.5 < ratio) & (ratio < 2.0)), ratio
+        else:
+            ratio = np.sqrt(np.diag(cov) / np.diag(gn))
+            assert np.all(np.isfinite(cov)) and np.all((0.3 < ratio) & (ratio < 3.0)), ratio
