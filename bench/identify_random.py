@@ -313,6 +313,12 @@ def main(argv: list[str] | None = None) -> int:
         "--n-sub", type=int, default=None, help="the identifier's substeps (default: its own)"
     )
     ap.add_argument(
+        "--count-z", type=float, metavar="M", help="every rig's encoder count [m] (default: drawn)"
+    )
+    ap.add_argument(
+        "--lsb-p", type=float, metavar="PA", help="every rig's pressure step [Pa] (default: drawn)"
+    )
+    ap.add_argument(
         "--calibrate", action="store_true", help="the free-run test's calibration (true model)"
     )
     ap.add_argument(
@@ -374,6 +380,11 @@ def main(argv: list[str] | None = None) -> int:
         n_logs = int(rng.integers(1, args.max_logs + 1))
         durations = rng.uniform(args.min_s, args.max_s, n_logs)
         rig, runs, held_run = random_rig.draw_case(rng, effect, n_logs, durations)
+        # other sensors on the same rig and design: the draws after this one are unchanged
+        rig = rig._replace(
+            count_z=rig.count_z if args.count_z is None else args.count_z,
+            lsb_p=rig.lsb_p if args.lsb_p is None else args.lsb_p,
+        )
         logs = [random_rig.simulate(rig, r, rng) for r in runs]
         held = random_rig.simulate(rig, held_run, rng)
         t = time.perf_counter()
