@@ -95,11 +95,12 @@ def jackknife(S_s: np.ndarray, g: np.ndarray, real: np.ndarray, s2: float = 1.0)
     has the variance ``s2 (1 - f)`` (``s2`` the residual variance), so its deletion moves
     the globals along ``W u`` by a standard deviation of ``|W u| sqrt(s2 (1 - f)) / f``;
     where that exceeds :data:`MOVE_MAX`, the direction is lost. It is the leverage, not the
-    residual: a segment that keeps ``f`` = 6.6e-7 (the issue's full design, plant 7, one of
-    143 segments) moves ``xi`` by 3.3e3, and that one move was 94..99 % of every parameter's
-    variance, while one segment's 24-sigma pull on the globals (plant 4, ``f`` = 0.11, expected
-    0.09, moved 2.2; the fitted values 11..34 % off the truth) is the spread the jackknife is
-    there to show (both of ``bench.identify_random --seed 2027`` with the issue's full design).
+    residual: a segment that keeps ``f`` = 6.6e-7 (the issue's full design, plant 7 at the
+    optimum of 22b66da's run, one of 143 segments) moves ``xi`` by 3.3e3, and that one move
+    was 94..99 % of every parameter's variance, while one segment's 24-sigma pull on the
+    globals (plant 4, ``f`` = 0.11, expected 0.09, moved 2.2; the fitted values 11..34 % off
+    the truth) is the spread the jackknife is there to show (both of
+    ``bench.identify_random --seed 2027`` with the issue's full design).
     Decided in ``S``'s own metric, not by a pseudo-inverse's cutoff (``pinv`` drops singular
     values below 1e-15 of the largest: such a direction either vanished from the moves, the
     parameter then reported determined, or survived as rounding noise blown up, depending on
