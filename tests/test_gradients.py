@@ -68,7 +68,11 @@ def _check_open(u1, u2, z0, p10, p20):
     return tr
 
 
-@pytest.mark.parametrize("kp_scale", [1.0, 3.0], ids=["ordinary", "saturated"])
+@pytest.mark.parametrize(
+    "kp_scale",
+    # saturated: 86 s of the suite's 16 min on 2 cores (2026-12-25), kept for `make test-slow`
+    [pytest.param(1.0, id="ordinary"), pytest.param(3.0, id="saturated", marks=pytest.mark.slow)],
+)
 def test_closed_loop_gradients(kp_scale):
     """The paper's move (0.15 s) with the paper's gains, and with 3x Kp so that valve 2
     saturates at 10 V for the first periods."""

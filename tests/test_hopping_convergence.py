@@ -173,6 +173,7 @@ def test_reference_bounces_once_and_lands_again(ref):
     assert 0.002 < apex[1] < 0.05
 
 
+@pytest.mark.slow  # 81 s of the suite's 16 min on 2 cores (2026-12-25): `make test-slow`
 def test_apex_and_hop_period_converge_to_the_reference_as_the_substep_shrinks(ref):
     td_r, lo_r, apex_r = ref
     period_r, apex1_r = td_r[1] - td_r[0], apex_r[1]
