@@ -329,6 +329,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--resummarize", type=Path, metavar="FILE", help="recompute a run's summary")
     args = ap.parse_args(argv)
+    for flag, v in (("--count-z", args.count_z), ("--lsb-p", args.lsb_p)):
+        if v is not None and not (v > 0.0 and math.isfinite(v)):
+            ap.error(f"{flag} {v!r}: a sensor's step must be a positive number")
+        if v is not None and args.calibrate:
+            ap.error(f"{flag} has no effect with --calibrate (its rigs keep their drawn sensors)")
     if args.resummarize:
         from identify import freerun
 

@@ -45,3 +45,15 @@ def test_short_randomized_benchmark_reports_no_wrong_answer_as_ok(tmp_path):
     assert len(doc["plants"]) == 2
     assert all(p["status"] != "crashed" for p in doc["plants"]), doc["plants"]
     assert doc["summary"]["wrong_answers_reported_ok"] == 0
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--count-z", "0"], ["--lsb-p", "-1"], ["--count-z", "nan"], ["--calibrate", "--lsb-p", "1"]],
+)
+def test_a_sensor_override_that_cannot_apply_is_refused_before_any_run(args, tmp_path, capsys):
+    out = tmp_path / "x.json"
+    with pytest.raises(SystemExit) as e:
+        identify_random.main([*args, "--out", str(out)])
+    assert e.value.code == 2 and not out.exists()
+    assert args[-2] in capsys.readouterr().err  # the message names the flag
