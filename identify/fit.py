@@ -538,8 +538,8 @@ def _fitted(
 
         # Fit quality, the figures' traces, the free-run test on every log (identify.freerun); a
         # held-out log's free run is its validation (its initial spools are not fitted: of at rest
-        # for the first voltages and at null, the one whose free run is closer to the log, chosen
-        # per log and reported).
+        # for the first voltages and at null, the one that passes the test best, chosen per log
+        # and reported).
         t = time.perf_counter()
         n_max = -(-max(len(log) for log in logs + heldout) // FREE_RUN_PAD) * FREE_RUN_PAD
         seg_tr, free_tr, spool_eq, r_final = traces.fitted(

@@ -35,15 +35,14 @@ fitted nulls (``identify.initial``), a leak, every determined value within 0.8 %
 p1's T 31.9 from the start alone, 7.6 with the draws' 2.0 kPa.
 
 A log whose piston moves at its first row (a log cut from a longer run) has no known start: a
-free run from rest says nothing about the model there, and the log is not tested (reported).
-The initial spools: of at rest for the first voltages, at null and, for a fitted log, as the
-fit estimated them, the one whose free run is closer to the log (a held-out log has the first
-two). The third is what a log cut from a longer run needs, a long log's stretch above all: its
-spools at the first row are wherever the voltages before it left them. Measured on a random
-rig's PRBS stretch that starts at rest (``bench.random_rig``, the rig integrated as the
-identifier is, the fit's intervals all holding the truth): from rest p2's T was 29.6, from the
-fitted spools about 1.
-"""
+free run from rest says nothing about the model there, and the log is not tested (reported). The
+initial spools: of at rest for the first voltages, at null and, for a fitted log, as the fit
+estimated them, the one whose largest ``T`` is smallest (:func:`check_log`; for a log not
+tested, whose free run is closest over the noise; a held-out log has the first two). The third
+is what a log cut from a longer run needs, a long log's stretch above all: its spools at the
+first row are wherever the voltages before it left them. Measured on a random rig's PRBS stretch
+that starts at rest (``bench.random_rig``, the rig integrated as the identifier is, the fit's
+intervals all holding the truth): from rest p2's T was 29.6, from the fitted spools about 1."""
 
 from __future__ import annotations
 
@@ -62,14 +61,15 @@ T_MAX = 12.0
 """Free-run error over (noise + start spread), per channel, above which a log is not explained.
 Calibrated on the TRUE model of 40 fresh rigs of ``bench.random_rig`` without unmodelled effect
 (``python -m bench.identify_random --calibrate --plants 40 --seed 1013``, every log that starts
-at rest, 68 logs; ``bench/identify_random_verdict.json`` "calibration"): the largest T per plant
-is below 1.8 in 29 of 40 and below 5 in 37, but the tail is heavy (11.0, 11.4, 11.5: held-out
-steps replayed open loop whose piston sticks elsewhere, one pressure after a cut): at 12 none of
-the 40 alarms (at 5, 3 of 40; at 3, 8 of 40). Checked on 40 further rigs it had not seen
-(``--seed 2013``, 72 logs; "calibration_validation"): none alarms at 12 (largest 9.3; at 5, 2
-of 40; at 3, 11 of 40), so 0 false alarms in 40 fresh plants (95 % upper bound 7 %). The price:
-only gross free-run failures are caught (``bench/identify_random_verdict.json`` "summary",
-"free_run_test")."""
+at rest, 68 logs; ``bench/identify_random_verdict.json`` "calibration", rerun when the initial
+spools came to be chosen by the test, :func:`check_log`): the largest T per plant is below 1.8
+in 29 of 40 and below 5 in 38, but the tail is heavy (11.0, 11.5: a held-out step and a
+pre-triggered one replayed open loop whose piston sticks elsewhere; a cut step's 11.4 from rest
+is 2.6 at null now): at 12 none of the 40 alarms (at 5, 2 of 40; at 3, 7 of 40). Checked on 40
+further rigs it had not seen (``--seed 2013``, 72 logs; "calibration_validation"): none alarms
+at 12 (largest 9.4; at 5, 2 of 40; at 3, 11 of 40), so 0 false alarms in 40 fresh plants (95 %
+upper bound 7 %). The price: only gross free-run failures are caught
+(``bench/identify_random_verdict.json`` "summary", "free_run_test")."""
 START_ROWS = 10  # the piston must show no count change over a log's first rows to be tested
 SEED = 0  # the ensemble's perturbations are drawn from this seed: the verdict is repeatable
 
@@ -81,17 +81,11 @@ def starts_at_rest(log: RigLog) -> bool:
 
 
 def replay(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
-           sigma: dict[str, float], fitted=None):  # fmt: skip
-    """The free run with the initial spools (rest, null or, given, ``fitted``: two voltage
-    equivalents, :func:`identify.traces.free_run`) closer to the log: (run, choice)."""
+           fitted=None) -> dict[str, tuple[dict, object]]:  # fmt: skip
+    """The free runs from each initial spools on offer (rest, null and, given, ``fitted``: two
+    voltage equivalents, :func:`identify.traces.free_run`): by name, (run, spools)."""
     options = {"rest": "rest", "null": "null"} | ({} if fitted is None else {"fitted": fitted})
-    runs = {k: free_run(log, p, du1, du2, st, n_max, v) for k, v in options.items()}
-    err = {
-        k: sum(float(np.mean((f[c] - getattr(log, c)) ** 2)) / sigma[c] ** 2 for c in sigma)
-        for k, f in runs.items()
-    }
-    pick = min(err, key=err.get)
-    return runs[pick], pick, options[pick]
+    return {k: (free_run(log, p, du1, du2, st, n_max, v), v) for k, v in options.items()}
 
 
 def spread(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_max: int,
@@ -132,20 +126,42 @@ def check_log(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_ma
               sigma: dict[str, float], fitted=None) -> dict:  # fmt: skip
     """One log's free run (``free``, with the ``initial_spools`` chosen; ``fitted``: the fit's
     estimate of them, for a fitted log) and its test: ``T`` per channel, the position RMS [m],
-    ``passed``; ``tested: False`` with the reason where the log's start is unknown."""
-    free, pick, spools = replay(log, p, du1, du2, st, n_max, sigma, fitted)
-    out = {"free": free, "initial_spools": pick, "spools": spools,
-           "rms_z_m": float(np.sqrt(np.mean((free["z"] - log.z) ** 2)))}  # fmt: skip
+    ``passed``; ``tested: False`` with the reason where the log's start is unknown.
+
+    The initial spools are a nuisance the log does not show, so each on offer is tried and the
+    one with the smallest largest ``T`` is kept, judged with its own spread (every start's
+    ensemble is run). Chosen by the error over the noise alone, the position would decide (its
+    noise is a fraction of a count, a stick-slip piston's error a millimetre): on the randomized
+    benchmark (``--seed 2027``, plant 16, a closed-loop step recorded from its 189th period) the
+    true model's free run from rest was closer in z (0.18 against 0.83 mm RMS at null) and
+    p2's ``T`` 13.4 against 0.8 at null, whose perturbed starts spread as far as its z error."""
+    runs = replay(log, p, du1, du2, st, n_max, fitted)
     if not starts_at_rest(log):
-        return out | {"tested": False, "reason": "the piston moves at its first row"}
-    s = spread(log, p, du1, du2, st, n_max, sigma, spools, free)
-    t = statistic(free, log, sigma, s)
-    return out | {
+        err = {k: sum(float(np.mean((f[c] - getattr(log, c)) ** 2)) / sigma[c] ** 2 for c in sigma)
+               for k, (f, _) in runs.items()}  # fmt: skip
+        pick = min(err, key=err.get)
+        free, spools = runs[pick]
+        return _run(free, pick, spools, log) | {
+            "tested": False, "reason": "the piston moves at its first row"
+        }  # fmt: skip
+    tests = {}
+    for k, (free, spools) in runs.items():
+        s = spread(log, p, du1, du2, st, n_max, sigma, spools, free)
+        tests[k] = (s, statistic(free, log, sigma, s))
+    pick = min(tests, key=lambda k: max(tests[k][1].values()))
+    (free, spools), (s, t) = runs[pick], tests[pick]
+    return _run(free, pick, spools, log) | {
         "tested": True,
         "T": t,
         "passed": max(t.values()) <= T_MAX,
         "spread_rms": {c: float(np.sqrt(v)) for c, v in s.items()},
+        "T_by_spools": {k: max(v[1].values()) for k, v in tests.items()},
     }
+
+
+def _run(free: dict, pick: str, spools, log: RigLog) -> dict:
+    return {"free": free, "initial_spools": pick, "spools": spools,
+            "rms_z_m": float(np.sqrt(np.mean((free["z"] - log.z) ** 2)))}  # fmt: skip
 
 
 def failed(q: dict) -> bool:

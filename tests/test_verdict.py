@@ -117,6 +117,36 @@ def test_a_fitted_log_cut_mid_transient_is_replayed_from_its_fitted_spools():
     assert "spools" not in freerun.report({"a": with_fit})["a"]
 
 
+def test_the_initial_spools_are_chosen_by_the_test_not_by_the_position_alone():
+    """A closed-loop step of a random rig (``bench.random_rig``, the benchmark's ``--seed 2027``
+    plant 16, the TRUE model) recorded from its 189th period, piston at rest, spools wherever
+    the controller had them. From rest its free run is closer in z (0.18 mm RMS against 0.83
+    mm at null: over the noise, a fifth of a count, that decides the sum) but p2's T is 13.4;
+    at null, whose perturbed starts spread as far, every T is below 5. Chosen over the noise
+    alone, rest was taken and a correct model refused; now every start on offer is tested and
+    null kept."""
+    from bench import random_rig
+    from identify import core, noise
+    from pneuleg_jax import Settings
+
+    rng = np.random.default_rng([2027, 16])
+    n_logs = int(rng.integers(1, 6))
+    rig, runs, _ = random_rig.draw_case(rng, None, n_logs, rng.uniform(0.5, 5, n_logs))
+    logs = [random_rig.simulate(rig, r, rng, pad_to=6000) for r in runs[:3]]  # one compilation
+    log, st = logs[2], Settings()
+    assert runs[2].kind == "cut" and runs[2].skip == 189 and freerun.starts_at_rest(log)
+    assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
+    sigma = {c: q["sigma"] for c, q in noise.estimate(log, assumed).items()}
+    du1, du2 = rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
+    n = len(log)
+    runs_ = freerun.replay(log, rig.p, du1, du2, st, n, None)
+    z_err = {k: float(np.mean((f["z"] - log.z) ** 2)) for k, (f, _) in runs_.items()}
+    assert z_err["rest"] < z_err["null"]  # the old choice: rest
+    q = freerun.check_log(log, rig.p, du1, du2, st, n, sigma)
+    assert q["T_by_spools"]["rest"] > freerun.T_MAX, q["T_by_spools"]
+    assert q["initial_spools"] == "null" and q["passed"] and max(q["T"].values()) < 5.0, q["T"]
+
+
 def test_fs_at_its_lower_bound_is_not_determined_not_a_failed_fit():
     """Fs / Fc at 1, the model's own bound (no static friction above the Coulomb friction
     seen), leaves Fs not determined and the fit not failed; at the upper bound (5), or Fs at a
