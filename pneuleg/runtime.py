@@ -19,15 +19,19 @@ class CommandError(Exception):
 
 
 CACHE_DIR = Path("~/.cache/pneuleg/jax")
-"""Default persistent compilation cache (``--cache-dir``)."""
+"""Default persistent compilation cache (``--cache-dir``), unless ``PNEULEG_CACHE_DIR`` names
+another (the test suite's own, so that it neither reads nor fills the user's)."""
+CACHE_ENV = "PNEULEG_CACHE_DIR"
 
 
 def add_cache_dir(parser: argparse.ArgumentParser) -> None:
+    default = os.environ.get(CACHE_ENV, str(CACHE_DIR))
     parser.add_argument(
         "--cache-dir",
-        default=str(CACHE_DIR),
+        default=default,
         metavar="DIR",
-        help=f"persistent XLA compilation cache ('' for none; default {CACHE_DIR})",
+        help=f"persistent XLA compilation cache ('' for none; default {default}, from"
+        f" ${CACHE_ENV} when set)",
     )
 
 

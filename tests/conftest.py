@@ -23,6 +23,17 @@ HARD_N = 3000
 HARD_START = {"z0": 0.125, "p10": 0.2e6, "p20": 0.2e6}
 
 
+@pytest.fixture(scope="session", autouse=True)
+def own_compilation_cache(tmp_path_factory):
+    """The commands' compilation cache (``pneuleg.runtime``) in this run's temporary folder,
+    which pytest removes with its old runs: the suite neither reuses nor fills the user's, so a
+    second run is as cold as CI's clean clone. Under xdist the workers' folders share a parent:
+    one cache for the run. Subprocesses inherit it from the environment."""
+    base = tmp_path_factory.getbasetemp()
+    folder = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "compilation-cache"
+    os.environ["PNEULEG_CACHE_DIR"] = str(folder)
+
+
 @pytest.fixture(scope="session")
 def hard_case():
     """Voltages (N+1 rows) and start of the hard open-loop case, and its SciPy reference."""

@@ -184,6 +184,24 @@ def test_a_cache_folder_that_cannot_be_made_is_reported_and_skipped(tmp_path, ca
     assert jax.config.jax_compilation_cache_dir == before
 
 
+def test_the_cache_folder_defaults_to_the_environment_then_the_home(monkeypatch):
+    """``PNEULEG_CACHE_DIR`` (this suite's own, tests/conftest.py) is the default where set, the
+    user's ``~/.cache/pneuleg/jax`` where not; ``--cache-dir`` wins over both."""
+    import argparse
+
+    from pneuleg.runtime import CACHE_DIR, add_cache_dir
+
+    def parsed(*argv):
+        ap = argparse.ArgumentParser()
+        add_cache_dir(ap)
+        return ap.parse_args(list(argv)).cache_dir
+
+    monkeypatch.setenv("PNEULEG_CACHE_DIR", "/somewhere/else")
+    assert parsed() == "/somewhere/else" and parsed("--cache-dir", "") == ""
+    monkeypatch.delenv("PNEULEG_CACHE_DIR")
+    assert parsed() == str(CACHE_DIR)
+
+
 def test_python_m_runs_the_console_script(tmp_path):
     # bench.tune_bench (and users without the console script on PATH) run it this way.
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
