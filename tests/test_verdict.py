@@ -121,10 +121,10 @@ def test_the_initial_spools_are_chosen_by_the_test_not_by_the_position_alone():
     """A closed-loop step of a random rig (``bench.random_rig``, the benchmark's ``--seed 2027``
     plant 16, the TRUE model) recorded from its 189th period, piston at rest, spools wherever
     the controller had them. From rest its free run is closer in z (0.18 mm RMS against 0.83
-    mm at null: over the noise, a fifth of a count, that decides the sum) but p2's T is 13.4;
-    at null, whose perturbed starts spread as far, every T is below 5. Chosen over the noise
-    alone, rest was taken and a correct model refused; now every start on offer is tested and
-    null kept."""
+    mm at null: over z's noise, a fraction of a 5 um count, that outweighs the pressures) but
+    p2's T is 13.4; at null, whose perturbed starts spread as far, every T is below 5. Chosen
+    over the noise alone, rest was taken and a correct model refused; now every start on offer
+    is tested and null kept."""
     from bench import random_rig
     from identify import core, noise
     from pneuleg_jax import Settings
