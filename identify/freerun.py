@@ -137,8 +137,8 @@ def check_log(log: RigLog, p: Params, du1: float, du2: float, st: Settings, n_ma
     p2's ``T`` 13.4 against 0.8 at null, whose perturbed starts spread as far as its z error."""
     runs = replay(log, p, du1, du2, st, n_max, fitted)
     if not starts_at_rest(log):
-        err = {k: sum(float(np.mean((f[c] - getattr(log, c)) ** 2)) / sigma[c] ** 2 for c in sigma)
-               for k, (f, _) in runs.items()}  # fmt: skip
+        alone = dict.fromkeys(noise.CHANNELS, 0.0)  # the error over the noise alone
+        err = {k: sum(statistic(f, log, sigma, alone).values()) for k, (f, _) in runs.items()}
         pick = min(err, key=err.get)
         free, spools = runs[pick]
         return _run(free, pick, spools, log) | {
