@@ -224,6 +224,45 @@ def _with_leaks(first: _Fitted | Identification, base: Params, free: tuple[str, 
     return leaky, more, tuple(added), warm
 
 
+RESEAL_GAIN = 5.0
+"""Where the fit with the leaks ends more than this many times the leak test's predicted gain
+(half its chi^2) below the sealed fit, the sealed fit stopped in a poorer basin, and its leak
+test, a score test that holds at the sealed optimum, was not made at one: the sealed fit is
+done again from the leaky fit's optimum and tested there (:func:`_resealed`). The bundled
+logs' real leak gains at most 2.6 times (chi^2 161; half chi-square 7299 or 7191 sealed, 7093
+to 7126 with the leak); the issue's full design of ``bench.identify_random --seed 2027``,
+plant 24 (no leak), gained 7000 times (chi^2 20.1 at a sealed cost of 144666; 5022 with
+``G2``, which the logs then hardly constrained; from the truth, the sealed fit's leak test
+read chi^2 6.3)."""
+
+
+def _resealed(leaky: Identification, a: dict, more: tuple[str, ...], cost: float, q: dict):
+    """``(fit, record)``: the sealed fit (arguments ``a``) done again from the optimum of the
+    fit with the leaks ``leaky`` (globals ``more``; its leaks dropped, its locals and friction
+    modes kept) where that one ended :data:`RESEAL_GAIN` times the sealed leak test ``q``'s
+    predicted gain below the sealed fit's ``cost``; ``fit`` (a :class:`_Fitted`) where it ends
+    below ``cost`` and its own leak test finds no significant leak, else None; ``record``
+    what was found (None where it was not tried)."""
+    cost2 = leaky.report.optimizer["fit"]["cost"]
+    gain = cost - cost2
+    if leaky.fit is None or not gain > RESEAL_GAIN * 0.5 * q["chi2"]:
+        return None, None
+    free = a["free"]
+    values = core.values_of(leaky.fit.w, more)
+    warm = leaky.fit._replace(w=core.w_of({k: values[k] for k in free}, free))
+    if a["stream"] is not None:
+        print(f"identify: the fit with the leaks ended {gain:.6g} below the sealed one, more"
+              f" than its leak test's chi^2 {q['chi2']:.3g} can explain; the sealed fit again"
+              " from there", file=a["stream"], flush=True)  # fmt: skip
+    again = _fitted(**(a | {"warm": (warm,)}))
+    ok = again.cost < cost and not leak.significant(again.leak)
+    record = {"cost": again.cost, "leak_test": again.leak, "kept": ok,
+              "why": f"the fit with the leaks ended {gain:.6g} below the sealed fit, more than"
+              f" {RESEAL_GAIN:g} times its leak test's predicted gain (chi^2 / 2 ="
+              f" {0.5 * q['chi2']:.3g}): the sealed fit was not at the sealed optimum"}  # fmt: skip
+    return (again if ok else None), record
+
+
 def identify(
     logs: list[RigLog],
     base: Params = _DEFAULT_PARAMS,
@@ -271,6 +310,7 @@ def identify(
     if stream is not None:
         print(f"identify: the logs show a leak (identify.leak); fitting {' '.join(leaky[2])}"
               " beside the others", file=stream, flush=True)  # fmt: skip
+    a_sealed = a
     a = a | {"base": leaky[0], "free": leaky[1], "warm": leaky[3]}
     t = time.perf_counter()
     second = _retried(_attempt(**a), time.perf_counter() - t, a | {"warm": ()}, retry_starts)
@@ -279,21 +319,33 @@ def identify(
     if first is None and not cost2 < fitted.cost:
         first = fitted.judge()
     cost = fitted.cost if first is None else first.report.optimizer["fit"]["cost"]
-    kept = second if cost2 < cost else first
-    assert kept is not None
     sealed = {"status": "not judged (the fit with the leaks replaced it)", "cost": cost,
               "leak_test": fitted.leak}  # fmt: skip
     if first is not None:
         sealed |= {"status": first.report.status, "leak_test": first.report.adequacy["leak"]}
+    method = ("the sealed fit's leak test found a significant leak (identify.leak); the chambers"
+              f" whose leak it put above {LEAK_T_FIT:g} standard errors are fitted beside the"
+              " others")  # fmt: skip
+    again, resealed = _resealed(second, a_sealed, leaky[1], cost, sealed["leak_test"])
+    if again is not None:
+        res = _retried(again.judge(), again.seconds, a_sealed, retry_starts)
+        res.report.optimizer["leak_fit"] = {
+            "fitted": [], "kept": "sealed, fitted again from the fit with the leaks",
+            "sealed_fit": sealed, "with_the_leaks": {"fitted": list(leaky[2]), "cost": cost2},
+            "resealed": resealed, "method": method,
+        }  # fmt: skip
+        return res
+    kept = second if cost2 < cost else first
+    assert kept is not None
     kept.report.optimizer["leak_fit"] = {
         "fitted": list(leaky[2]),
         "kept": "with the leaks" if kept is second else "sealed (the fit with the leaks ended"
         f" higher, at cost {cost2:.8g})",
         "sealed_fit": sealed,
-        "method": "the sealed fit's leak test found a significant leak (identify.leak);"
-        " the chambers whose leak it put above"
-        f" {LEAK_T_FIT:g} standard errors are fitted beside the others",
+        "method": method,
     }  # fmt: skip
+    if resealed is not None:
+        kept.report.optimizer["leak_fit"]["resealed"] = resealed
     kept.report.timing_s["sealed_fit"] = (
         fitted.seconds if first is None else first.report.timing_s["total"]
     )

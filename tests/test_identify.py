@@ -337,6 +337,65 @@ def test_a_significant_leak_is_fitted_from_the_fit_and_the_estimates(monkeypatch
     assert leak_fit["kept"].startswith("with" if kept == "leaky" else "sealed")
 
 
+@pytest.mark.parametrize(("again_chi2", "kept"), [(2.0, "resealed"), (30.0, "leaky")])
+def test_a_leak_fit_far_below_the_sealed_one_refits_sealed_from_its_optimum(
+    monkeypatch, again_chi2, kept
+):
+    """The sealed fit's leak test at a poorer optimum (cost 1000, chi^2 20: a gain of 10
+    predicted, 600 found): the sealed fit again from the leaky optimum (its leak dropped, its
+    locals kept) is the result where its own test finds no leak; otherwise the leaky fit."""
+    calls = []
+    free, more = ("Fc", "Cd"), ("Fc", "Cd", "G1")
+    leaky = {"Fc": 11.0, "Cd": 0.55, "G1": 4e-11}
+    deltas = np.full((3, 6), 0.25)
+    leaky_fit = lm.FitResult(core.w_of(leaky, more), deltas, np.ones(3, bool), 400.0, 500.0, 5,
+                             True, [])  # fmt: skip
+
+    def attempt(logs, base, **kw):
+        calls.append(kw)
+        if len(calls) == 1:
+            return _attempt_of("inadequate", 1000.0, _leak_shown(4.0, 2.0))
+        if len(calls) == 2:
+            res = _attempt_of("ok", 400.0)
+            return fit.Identification(res.params, res.report, fit=leaky_fit)
+        t = np.sqrt(again_chi2)
+        return _attempt_of("ok", 401.0, _leak_shown(t, 0.0) | {"chi2": again_chi2})
+
+    _patch(monkeypatch, attempt)
+    res = fit.identify([], free=free, stream=None, retry_starts=0)
+    assert len(calls) == 3 and calls[1]["free"] == more
+    assert calls[2]["free"] == free and len(calls[2]["warm"]) == 1
+    warm = calls[2]["warm"][0]
+    assert core.values_of(warm.w, free) == pytest.approx({"Fc": 11.0, "Cd": 0.55})
+    assert np.array_equal(warm.deltas, deltas)
+    leak_fit = res.report.optimizer["leak_fit"]
+    assert leak_fit["resealed"]["cost"] == 401.0 and leak_fit["resealed"]["kept"] == (
+        kept == "resealed"
+    )
+    assert res.report.optimizer["fit"]["cost"] == (401.0 if kept == "resealed" else 400.0)
+    assert leak_fit["fitted"] == ([] if kept == "resealed" else ["G1"])
+
+
+def test_a_leak_fit_within_its_predicted_gain_is_not_refitted_sealed(monkeypatch):
+    """The leak's gain as its test predicts (cost 1000 to 950, chi^2 20 predicting 10: within
+    RESEAL_GAIN times): the leaky fit is the result, no third fit."""
+    calls = []
+    more = ("Fc", "Cd", "G1")
+    w = core.w_of({"Fc": 11.0, "Cd": 0.55, "G1": 4e-11}, more)
+
+    def attempt(logs, base, **kw):
+        calls.append(kw)
+        if len(calls) == 1:
+            return _attempt_of("inadequate", 1000.0, _leak_shown(4.0, 2.0))
+        res = _attempt_of("ok", 1000.0 - 0.99 * fit.RESEAL_GAIN * 10.0)
+        fr = lm.FitResult(w, np.zeros((1, 6)), np.ones(1, bool), 960.0, 990.0, 5, True, [])
+        return fit.Identification(res.params, res.report, fit=fr)
+
+    _patch(monkeypatch, attempt)
+    res = fit.identify([], free=("Fc", "Cd"), stream=None, retry_starts=0)
+    assert len(calls) == 2 and "resealed" not in res.report.optimizer["leak_fit"]
+
+
 @pytest.mark.parametrize(
     ("leak", "status", "fit_leaks"),
     [(None, "ok", True), (_leak_shown(-6.0, -5.0), "inadequate", True),
