@@ -26,27 +26,6 @@ without them): a leak that would change no interval does not matter to the resul
 fit (``--sealed``) stands with it. ``identify`` fits every significant leak, whether it matters
 or not (``identify.fit._with_leaks``: the move was knife-edge as a rule for fitting).
 
-Held chambers under a controller (:func:`holds`, :func:`level_only`). Where the piston rests
-through a segment while the commands vary, a controller holds both chambers, and a leak and a
-null offset are both a mass flow into a fixed volume at a fixed pressure: their columns differ
-only by what the controller's answer to the pressure noise does inside the segment (it feeds
-the readings back into the voltages). That part of the leak's column is correlated with the
-noise the fit leaves, and with the nulls eliminated it biases the test: at the truth of the
-issue's full design's plant 18 (``bench.identify_random --seed 2027 --max-logs 5 --min-s 0.5
---max-s 5``; no leak; its two moves into the top stop, each held there for 2 s, chamber 1 at
-its dead volume), every segment's locals set to the true states, three noise draws gave
-chi^2 65, 38 and 37; with the controller fed the noise-free pressures (the noise in the record
-only) 3.5, 3.0 and 4.3; with the nulls held (the locals alone eliminated) 2.7, 0.1 and 2.1. The
-fit itself: chi^2 23.1 from the truth, G1 at 4.8 standard errors (29.4 at the search's
-optimum), G1 fitted. So in such a segment, where the nulls are free, the test keeps only the
-part of the leak's columns that the segment's own null and local columns span: what tells a
-leak from a null offset there is the pressure each hold sits at, not the wobble inside one.
-Plant 18: chi^2 0.10. The leaks it shows stay: seed 2013's plant 2 131 -> 128, seed 13's plant
-2 38.9 -> 38.1, plant 11 3493 -> 3491 (leaving the holds out instead lost seed 13's plant 2,
-chi^2 6.9). The nulls known (the bundled logs), nothing is held against the leak, and the
-holds' columns stay whole. An open-loop log whose piston sticks while the commands step counts
-as held too: the test loses what the pressure's steps inside such a segment would say.
-
 What it found (``tests/test_identify_leak.py`` has problems built there; figures of
 2026-12-24, the exact columns of a8fe276):
 - the bundled logs (nulls known, their leak ``G = 1.7e-11`` in both chambers): ``G_1 = 1.47e-11
@@ -95,7 +74,7 @@ def test(cv: Curvature, segs: Segments, free: tuple[str, ...]) -> dict:
     assert cv.Ja is not None
     fitted = [k in free for k in LEAKS]
     # a fitted leak's column is 0 (the fitted value replaces the plant's, identify.coords)
-    cols = level_only(np.asarray(cv.Ja) * G_UNIT * ~np.array(fitted), cv, segs, free)
+    cols = np.asarray(cv.Ja) * G_UNIT * ~np.array(fitted)
     dx, cov, dx0 = added.step(cv, segs, cols)
     G = dx[-2:]
     # a chamber always at the atmosphere tells nothing of its leak: no estimate, no share of chi^2
@@ -122,34 +101,6 @@ def test(cv: Curvature, segs: Segments, free: tuple[str, ...]) -> dict:
         "fitted": fitted,
         "thresholds": {"chi2": CHI2_LEAK, "move_standard_errors": MOVE_MIN},
     }
-
-
-def holds(segs: Segments) -> np.ndarray:
-    """(S,) bool: the segments in which the piston rests throughout (it starts at rest and
-    every encoder reading is the first) while a command varies: a controller holding the
-    chambers (module docstring). Padding segments are not."""
-    m = np.asarray(segs.mask) > 0
-    z = np.asarray(segs.z)
-    still = np.all((z == z[:, :1]) | ~m, axis=1)
-    varies = np.zeros(len(m), bool)
-    for u in (np.asarray(segs.u1), np.asarray(segs.u2)):
-        varies |= np.where(m, u, -np.inf).max(axis=1) > np.where(m, u, np.inf).min(axis=1)
-    return m.any(axis=1) & np.asarray(segs.rest, bool) & still & varies
-
-
-def level_only(cols: np.ndarray, cv: Curvature, segs: Segments, free: tuple[str, ...]):
-    """The leak columns ``cols`` (S, R, 2) with those of each held segment (:func:`holds`)
-    replaced by their least-squares projection on that segment's null and local columns,
-    where the nulls are free (module docstring); as given where they are not."""
-    nulls = [free.index(k) for k in ("u0_1", "u0_2") if k in free]
-    held = np.flatnonzero(holds(segs))
-    if not nulls or not len(held):
-        return cols
-    assert cv.Jg is not None and cv.Jl is not None
-    B = np.concatenate([np.asarray(cv.Jg)[held][..., nulls], np.asarray(cv.Jl)[held]], axis=-1)
-    out = cols.copy()
-    out[held] = B @ (np.linalg.pinv(B) @ cols[held])
-    return out
 
 
 def _estimates(q: dict) -> str:
