@@ -258,10 +258,13 @@ def _shown(records: list[dict], test: str, effect: str, has: bool) -> str:
     """``"k of n"``: of the plants with (``has``) or without the ``effect``, those whose report's
     adequacy ``test`` (``pressure_lag``: ``identify.lag``; ``leak``: ``identify.leak``) shows
     it (runs before the test: none); a leak that was fitted (``leak_fit``) was shown by the
-    sealed fit's test."""
+    sealed fit's test, one the sealed fit done again from the leaky fit's optimum did not
+    confirm (``identify.fit._resealed``: nothing fitted) was not."""
     mine = [r for r in records if (r["effect"] == effect) == has and r["status"] != "crashed"]
-    shown = sum(bool((r.get(test) or {}).get("shown") or (test == "leak" and r.get("leak_fit")))
-                for r in mine)  # fmt: skip
+    fitted = [test == "leak" and bool((r.get("leak_fit") or {}).get("fitted")) for r in mine]
+    shown = sum(
+        bool((r.get(test) or {}).get("shown") or f) for r, f in zip(mine, fitted, strict=True)
+    )
     return f"{shown} of {len(mine)}"
 
 

@@ -57,3 +57,17 @@ def test_a_sensor_override_that_cannot_apply_is_refused_before_any_run(args, tmp
         identify_random.main([*args, "--out", str(out)])
     assert e.value.code == 2 and not out.exists()
     assert args[-2] in capsys.readouterr().err  # the message names the flag
+
+
+def test_a_leak_the_resealed_fit_did_not_confirm_is_not_counted_as_shown():
+    """``leak_shown`` counts a fitted leak as shown; one that identify.fit's resealed fit did
+    not confirm (``leak_fit`` with nothing fitted) is not."""
+    recs = [
+        {"effect": None, "status": "ok", "leak": {"shown": False}, "leak_fit": {"fitted": []}},
+        {"effect": None, "status": "ok", "leak": {"shown": False}, "leak_fit": {"fitted": ["G1"]}},
+        {"effect": None, "status": "ok", "leak": {"shown": True}},
+        {"effect": None, "status": "crashed", "leak": {"shown": True}},
+        {"effect": "leak", "status": "inadequate", "leak": None},
+    ]
+    assert identify_random._shown(recs, "leak", "leak", False) == "2 of 3"
+    assert identify_random._shown(recs, "leak", "leak", True) == "0 of 1"
