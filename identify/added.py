@@ -8,6 +8,10 @@ with everything else refitted; the cluster-robust variance over segments (at lea
 Gauss-Newton one) gives their covariance. At the optimum of the model without them the step
 is a score (Lagrange multiplier) test: whatever the columns, without the effect the estimate
 is noise of that covariance; the columns' accuracy only decides how much of an effect it sees.
+That holds where the columns do not depend on the noise. Under a controller they do (it feeds
+the readings back into the voltages the segments replay), and where a controller holds the
+chambers the leak test sees a leak that is not there (:mod:`identify.leak`, "Where it is
+wrong").
 """
 
 from __future__ import annotations

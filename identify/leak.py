@@ -26,6 +26,26 @@ without them): a leak that would change no interval does not matter to the resul
 fit (``--sealed``) stands with it. ``identify`` fits every significant leak, whether it matters
 or not (``identify.fit._with_leaks``: the move was knife-edge as a rule for fitting).
 
+Where it is wrong (open, 2026-12-25): chambers a controller holds. Where the piston rests while
+the controller holds both chambers, a leak and a null offset are both a mass flow into a fixed
+volume at a fixed pressure, and the test, with the nulls fitted, sees a leak that is not there.
+The issue's full design's plant 18 (``bench.identify_random --seed 2027 --max-logs 5 --min-s 0.5
+--max-s 5``; no leak; two moves into the top stop, each held there for 2 s, chamber 1 at its
+dead volume): chi^2 23.1 at the sealed fit from the truth (G1 at 4.8 standard errors, carried by
+some 80 held segments, each a small share of the same sign), 115.5 from the truth on its two
+stop logs alone, 5.0 on the three others. The model is exact there: with the true states as the
+record, the segments replay the held stop to 0.01 Pa. It is the controller's answer to the
+pressure noise, which it feeds back into the voltages: at the truth, every segment's locals the
+true states, the held segments' leak columns tested against the nulls' and the locals' alone,
+three noise draws gave chi^2 65, 38 and 37; with the controller fed the noise-free pressures
+(the noise in the record only) 3.5, 3.0 and 4.3; with the nulls held (the locals alone
+eliminated) 2.7, 0.1 and 2.1. The rest is not understood: on the benchmark's own noise draws,
+the held rows alone (rows 300 on) gave 0.43 at the truth; neither projecting the held segments'
+leak columns on their own null and local columns (mended plant 18's fit, 23.1 -> 0.10, kept the
+leaks of seeds 13 and 2013, but gave 53.3 there: reverted), nor leaving them out (lost seed 13's
+plant 2's real leak, 38.9 -> 6.9), nor clustering the robust variance over blocks of 5 to 40
+segments is a rule. Not tested: the lag test (:mod:`identify.lag`) in the same holds.
+
 What it found (``tests/test_identify_leak.py`` has problems built there; figures of
 2026-12-24, the exact columns of a8fe276):
 - the bundled logs (nulls known, their leak ``G = 1.7e-11`` in both chambers): ``G_1 = 1.47e-11
