@@ -117,14 +117,10 @@ def test_a_fitted_log_cut_mid_transient_is_replayed_from_its_fitted_spools():
     assert "spools" not in freerun.report({"a": with_fit})["a"]
 
 
-def test_the_initial_spools_are_chosen_by_the_test_not_by_the_position_alone():
-    """A closed-loop step of a random rig (``bench.random_rig``, the benchmark's ``--seed 2027``
-    plant 16, the TRUE model) recorded from its 189th period, piston at rest, spools wherever
-    the controller had them. From rest its free run is closer in z (0.18 mm RMS against 0.83
-    mm at null: over z's noise, a fraction of a 5 um count, that outweighs the pressures) but
-    p2's T is 13.4; at null, whose perturbed starts spread as far, every T is below 5. Chosen
-    over the noise alone, rest was taken and a correct model refused; now every start on offer
-    is tested and null kept."""
+def _plant16_cut_log():
+    """The benchmark's ``--seed 2027`` plant 16 (``bench.random_rig``): the rig, its closed-loop
+    step recorded from its 189th period, the identifier's settings, the log's noise and the
+    rig's null offsets."""
     from bench import random_rig
     from identify import core, noise
     from pneuleg_jax import Settings
@@ -133,11 +129,22 @@ def test_the_initial_spools_are_chosen_by_the_test_not_by_the_position_alone():
     n_logs = int(rng.integers(1, 6))
     rig, runs, _ = random_rig.draw_case(rng, None, n_logs, rng.uniform(0.5, 5, n_logs))
     logs = [random_rig.simulate(rig, r, rng, pad_to=6000) for r in runs[:3]]  # one compilation
-    log, st = logs[2], Settings()
-    assert runs[2].kind == "cut" and runs[2].skip == 189 and freerun.starts_at_rest(log)
+    assert runs[2].kind == "cut" and runs[2].skip == 189
     assumed = {"z": core.SIGMA_Z, "p1": core.SIGMA_P, "p2": core.SIGMA_P}
-    sigma = {c: q["sigma"] for c, q in noise.estimate(log, assumed).items()}
-    du1, du2 = rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
+    sigma = {c: q["sigma"] for c, q in noise.estimate(logs[2], assumed).items()}
+    return rig, logs[2], Settings(), sigma, rig.u0_1 - rig.p.u0, rig.u0_2 - rig.p.u0
+
+
+def test_the_initial_spools_are_chosen_by_the_test_not_by_the_position_alone():
+    """A closed-loop step of a random rig (``bench.random_rig``, the benchmark's ``--seed 2027``
+    plant 16, the TRUE model) recorded from its 189th period, piston at rest, spools wherever
+    the controller had them. From rest its free run is closer in z (0.18 mm RMS against 0.83
+    mm at null: over z's noise, a fraction of a 5 um count, that outweighs the pressures) but
+    p2's T is 13.4; at null, whose perturbed starts spread as far, every T is below 5. Chosen
+    over the noise alone, rest was taken and a correct model refused; now every start on offer
+    is tested and null kept."""
+    rig, log, st, sigma, du1, du2 = _plant16_cut_log()
+    assert freerun.starts_at_rest(log)
     n = len(log)
     runs_ = freerun.replay(log, rig.p, du1, du2, st, n, None)
     z_err = {k: float(np.mean((f["z"] - log.z) ** 2)) for k, (f, _) in runs_.items()}
@@ -145,6 +152,33 @@ def test_the_initial_spools_are_chosen_by_the_test_not_by_the_position_alone():
     q = freerun.check_log(log, rig.p, du1, du2, st, n, sigma)
     assert q["T_by_spools"]["rest"] > freerun.T_MAX, q["T_by_spools"]
     assert q["initial_spools"] == "null" and q["passed"] and max(q["T"].values()) < 5.0, q["T"]
+
+
+def test_a_log_whose_piston_moves_at_its_first_row_is_not_tested_and_says_why():
+    """The cut step above cut again two rows after the piston's first count: a free run from
+    rest cannot start there, so the log gets no T, is neither passed nor failed, and says why;
+    its free run is the one of the spools on offer closest to the log over the noise."""
+    from data.logs import make_log
+    from identify import noise
+
+    rig, log, st, sigma, du1, du2 = _plant16_cut_log()
+    z = np.asarray(log.z)
+    k = int(np.flatnonzero(z != z[0])[0]) + 2
+    cols = (np.asarray(c)[k:] for c in (log.t, log.z, log.p1, log.p2, log.u1, log.u2))
+    t, *rest = cols
+    moving = make_log(t - t[0], *rest)
+    assert not freerun.starts_at_rest(moving) and np.ptp(np.asarray(moving.z)[:3]) > 0
+    n = len(log)  # the compilation of the test above
+    q = freerun.check_log(moving, rig.p, du1, du2, st, n, sigma)
+    assert q["tested"] is False and q["reason"] == "the piston moves at its first row"
+    assert "T" not in q and "passed" not in q and not freerun.failed(q)
+    zero = dict.fromkeys(noise.CHANNELS, 0.0)
+    runs_ = freerun.replay(moving, rig.p, du1, du2, st, n, None)
+    err = {
+        k: sum(freerun.statistic(f, moving, sigma, zero).values()) for k, (f, _) in runs_.items()
+    }
+    assert set(err) == {"rest", "null"} and q["initial_spools"] == min(err, key=err.get)
+    assert np.isfinite(q["rms_z_m"]) and "spools" not in freerun.report({"m": q})["m"]
 
 
 def test_fs_at_its_lower_bound_is_not_determined_not_a_failed_fit():
