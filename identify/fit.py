@@ -228,7 +228,8 @@ RESEAL_GAIN = 5.0
 """Where the fit with the leaks ends more than this many times the leak test's predicted gain
 (half its chi^2) below the sealed fit, the sealed fit stopped in a poorer basin, and its leak
 test, a score test that holds at the sealed optimum, was not made at one: the sealed fit is
-done again from the leaky fit's optimum and tested there (:func:`_resealed`). The bundled
+done again from the leaky fit's optimum and tested there (:func:`_resealed`; so too where the
+leaky fit leaves a fitted leak not determined). The bundled
 logs' real leak gains at most 2.6 times (chi^2 161; half chi-square 7299 or 7191 sealed, 7093
 to 7126 with the leak); the issue's full design of ``bench.identify_random --seed 2027``,
 plant 24 (no leak), gained 7000 times (chi^2 20.1 at a sealed cost of 144666; 5022 with
@@ -240,26 +241,36 @@ def _resealed(leaky: Identification, a: dict, more: tuple[str, ...], cost: float
     """``(fit, record)``: the sealed fit (arguments ``a``) done again from the optimum of the
     fit with the leaks ``leaky`` (globals ``more``; its leaks dropped, its locals and friction
     modes kept) where that one ended :data:`RESEAL_GAIN` times the sealed leak test ``q``'s
-    predicted gain below the sealed fit's ``cost``; ``fit`` (a :class:`_Fitted`) where it ends
-    below ``cost`` and its own leak test finds no significant leak, else None; ``record``
-    what was found (None where it was not tried)."""
+    predicted gain below the sealed fit's ``cost``, or left a fitted leak not determined (seed
+    13's plant 21 of ``bench.identify_random``, no leak: sealed at 1582.18, chi^2 306, then 1161.80
+    with ``G2`` at a relative standard deviation of 97, a gain of 2.7 times); ``fit`` (a
+    :class:`_Fitted`) where it ends below ``cost`` and its own leak test finds no significant
+    leak, else None; ``record`` what was found (None where it was not tried)."""
     cost2 = leaky.report.optimizer["fit"]["cost"]
     gain = cost - cost2
-    if leaky.fit is None or not gain > RESEAL_GAIN * 0.5 * q["chi2"]:
-        return None, None
     free = a["free"]
+    table = getattr(leaky.report, "parameters", None) or {}
+    vague = [k for k in more if k not in free and not table.get(k, {}).get("determined", True)]
+    if leaky.fit is None or not gain > 0 or not (gain > RESEAL_GAIN * 0.5 * q["chi2"] or vague):
+        return None, None
     values = core.values_of(leaky.fit.w, more)
     warm = leaky.fit._replace(w=core.w_of({k: values[k] for k in free}, free))
+    if vague:
+        why = (
+            f"the fit with the leaks left {' '.join(vague)} not determined: whether the"
+            " sealed fit's leak test was made at the sealed optimum is checked"
+        )
+    else:
+        why = (
+            f"the fit with the leaks ended {gain:.6g} below the sealed fit, more than"
+            f" {RESEAL_GAIN:g} times its leak test's predicted gain (chi^2 / 2 ="
+            f" {0.5 * q['chi2']:.3g}): the sealed fit was not at the sealed optimum"
+        )
     if a["stream"] is not None:
-        print(f"identify: the fit with the leaks ended {gain:.6g} below the sealed one, more"
-              f" than its leak test's chi^2 {q['chi2']:.3g} can explain; the sealed fit again"
-              " from there", file=a["stream"], flush=True)  # fmt: skip
+        print(f"identify: {why}; the sealed fit again from there", file=a["stream"], flush=True)
     again = _fitted(**(a | {"warm": (warm,)}))
     ok = again.cost < cost and not leak.significant(again.leak)
-    record = {"cost": again.cost, "leak_test": again.leak, "kept": ok,
-              "why": f"the fit with the leaks ended {gain:.6g} below the sealed fit, more than"
-              f" {RESEAL_GAIN:g} times its leak test's predicted gain (chi^2 / 2 ="
-              f" {0.5 * q['chi2']:.3g}): the sealed fit was not at the sealed optimum"}  # fmt: skip
+    record = {"cost": again.cost, "leak_test": again.leak, "kept": ok, "why": why}
     return (again if ok else None), record
 
 

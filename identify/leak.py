@@ -60,7 +60,8 @@ What it found (``tests/test_identify_leak.py`` has problems built there; figures
   had shown neither: the nulls seemed to take the leak, and plant 29 of seed 13 read
   ``G_2 = -0.9e-11 +- 0.7e-11`` against 1.6e-10. Seed 13 (``bench/identify_random.json``):
   its 4 leak plants shown and fitted, and 1 of its 20 effect-free plants (21, at the poor
-  optimum of a search failure);
+  optimum of a search failure; since ``identify.fit._resealed`` the sealed fit done again from
+  the leaky fit's optimum shows none there, chi^2 1.3, and stands);
 - 10 minutes of the bundled PRBS (``bench/identify_long_10min_results.json``, 15 s of it
   fitted): ``G_1 = 0.02e-11 +- 0.42e-11``, ``G_2 = 0.42e-11 +- 0.35e-11``, correlated +0.99:
   their sum unseen, their difference at 5 standard errors, where the truth's leak is the same

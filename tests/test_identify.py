@@ -376,9 +376,13 @@ def test_a_leak_fit_far_below_the_sealed_one_refits_sealed_from_its_optimum(
     assert leak_fit["fitted"] == ([] if kept == "resealed" else ["G1"])
 
 
-def test_a_leak_fit_within_its_predicted_gain_is_not_refitted_sealed(monkeypatch):
-    """The leak's gain as its test predicts (cost 1000 to 950, chi^2 20 predicting 10: within
-    RESEAL_GAIN times): the leaky fit is the result, no third fit."""
+@pytest.mark.parametrize("determined", [True, False])
+def test_a_leak_fit_within_its_predicted_gain_is_refitted_sealed_only_if_its_leak_is_vague(
+    monkeypatch, determined
+):
+    """The leak's gain as its test predicts (cost 1000 to 951, chi^2 20 predicting 10: within
+    RESEAL_GAIN times): the leaky fit is the result, no third fit, unless it left its leak not
+    determined; then the sealed fit is done again from there (and kept: no leak there)."""
     calls = []
     more = ("Fc", "Cd", "G1")
     w = core.w_of({"Fc": 11.0, "Cd": 0.55, "G1": 4e-11}, more)
@@ -387,13 +391,21 @@ def test_a_leak_fit_within_its_predicted_gain_is_not_refitted_sealed(monkeypatch
         calls.append(kw)
         if len(calls) == 1:
             return _attempt_of("inadequate", 1000.0, _leak_shown(4.0, 2.0))
-        res = _attempt_of("ok", 1000.0 - 0.99 * fit.RESEAL_GAIN * 10.0)
+        if len(calls) == 3:
+            return _attempt_of("ok", 960.0, _leak_shown(1.0, 0.0))
+        res = _attempt_of("ok", 1000.0 - 0.98 * fit.RESEAL_GAIN * 10.0)
+        res.report.parameters = {"G1": {"determined": determined}}
         fr = lm.FitResult(w, np.zeros((1, 6)), np.ones(1, bool), 960.0, 990.0, 5, True, [])
         return fit.Identification(res.params, res.report, fit=fr)
 
     _patch(monkeypatch, attempt)
     res = fit.identify([], free=("Fc", "Cd"), stream=None, retry_starts=0)
-    assert len(calls) == 2 and "resealed" not in res.report.optimizer["leak_fit"]
+    leak_fit = res.report.optimizer["leak_fit"]
+    if determined:
+        assert len(calls) == 2 and "resealed" not in leak_fit and leak_fit["fitted"] == ["G1"]
+    else:
+        assert len(calls) == 3 and leak_fit["fitted"] == [] and leak_fit["resealed"]["kept"]
+        assert leak_fit["resealed"]["why"].startswith("the fit with the leaks left G1 not")
 
 
 @pytest.mark.parametrize(
