@@ -225,16 +225,15 @@ def _with_leaks(first: _Fitted | Identification, base: Params, free: tuple[str, 
 
 
 RESEAL_GAIN = 5.0
-"""Where the fit with the leaks ends more than this many times the leak test's predicted gain
-(half its chi^2) below the sealed fit, the sealed fit stopped in a poorer basin, and its leak
-test, a score test that holds at the sealed optimum, was not made at one: the sealed fit is
-done again from the leaky fit's optimum and tested there (:func:`_resealed`; so too where the
-leaky fit leaves a fitted leak not determined). The bundled
-logs' real leak gains at most 2.6 times (chi^2 161; half chi-square 7299 or 7191 sealed, 7093
-to 7126 with the leak); the issue's full design of ``bench.identify_random --seed 2027``,
-plant 24 (no leak), gained 7000 times (chi^2 20.1 at a sealed cost of 144666; 5022 with
-``G2``, which the logs then hardly constrained; from the truth, the sealed fit's leak test
-read chi^2 6.3)."""
+"""Where the fit with the leaks ends more than this many times the leak test's predicted gain (half
+its chi^2) below the sealed fit, the sealed fit stopped in a poorer basin, and its leak test, a
+score test that holds at the sealed optimum, was not made at one: the sealed fit is done again
+from the leaky fit's optimum and tested there (:func:`_resealed`; so too where the leaky fit
+leaves a fitted leak not determined). The bundled logs' real leak gains at most 2.6 times (chi^2
+161; half chi-square 7299 or 7191 sealed, 7093 to 7126 with the leak); the issue's full design
+of ``bench.identify_random --seed 2027``, plant 24 (no leak), gained 7000 times (chi^2 20.1 at a
+sealed cost of 144666; 5022 with ``G2``, which the logs then hardly constrained; from the truth,
+the sealed fit's leak test read chi^2 6.3)."""
 
 
 def _resealed(leaky: Identification, a: dict, more: tuple[str, ...], cost: float, q: dict):
