@@ -44,7 +44,8 @@ the held rows alone (rows 300 on) gave 0.43 at the truth; neither projecting the
 leak columns on their own null and local columns (mended plant 18's fit, 23.1 -> 0.10, kept the
 leaks of seeds 13 and 2013, but gave 53.3 there: reverted), nor leaving them out (lost seed 13's
 plant 2's real leak, 38.9 -> 6.9), nor clustering the robust variance over blocks of 5 to 40
-segments is a rule. Not tested: the lag test (:mod:`identify.lag`) in the same holds.
+segments is a rule. The lag test (:mod:`identify.lag`) at the same sealed fits is not moved: t =
+-0.45, and -0.34 on the stop logs alone.
 
 What it found (``tests/test_identify_leak.py`` has problems built there; figures of
 2026-12-24, the exact columns of a8fe276):
