@@ -149,6 +149,22 @@ def line(q: dict) -> str:
     )
 
 
+def resealed_line(leak_fit: dict) -> str | None:
+    """The report's sentence where the sealed fit done again from the fit with the leaks
+    (``identify.fit._resealed``, ``optimizer.leak_fit``) replaced it; None elsewhere."""
+    again = leak_fit.get("resealed") or {}
+    if not again.get("kept"):
+        return None
+    first, leaky = leak_fit["sealed_fit"], leak_fit["with_the_leaks"]
+    return (
+        f"Leak: the first sealed fit's leak test (chi^2 = {first['leak_test']['chi2']:.3g}, at"
+        f" cost {first['cost']:.6g}) was not made at the sealed optimum: the sealed fit done"
+        f" again from the fit with {' '.join(leaky['fitted'])} (cost {leaky['cost']:.6g}) ends at"
+        f" {again['cost']:.6g} and its leak test finds none (chi^2 ="
+        f" {again['leak_test']['chi2']:.3g}), so no leak is fitted."
+    )
+
+
 def significant(q: dict) -> bool:
     """Whether the test's estimates are jointly significant (shown or not)."""
     return q["chi2"] > CHI2_LEAK

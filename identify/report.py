@@ -88,6 +88,9 @@ def value_lines(report: Mapping[str, Any]) -> list[str]:
     q = report.get("adequacy", {}).get("leak")
     if q and leak.significant(q) and not q["shown"]:  # a refusal gives it as a reason
         out.append("  " + leak.summary(q, tuple(report["free"])))
+    again = leak.resealed_line(report.get("optimizer", {}).get("leak_fit") or {})
+    if again:
+        out.append("  " + again)
     st = report.get("stretches") or {}
     if st.get("used"):
         q = st["rest"]
@@ -142,6 +145,9 @@ def markdown(report: Mapping[str, Any], figures: dict[str, str], truth: dict | N
         lines += [f"Adequacy: {report['adequacy']['verdict']}.", ""]
         if report["adequacy"].get("leak"):
             lines += [leak.summary(report["adequacy"]["leak"], tuple(report["free"])), ""]
+        again = leak.resealed_line(report.get("optimizer", {}).get("leak_fit") or {})
+        if again:
+            lines += [again, ""]
     so = report["second_opinion"]
     if "values" in so:
         lines.append(

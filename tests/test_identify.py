@@ -374,6 +374,20 @@ def test_a_leak_fit_far_below_the_sealed_one_refits_sealed_from_its_optimum(
     )
     assert res.report.optimizer["fit"]["cost"] == (401.0 if kept == "resealed" else 400.0)
     assert leak_fit["fitted"] == ([] if kept == "resealed" else ["G1"])
+    from identify import leak
+    from identify.report import value_lines
+
+    line = leak.resealed_line(leak_fit)
+    report = {"parameters": {}, "adequacy": {}, "optimizer": {"leak_fit": leak_fit}}
+    if kept == "resealed":
+        assert line == (
+            "Leak: the first sealed fit's leak test (chi^2 = 20, at cost 1000) was not made at"
+            " the sealed optimum: the sealed fit done again from the fit with G1 (cost 400) ends"
+            " at 401 and its leak test finds none (chi^2 = 2), so no leak is fitted."
+        )
+        assert value_lines(report) == ["  " + line]
+    else:
+        assert line is None and value_lines(report) == []
 
 
 @pytest.mark.parametrize("determined", [True, False])
