@@ -343,7 +343,11 @@ def test_a_leak_fit_far_below_the_sealed_one_refits_sealed_from_its_optimum(
 ):
     """The sealed fit's leak test at a poorer optimum (cost 1000, chi^2 20: a gain of 10
     predicted, 600 found): the sealed fit again from the leaky optimum (its leak dropped, its
-    locals kept) is the result where its own test finds no leak; otherwise the leaky fit."""
+    locals kept) is the result where its own test finds no leak; otherwise the leaky fit; the
+    closing lines say which."""
+    from identify import leak
+    from identify.report import value_lines
+
     calls = []
     free, more = ("Fc", "Cd"), ("Fc", "Cd", "G1")
     leaky = {"Fc": 11.0, "Cd": 0.55, "G1": 4e-11}
@@ -374,9 +378,6 @@ def test_a_leak_fit_far_below_the_sealed_one_refits_sealed_from_its_optimum(
     )
     assert res.report.optimizer["fit"]["cost"] == (401.0 if kept == "resealed" else 400.0)
     assert leak_fit["fitted"] == ([] if kept == "resealed" else ["G1"])
-    from identify import leak
-    from identify.report import value_lines
-
     line = leak.resealed_line(leak_fit)
     report = {"parameters": {}, "adequacy": {}, "optimizer": {"leak_fit": leak_fit}}
     if kept == "resealed":
