@@ -338,7 +338,11 @@ def identify(
               " others")  # fmt: skip
     again, resealed = _resealed(second, a_sealed, leaky[1], cost, sealed["leak_test"])
     if again is not None:
-        res = _retried(again.judge(), again.seconds, a_sealed, retry_starts)
+        t = time.perf_counter()
+        judged = again.judge()
+        res = _retried(judged, again.seconds + time.perf_counter() - t, a_sealed, retry_starts)
+        if first is None:
+            sealed["status"] = "not judged (the sealed fit done again replaced it)"
         res.report.optimizer["leak_fit"] = {
             "fitted": [], "kept": "sealed, fitted again from the fit with the leaks",
             "sealed_fit": sealed, "with_the_leaks": {"fitted": list(leaky[2]), "cost": cost2},

@@ -72,6 +72,9 @@ What it found (``tests/test_identify_leak.py`` has problems built there; figures
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 from . import added
@@ -149,9 +152,10 @@ def line(q: dict) -> str:
     )
 
 
-def resealed_line(leak_fit: dict) -> str | None:
+def resealed_line(report: Mapping[str, Any]) -> str | None:
     """The report's sentence where the sealed fit done again from the fit with the leaks
     (``identify.fit._resealed``, ``optimizer.leak_fit``) replaced it; None elsewhere."""
+    leak_fit = report.get("optimizer", {}).get("leak_fit") or {}
     again = leak_fit.get("resealed") or {}
     if not again.get("kept"):
         return None

@@ -88,7 +88,7 @@ def value_lines(report: Mapping[str, Any]) -> list[str]:
     q = report.get("adequacy", {}).get("leak")
     if q and leak.significant(q) and not q["shown"]:  # a refusal gives it as a reason
         out.append("  " + leak.summary(q, tuple(report["free"])))
-    again = leak.resealed_line(report.get("optimizer", {}).get("leak_fit") or {})
+    again = leak.resealed_line(report)
     if again:
         out.append("  " + again)
     st = report.get("stretches") or {}
@@ -145,7 +145,7 @@ def markdown(report: Mapping[str, Any], figures: dict[str, str], truth: dict | N
         lines += [f"Adequacy: {report['adequacy']['verdict']}.", ""]
         if report["adequacy"].get("leak"):
             lines += [leak.summary(report["adequacy"]["leak"], tuple(report["free"])), ""]
-        again = leak.resealed_line(report.get("optimizer", {}).get("leak_fit") or {})
+        again = leak.resealed_line(report)
         if again:
             lines += [again, ""]
     so = report["second_opinion"]

@@ -378,8 +378,8 @@ def test_a_leak_fit_far_below_the_sealed_one_refits_sealed_from_its_optimum(
     )
     assert res.report.optimizer["fit"]["cost"] == (401.0 if kept == "resealed" else 400.0)
     assert leak_fit["fitted"] == ([] if kept == "resealed" else ["G1"])
-    line = leak.resealed_line(leak_fit)
     report = {"parameters": {}, "adequacy": {}, "optimizer": {"leak_fit": leak_fit}}
+    line = leak.resealed_line(report)
     if kept == "resealed":
         assert line == (
             "Leak: the first sealed fit's leak test (chi^2 = 20, at cost 1000) was not made at"
