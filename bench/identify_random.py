@@ -18,6 +18,8 @@ tolerance (10 % friction terms, 5 % tau_v and Cd, 0.02 V the nulls), or the held
 exceeds 1.5 while the report calls that free run determined (``identify.prediction``: at most
 10 % of the draws within the reported intervals replay it 1.5x closer than the fit). The strict
 count (any miss in an ok plant, flagged or not) is reported beside it.
+Beside each interval, the fit's joint 95 % region (:func:`joint`): whether the truth lies inside
+it, counted over the ok and over the adequate plants (``joint_region_covers_truth``).
 ``--resummarize FILE`` recomputes the summary of a saved run. ``--from-truth`` also fits each
 plant from the truth's values (the nulls at their mean; one start, no search) and records that
 fit's status, cost and errors beside the plant's (``from_truth``): a lower optimum there is a
@@ -82,6 +84,7 @@ def judge(rig, res, held, st) -> dict:
             "covered": None if not ci else bool(ci[0] <= truth[n] <= ci[1]),
             "std": {k: r.get(k) for k in ("std_relative", "std_relative_gauss_newton")},
         }
+    joint_q = joint(rep, truth)
     # Held-out: the fitted free run's z error against the true parameters' (same model).
     name = "heldout"
     fitted = res.traces[name]["free"]
@@ -115,6 +118,7 @@ def judge(rig, res, held, st) -> dict:
             for c in ("p1", "p2")
         ),
         "params": params,
+        "joint": joint_q,
         "free_run": rep["adequacy"]["free_run"],
         "pressure_lag": rep["adequacy"]["pressure_lag"],
         "leak": rep["adequacy"].get("leak"),
@@ -130,6 +134,52 @@ def judge(rig, res, held, st) -> dict:
         # the fit (identify.prediction)? A ratio miss where it says not is a flagged miss.
         "heldout_free_run_determined": rep["heldout_fit"][name]["free_run_determined"],
         "misses": wrong,
+    }
+
+
+def joint(rep: dict, truth: dict[str, float]) -> dict | None:
+    """Whether the truth lies inside the fit's joint 95 % region, not only inside each interval:
+    its squared Mahalanobis distance from the fitted values over the determined parameters
+    (a fitted leak only where the rig has one), in the fit's coordinates
+    (:mod:`identify.coords`: logs of the positive parameters), with the covariance the report
+    gives (``correlation`` and each ``std_relative``, widened where the profile widened an
+    interval: ``identify.prediction.reported_covariance``, the held-out verdict's draws), beside
+    the chi-square quantile of its dimension. Each interval can hold the truth while a
+    combination the logs pin far tighter (a correlation of -0.985) misses it."""
+    from scipy import stats
+
+    from identify import coords, prediction
+
+    free = tuple(rep["correlation"]["names"])
+    table = rep["parameters"]
+    values = {n: table[n]["value"] for n in free}
+    std = np.array([
+        table[n]["std_relative"] * (1.0 if coords.BOUNDS[n].log else abs(values[n]))
+        for n in free
+    ])  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        cov = np.asarray(rep["correlation"]["matrix"], dtype=float) * np.outer(std, std)
+    cov = prediction.reported_covariance(cov, table, free)
+    use = [
+        i for i, n in enumerate(free)
+        if table[n].get("determined", True) and np.isfinite(cov[i, i]) and truth.get(n, 0.0) > 0.0
+    ]  # fmt: skip
+    if not use:
+        return None
+    names = tuple(free[i] for i in use)
+    dx = coords.values_to_xi(truth, names) - coords.values_to_xi(values, names)
+    c = cov[np.ix_(use, use)]
+    ev, V = np.linalg.eigh(0.5 * (c + c.T))
+    if not ev.min() > 0.0:
+        return None
+    m2 = float(np.sum((V.T @ dx) ** 2 / ev))
+    k = len(use)
+    return {
+        "names": list(names),
+        "mahalanobis2": m2,
+        "chi2_95": float(stats.chi2.ppf(0.95, k)),
+        "covered": bool(m2 <= stats.chi2.ppf(0.95, k)),
+        "p_value": float(stats.chi2.sf(m2, k)),
     }
 
 
@@ -234,6 +284,7 @@ def summarize(records: list[dict]) -> dict:
             sum(q["covered"] for q in pairs) / len(pairs) if pairs else None
         ),
         "interval_pairs": len(pairs),
+        "joint_region_covers_truth": _joint_coverage(records),
         "heldout_ratio_ok_plants": sorted(r["heldout_rms_z_m"]["ratio"] for r in ok),
         "wrong_answers_reported_ok": sum(r["wrong_answer_reported_ok"] for r in records),
         "ok_plants_with_any_miss_flagged_or_not": sum(bool(r["misses"]) for r in ok),
@@ -252,6 +303,19 @@ def summarize(records: list[dict]) -> dict:
         },
         "free_run_test": {f"T_MAX={t:g}": _at(records, t) for t in (3.0, 5.0, 12.0)},
     }
+
+
+def _joint_coverage(records: list[dict]) -> dict:
+    """``"k of n"`` (:func:`joint`): of the ok plants and of every adequate one (its determined
+    parameters), those whose joint 95 % region holds the truth (runs before the check: none)."""
+    out = {}
+    for key, mine in (
+        ("ok_plants", [r for r in records if r["status"] == "ok"]),
+        ("adequate_plants", [r for r in records if r["adequate"]]),
+    ):
+        q = [r["joint"] for r in mine if r.get("joint")]
+        out[key] = f"{sum(j['covered'] for j in q)} of {len(q)}"
+    return out
 
 
 def _shown(records: list[dict], test: str, effect: str, has: bool) -> str:

@@ -71,3 +71,41 @@ def test_a_leak_the_resealed_fit_did_not_confirm_is_not_counted_as_shown():
     ]
     assert identify_random._shown(recs, "leak", "leak", False) == "2 of 3"
     assert identify_random._shown(recs, "leak", "leak", True) == "0 of 1"
+
+
+def _report(values, std_rel, corr, **extra):
+    """A report's parameter table and correlation (the parts ``identify_random.joint`` reads)."""
+    names = list(values)
+    table = {n: {"value": values[n], "std_relative": s, "determined": True}
+             for n, s in zip(names, std_rel, strict=True)}  # fmt: skip
+    for n, q in extra.items():
+        table[n].update(q)
+    return {"correlation": {"names": names, "matrix": corr}, "parameters": table}
+
+
+def test_the_joint_region_misses_a_truth_that_each_interval_holds():
+    """tau_v and Cd each 1.5 standard deviations high, both within their intervals, while the
+    logs say they move oppositely (correlation -0.985): the joint region does not hold them."""
+    values = {"tau_v": 0.01, "Cd": 0.6, "u0_1": 5.0}
+    rep = _report(values, [0.01, 0.01, 1e-4], [[1, -0.985, 0], [-0.985, 1, 0], [0, 0, 1]])
+    high = {"tau_v": 0.01 * np.exp(0.015), "Cd": 0.6 * np.exp(0.015), "u0_1": 5.0}
+    q = identify_random.joint(rep, high)
+    assert q["names"] == ["tau_v", "Cd", "u0_1"] and not q["covered"]
+    # 2 (1.5 sigma)^2 / (1 - 0.985) in the pair's summed direction
+    assert q["mahalanobis2"] == pytest.approx(2 * 1.5**2 / (1 - 0.985), rel=1e-6)
+    along = {"tau_v": 0.01 * np.exp(0.015), "Cd": 0.6 * np.exp(-0.015), "u0_1": 5.0 + 1e-4}
+    q = identify_random.joint(rep, along)  # along the ridge the logs do not pin
+    assert q["covered"] and q["mahalanobis2"] < q["chi2_95"]
+    # a parameter reported not determined leaves the region (its draws span its range)
+    rep = _report(values, [0.01, 0.01, 1e-4], [[1, -0.985, 0], [-0.985, 1, 0], [0, 0, 1]],
+                  Cd={"determined": False, "std_relative": float("inf")})  # fmt: skip
+    assert identify_random.joint(rep, high)["names"] == ["tau_v", "u0_1"]
+
+
+def test_the_summary_counts_joint_regions_only_where_recorded():
+    rec = {"status": "ok", "adequate": True}
+    recs = [rec | {"joint": {"covered": True}}, rec | {"joint": {"covered": False}}, rec,
+            {"status": "not_determined", "adequate": True, "joint": {"covered": True}}]  # fmt: skip
+    assert identify_random._joint_coverage(recs) == {
+        "ok_plants": "1 of 2", "adequate_plants": "2 of 3"
+    }  # fmt: skip
