@@ -374,6 +374,13 @@ def main(argv: list[str] | None = None) -> int:
         help="random starts a refused fit's second attempt adds (default: the identifier's"
         " own, identify.fit.RETRY_STARTS; 0: no second attempt)",
     )
+    ap.add_argument(
+        "--segment",
+        type=int,
+        default=None,
+        help="the multiple shooting's segment length [periods] (default: the identifier's own,"
+        " identify.fit.SEGMENT)",
+    )
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--only", metavar="LIST", help="plant indices to run (comma separated)")
     ap.add_argument(
@@ -441,7 +448,11 @@ def main(argv: list[str] | None = None) -> int:
     only = None if args.only is None else {int(k) for k in args.only.split(",")}
     # One segment count for every plant: one compilation for all.
     rows = math.ceil(args.max_s / random_rig.TC) + 100
-    pad = args.max_logs * math.ceil(rows / fit.SEGMENT) + 1
+    if args.segment is None:
+        args.segment = fit.SEGMENT
+    if args.segment < 2:
+        ap.error(f"--segment {args.segment}: a segment needs at least two periods")
+    pad = args.max_logs * math.ceil(rows / args.segment) + 1
     records: list[dict] = []
     t_all = time.perf_counter()
     for i in range(args.plants):
@@ -463,6 +474,7 @@ def main(argv: list[str] | None = None) -> int:
         kw = {
             "free": FREE,
             "iters": args.iters,
+            "segment": args.segment,
             "segment_pad": pad,
             "seed": i,
             "heldout": [held],
