@@ -145,7 +145,9 @@ def joint(rep: dict, truth: dict[str, float]) -> dict | None:
     gives (``correlation`` and each ``std_relative``, widened where the profile widened an
     interval: ``identify.prediction.reported_covariance``, the held-out verdict's draws), beside
     the chi-square quantile of its dimension. Each interval can hold the truth while a
-    combination the logs pin far tighter (a correlation of -0.985) misses it."""
+    combination the logs pin far tighter (a correlation of -0.985) misses it. None where no
+    parameter is determined or the region is degenerate (a covariance not positive definite):
+    such a plant is left out of the counts (:func:`_joint_coverage`)."""
     from scipy import stats
 
     from identify import coords, prediction

@@ -36,14 +36,14 @@ Otherwise the report says that models within the fit's intervals differ by more 
 this log, so its free run cannot validate the parameters (the log may hold what the fitted
 logs lack: fit it too).
 
-Where it is wrong: the draws are only as honest as the covariance's correlations, and those
-are not. On seed 13's benchmark the joint 95 % region holds the truth in 4 of 6 ok plants and 8
-of 24 adequate ones while 40 of 42 intervals do (seed 2013: 0 of 2 and 2 of 16, all 14
-intervals holding; ``bench.identify_random.joint``). On the full
-design's plant 24 every interval held the truth, tau_v and Cd correlated at -0.985 but both
-low (the truth's squared distance 653 over 6 parameters), and the held-out step, which follows
-that combination, was called determined with the fit's free run 2.32 times the truth's
-(``bench/identify_history.md``, 2026-12-25 evening).
+Where it is wrong: the draws are only as honest as the covariance's correlations, and those are
+not. On seed 13's benchmark the joint 95 % region holds the truth in 4 of 6 ok plants and 8 of
+24 adequate ones while 40 of 42 intervals do (seed 2013: 0 of 2 and 2 of 16, all 14 intervals
+holding; ``bench.identify_random.joint``). On the full design's plant 24 every interval held
+the truth, tau_v and Cd correlated at -0.985 but both low (the truth's squared distance 653
+over 6 parameters), and the held-out step, which follows that combination, was called
+determined with the fit's free run 2.32 times the truth's (``bench/identify_history.md``,
+2026-12-25 evening).
 """
 
 from __future__ import annotations
