@@ -410,6 +410,8 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"{flag} {v!r}: a sensor's step must be a positive number")
         if v is not None and args.calibrate:
             ap.error(f"{flag} has no effect with --calibrate (its rigs keep their drawn sensors)")
+    if args.segment is not None and args.segment < 2:
+        ap.error(f"--segment {args.segment}: a segment needs at least two periods")
     if args.resummarize:
         from identify import freerun
 
@@ -452,8 +454,6 @@ def main(argv: list[str] | None = None) -> int:
     rows = math.ceil(args.max_s / random_rig.TC) + 100
     if args.segment is None:
         args.segment = fit.SEGMENT
-    if args.segment < 2:
-        ap.error(f"--segment {args.segment}: a segment needs at least two periods")
     pad = args.max_logs * math.ceil(rows / args.segment) + 1
     records: list[dict] = []
     t_all = time.perf_counter()

@@ -49,7 +49,13 @@ def test_short_randomized_benchmark_reports_no_wrong_answer_as_ok(tmp_path):
 
 @pytest.mark.parametrize(
     "args",
-    [["--count-z", "0"], ["--lsb-p", "-1"], ["--count-z", "nan"], ["--calibrate", "--lsb-p", "1"]],
+    [
+        ["--count-z", "0"],
+        ["--lsb-p", "-1"],
+        ["--count-z", "nan"],
+        ["--calibrate", "--lsb-p", "1"],
+        ["--segment", "1"],
+    ],
 )
 def test_a_sensor_override_that_cannot_apply_is_refused_before_any_run(args, tmp_path, capsys):
     out = tmp_path / "x.json"
